@@ -1,0 +1,46 @@
+"""The one small error hierarchy of augkit.
+
+The CLI turns every :class:`AugkitError` into a single line on stderr and a non-zero exit;
+anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+class AugkitError(Exception):
+    """Base class of every error augkit raises on purpose (bad input, missing dependency)."""
+
+
+class KittiFormatError(AugkitError, ValueError):
+    """A KITTI file does not follow the format.
+
+    The message names ``path:line`` (when the problem is on a line), what was found and
+    what was expected.
+    """
+
+    def __init__(self, path: str | os.PathLike | None, message: str, line: int | None = None):
+        self.path = None if path is None else os.fspath(path)
+        self.line = line
+        self.reason = message
+        where = "<input>" if self.path is None else self.path
+        if line is not None:
+            where = f"{where}:{line}"
+        super().__init__(f"{where}: {message}")
+
+
+class EmptyIsosurfaceError(AugkitError, ValueError):
+    """A TSDF has no zero crossing, so marching cubes has no surface to extract."""
+
+
+class NoValidPlacementError(AugkitError, RuntimeError):
+    """No placement of a synthetic car satisfied the constraints."""
+
+
+class MissingDependencyError(AugkitError, ImportError):
+    """An optional heavy dependency is not installed; the message says how to install it."""
+
+
+class ShapeSpaceError(AugkitError, ValueError):
+    """A shape space file or asset is malformed or inconsistent."""

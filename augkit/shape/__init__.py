@@ -1,0 +1,1 @@
+"""Shape space of ROI-10D (section 3.3): car assets -> TSDFs -> autoencoder -> medians."""

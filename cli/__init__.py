@@ -1,0 +1,1 @@
+"""The ``augkit`` command line (click). Heavy imports live inside each command's body."""
