@@ -1,0 +1,155 @@
+r"""TSDF -> metric car mesh (marching cubes), and the surface measures the shape space is judged by.
+
+Coordinates: :func:`skimage.measure.marching_cubes` returns vertices in *array index*
+order ``(i, j, k)`` — the same order as ``tsdf[i, j, k]``, i.e. (x = length, y = height,
+z = width) by the contract of :mod:`augkit.shape.grid`. They are mapped to the normalised
+frame with :meth:`GridSpec.index_to_normalised` and to canonical-frame metres with
+:func:`augkit.shape.grid.normalised_to_metric`, exactly as the grid defines them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from augkit.errors import EmptyIsosurfaceError
+from augkit.shape.grid import GridSpec, normalised_to_metric
+
+
+def tsdf_to_mesh(tsdf: np.ndarray, grid: GridSpec, dims_lhw) -> "trimesh.Trimesh":  # noqa: F821
+    """Extract the zero level set of a TSDF as a closed triangle mesh in the canonical car frame.
+
+    Parameters
+    ----------
+    tsdf : (X, Y, Z) float — values of ``grid`` (negative inside), shape ``grid.shape``.
+    grid : the grid the TSDF samples.
+    dims_lhw : (3,) float — metric extents (length, height, width) of the car's box, metres;
+        the unit cube of the normalised frame is stretched onto it.
+
+    Returns
+    -------
+    trimesh.Trimesh in canonical metres (x forward, y down, z left, origin at the bottom
+    centre), faces wound so normals point outwards (positive volume). The grid is padded by
+    one "outside" sample first, so a shape that touches the grid border is closed there.
+
+    Raises
+    ------
+    EmptyIsosurfaceError — the TSDF has no zero crossing (all outside or all inside).
+    ValueError — wrong shape, non-finite values or non-positive dims.
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    tsdf = np.asarray(tsdf, dtype=np.float32)
+    if tsdf.shape != tuple(grid.shape):
+        raise ValueError(f"tsdf must have the grid's shape {tuple(grid.shape)}, got {tsdf.shape}")
+    if not np.isfinite(tsdf).all():
+        raise ValueError("tsdf contains NaN or inf")
+    dims = np.asarray(dims_lhw, dtype=np.float64)
+    if dims.shape != (3,) or not (dims > 0).all():
+        raise ValueError(f"dims_lhw must be 3 positive lengths (l, h, w) in metres, got {dims_lhw!r}")
+    lo, hi = float(tsdf.min()), float(tsdf.max())
+    if lo >= 0.0 or hi <= 0.0:
+        raise EmptyIsosurfaceError(
+            f"TSDF has no zero crossing (values in [{lo:.3g}, {hi:.3g}]): nothing to mesh; "
+            "the latent decodes to an empty (or all-solid) volume"
+        )
+    padded = np.pad(tsdf, 1, mode="constant", constant_values=1.0)
+    # "ascent": our TSDF grows from inside (negative) to outside, so normals point outwards.
+    verts_ijk, faces, _, _ = marching_cubes(padded, level=0.0, gradient_direction="ascent")
+    verts_n = grid.index_to_normalised(verts_ijk - 1.0)
+    verts_m = normalised_to_metric(verts_n, dims)
+    return trimesh.Trimesh(vertices=verts_m, faces=faces.astype(np.int64), process=False)
+
+
+def largest_component_fraction(mesh) -> float:
+    """Share of the surface area carried by the largest edge-connected piece of a mesh, in [0, 1].
+
+    0.0 for a mesh without faces.
+    """
+    import trimesh
+
+    if len(mesh.faces) == 0:
+        return 0.0
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    area = np.bincount(labels, weights=mesh.area_faces)
+    total = area.sum()
+    return float(area.max() / total) if total > 0 else 0.0
+
+
+def chamfer_distance(mesh_a, mesh_b, n_points: int = 5000, seed: int = 0) -> float:
+    """Symmetric surface chamfer distance: mean of the two mean point-to-surface distances.
+
+    ``n_points`` points are drawn area-uniformly on each surface (fixed ``seed``) and their
+    exact distance to the *other surface* (not to its samples, which would add a bias of
+    about half the sample spacing) is averaged. In the meshes' units (metres for
+    :func:`tsdf_to_mesh` output).
+    """
+    rng = np.random.default_rng(seed)
+    pa, pb = sample_surface(mesh_a, n_points, rng), sample_surface(mesh_b, n_points, rng)
+    return float(0.5 * (point_to_mesh_distance(pa, mesh_b).mean() + point_to_mesh_distance(pb, mesh_a).mean()))
+
+
+def point_to_mesh_distance(points: np.ndarray, mesh, k: int = 16) -> np.ndarray:
+    """(N,) distance of (N, 3) points to the surface of a triangle mesh.
+
+    Exact point-triangle distances to the ``k`` triangles with the nearest centroids; exact
+    for meshes of small, even triangles such as marching-cubes output (a brute-force
+    reference over all triangles is in the tests).
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(mesh.triangles, dtype=np.float64)
+    k = min(k, len(tris))
+    _, idx = cKDTree(tris.mean(axis=1)).query(p, k=k)
+    idx = idx.reshape(len(p), k)
+    d = point_triangle_distance(np.repeat(p, k, axis=0), tris[idx.ravel()]).reshape(len(p), k)
+    return d.min(axis=1)
+
+
+def point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(N,) distance from points p (N, 3) to triangles tri (N, 3, 3), pairwise."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)
+    # Barycentric test of the projection onto the plane; inside -> the plane distance.
+    w = p - a
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s1 = np.einsum("ij,ij->i", np.cross(b - a, w), n) / nn
+        s2 = np.einsum("ij,ij->i", np.cross(w, c - a), n) / nn
+        plane = np.abs(np.einsum("ij,ij->i", w, n)) / np.sqrt(nn)
+    inside = (nn > 0) & (s1 >= 0) & (s2 >= 0) & (s1 + s2 <= 1)
+
+    def seg(p0, p1):
+        e = p1 - p0
+        t = np.clip(np.einsum("ij,ij->i", p - p0, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0, 1)
+        return np.linalg.norm(p - (p0 + t[:, None] * e), axis=1)
+
+    edge = np.minimum(np.minimum(seg(a, b), seg(b, c)), seg(c, a))
+    return np.where(inside, plane, edge)
+
+
+def sample_surface(mesh, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) points drawn area-uniformly on a triangle mesh."""
+    tris = np.asarray(mesh.triangles)
+    area = np.asarray(mesh.area_faces)
+    if len(tris) == 0 or area.sum() <= 0:
+        raise ValueError("cannot sample a mesh without surface area")
+    face = rng.choice(len(tris), size=n, p=area / area.sum())
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tris[face]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+def tsdf_iou(tsdf_a: np.ndarray, tsdf_b: np.ndarray) -> float:
+    """Volumetric IoU of the inside (``tsdf < 0``) voxels of two TSDFs on one grid.
+
+    1.0 when both are empty.
+    """
+    a, b = np.asarray(tsdf_a) < 0, np.asarray(tsdf_b) < 0
+    if a.shape != b.shape:
+        raise ValueError(f"TSDFs must share a grid, got {a.shape} and {b.shape}")
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
