@@ -1,0 +1,1 @@
+"""Pictures people would rather look at than read (OpenCV drawing, no GUI)."""

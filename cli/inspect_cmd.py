@@ -1,0 +1,23 @@
+"""``augkit inspect``."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("inspect")
+@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.option("--frame", "frame_id", required=True, help="Frame id, e.g. 000008.")
+@click.option("--out", "out_png", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+def inspect(root: str, frame_id: str, out_png: str) -> None:
+    """Draw a frame's label boxes and LIDAR points on the image and in bird's-eye view."""
+    import numpy as np
+
+    from augkit.kitti import load_frame, write_image
+    from augkit.viz.inspect import render_inspect
+
+    frame = load_frame(root, frame_id)
+    pic = render_inspect(frame)
+    write_image(out_png, np.ascontiguousarray(pic[:, :, ::-1]))
+    n = 0 if frame.points_velo is None else len(frame.points_velo)
+    click.echo(f"{out_png}: frame {frame.frame_id}, {len(frame.labels)} objects, {n} points")
