@@ -54,8 +54,9 @@ def tsdf_to_mesh(tsdf: np.ndarray, grid: GridSpec, dims_lhw) -> "trimesh.Trimesh
             "the latent decodes to an empty (or all-solid) volume"
         )
     padded = np.pad(tsdf, 1, mode="constant", constant_values=1.0)
-    # "ascent": our TSDF grows from inside (negative) to outside, so normals point outwards.
-    verts_ijk, faces, _, _ = marching_cubes(padded, level=0.0, gradient_direction="ascent")
+    # With skimage's default "descent" winding, a field negative inside gives outward normals
+    # (positive volume; tests/shape/test_mesh.py checks the sign on an ellipsoid).
+    verts_ijk, faces, _, _ = marching_cubes(padded, level=0.0, gradient_direction="descent")
     verts_n = grid.index_to_normalised(verts_ijk - 1.0)
     verts_m = normalised_to_metric(verts_n, dims)
     return trimesh.Trimesh(vertices=verts_m, faces=faces.astype(np.int64), process=False)
