@@ -54,13 +54,21 @@ def bev_polygons(boxes) -> np.ndarray:
 
 
 def _shoelace(poly, valid) -> np.ndarray:
-    """Area of polygons given as (P, K, 2) with a (P, K) valid prefix mask."""
+    """Area of polygons given as (P, K, 2) with a (P, K) valid prefix mask.
+
+    Summed slot by slot in a fixed order (not ``np.sum``, whose pairwise order depends on
+    the array's length), so a polygon and its unclipped copy give bit-identical areas.
+    """
     cnt = valid.sum(1)
     k = np.arange(poly.shape[1])
     nxt = np.where(k[None, :] + 1 < cnt[:, None], k[None, :] + 1, 0)
+    poly = np.where(valid[..., None], poly, 0.0)
     q = np.take_along_axis(poly, nxt[..., None], 1)
-    cross = poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0]
-    return 0.5 * np.where(valid, cross, 0.0).sum(1)
+    cross = np.where(valid, poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0], 0.0)
+    acc = np.zeros(len(poly))
+    for j in range(poly.shape[1]):
+        acc = acc + cross[:, j]
+    return 0.5 * acc
 
 
 def _clip(poly, valid, e0, e1):
@@ -76,7 +84,8 @@ def _clip(poly, valid, e0, e1):
     def side(p):
         return e[:, None, 0] * (p[..., 1] - e0[:, None, 1]) - e[:, None, 1] * (p[..., 0] - e0[:, None, 0])
 
-    dc, dp = side(poly), side(pp)
+    with np.errstate(invalid="ignore"):
+        dc, dp = side(poly), side(pp)
     ic, ip = dc >= -eps[:, None], dp >= -eps[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         t = dp / (dp - dc)
