@@ -87,6 +87,14 @@ def _num(tok: str, path, lineno: int, col: str) -> float:
     return v
 
 
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+    except ValueError:
+        return False
+    return True
+
+
 def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score: bool | None = None) -> Labels:
     """Parse the text of a label file strictly.
 
@@ -119,11 +127,8 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
         elif n != ncols_seen:
             raise KittiFormatError(path, f"expected {ncols_seen} columns like the lines before, got {n}", lineno)
         typ = toks[0]
-        try:
-            float(typ)
+        if _is_number(typ):
             raise KittiFormatError(path, f"column 'type': expected an object type, got number {typ!r}", lineno)
-        except ValueError:
-            pass
         vals = [_num(t, path, lineno, _COLUMNS[i + 1]) for i, t in enumerate(toks[1:])]
         occ = vals[1]
         if occ != int(occ) or int(occ) not in (-1, 0, 1, 2, 3):
