@@ -211,6 +211,7 @@ class ShapeSpace:
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez_compressed(f, **arrays)
+            os.chmod(tmp, 0o644)  # mkstemp makes it private
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

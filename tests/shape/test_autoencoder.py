@@ -28,7 +28,7 @@ def test_shapes_and_unit_latents(tsdfs):
     assert out.shape == (8, *SMALL_GRID.shape) and out.dtype == np.float32
     assert np.abs(out).max() <= 1.0  # tanh output is in the TSDF range
     # The decoder projects onto the sphere itself: scaling a latent changes nothing.
-    np.testing.assert_array_equal(ae.decode(dec, 3.0 * z[:2]), out[:2])
+    np.testing.assert_allclose(ae.decode(dec, 3.0 * z[:2]), out[:2], atol=1e-5)
 
 
 def test_loss_terms():

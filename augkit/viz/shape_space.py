@@ -1,0 +1,124 @@
+"""``augkit shape-space show``: the class medians of a shape space and slerp paths between them.
+
+Drawn with matplotlib (flat-shaded triangles, painter's order) so the figure needs no GL
+context. Meshes are shown in the canonical car frame, turned so that up (-y) is up and the
+car faces front-left.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Body colour per class (RGB in [0, 1]); "all" is grey.
+CLASS_RGB = {
+    "small_car": (0.30, 0.62, 0.86), "car": (0.90, 0.45, 0.20), "large_car": (0.40, 0.72, 0.35),
+    "suv": (0.70, 0.40, 0.75), "all": (0.60, 0.60, 0.60),
+}
+_LIGHT = np.array([0.35, -0.55, 0.75])
+
+
+def _draw_mesh(ax, mesh, rgb, extent: float) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    # Canonical (x fwd, y down, z left) -> display (x, z, -y): right-handed with up = +Z.
+    v = np.asarray(mesh.vertices)[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+    tris = v[np.asarray(mesh.faces)]
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    shade = 0.35 + 0.65 * np.clip(n @ (_LIGHT / np.linalg.norm(_LIGHT)), 0, 1)
+    colors = np.clip(np.asarray(rgb)[None] * shade[:, None] + 0.08, 0, 1)
+    ax.add_collection3d(Poly3DCollection(tris, facecolors=colors, edgecolors="none", linewidths=0))
+    r, zc = extent / 2, 0.5 * (v[:, 2].min() + v[:, 2].max())
+    ax.set_xlim(-r, r)
+    ax.set_ylim(-r, r)
+    ax.set_zlim(zc - r * 0.45, zc + r * 0.45)
+    ax.set_box_aspect((1, 1, 0.45), zoom=1.45)
+    ax.view_init(elev=18, azim=-125)
+    ax.set_axis_off()
+
+
+def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi: int = 110) -> dict:
+    """Write a PNG grid: row 1 the class medians (and "all"), then one row per median pair, slerped.
+
+    Parameters
+    ----------
+    space : :class:`augkit.shape.space.ShapeSpace`.
+    out_png : path of the PNG (written atomically).
+    steps : meshes per slerp row (>= 2; the ends are the two medians).
+    pairs : (name_a, name_b) median pairs for the slerp rows; default: consecutive classes and
+        (first, last).
+
+    Returns
+    -------
+    dict with ``n_meshes`` drawn and ``n_empty`` latents that decoded to no surface.
+    """
+    import os
+    import tempfile
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from augkit.errors import EmptyIsosurfaceError
+
+    if steps < 2:
+        raise ValueError(f"steps must be >= 2, got {steps}")
+    names = list(space.medians)
+    classes = [n for n in names if n != "all"]
+    if pairs is None:
+        pairs = list(zip(classes[:-1], classes[1:]))
+        if len(classes) > 2:
+            pairs.append((classes[0], classes[-1]))
+    cols = max(len(names), steps)
+    rows = 1 + len(pairs)
+    fig = plt.figure(figsize=(2.3 * cols, 1.75 * rows + 0.5))
+    extent = float(space.dims_lhw[:, 0].max()) * 1.05
+    ts = np.linspace(0, 1, steps)
+    cells = [(0, i, space.medians[n], space.class_dims(n), n, n) for i, n in enumerate(names)]
+    for r, (a, b) in enumerate(pairs, start=1):
+        da, db = space.class_dims(a), space.class_dims(b)
+        for i, (t, z) in enumerate(zip(ts, space.slerp(a, b, ts))):
+            label = a if i == 0 else b if i == steps - 1 else f"t = {t:.2f}"
+            rgb = np.asarray(CLASS_RGB.get(a, CLASS_RGB["all"])) * (1 - t) + np.asarray(CLASS_RGB.get(b, CLASS_RGB["all"])) * t
+            cells.append((r, i, z, (1 - t) * da + t * db, label, tuple(rgb)))
+    tsdfs = space.decode_tsdf(np.stack([c[2] for c in cells]))
+    n_empty = 0
+    for (r, i, _, dims, label, colour), tsdf in zip(cells, tsdfs):
+        ax = fig.add_subplot(rows, cols, r * cols + i + 1, projection="3d")
+        rgb = CLASS_RGB.get(colour, CLASS_RGB["all"]) if isinstance(colour, str) else colour
+        try:
+            from augkit.shape.mesh import tsdf_to_mesh
+
+            _draw_mesh(ax, tsdf_to_mesh(tsdf, space.grid, dims), rgb, extent)
+        except EmptyIsosurfaceError:
+            n_empty += 1
+            ax.set_axis_off()
+            label += " (empty)"
+        ax.set_title(label.replace("_", " "), fontsize=9, pad=-4)
+    for r, (a, b) in enumerate(pairs, start=1):
+        fig.text(0.005, 1 - (r + 0.5) / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5),
+                 f"{a} -> {b}".replace("_", " "), rotation=90, va="center", fontsize=9, color="0.3")
+    fig.text(0.005, 1 - 0.5 / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5), "medians",
+             rotation=90, va="center", fontsize=9, color="0.3")
+    n_assets = len(space.names)
+    fig.suptitle(f"Shape space: {n_assets} training cars, {space.latent_dim}-D latent, grid "
+                 f"{'x'.join(map(str, space.grid.shape))}. Top: Weiszfeld medians; below: slerp between medians",
+                 fontsize=11)
+    fig.subplots_adjust(left=0.02, right=0.995, bottom=0.0, top=1 - 0.5 / (1.75 * rows + 0.5) - 0.01,
+                        wspace=0.0, hspace=0.05)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".png", dir=out.parent)
+    os.close(fd)
+    try:
+        os.chmod(tmp, 0o644)
+        fig.savefig(tmp, dpi=dpi, format="png")
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return {"n_meshes": len(cells), "n_empty": n_empty}

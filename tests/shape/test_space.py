@@ -1,0 +1,123 @@
+"""ShapeSpace: one pickle-free file, round trips, slerp / cap sampling, the bundled space."""
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from _space_helpers import SMALL_GRID, car_family
+from augkit.errors import EmptyIsosurfaceError, ShapeSpaceError
+from augkit.shape.autoencoder import AutoencoderConfig
+from augkit.shape.mesh import largest_component_fraction
+from augkit.shape.space import ShapeSpace, build_space, bundled_space_path, sample_cap, sample_sphere, slerp
+
+
+@pytest.fixture(scope="module")
+def tiny_space():
+    t, n, c, d = car_family(SMALL_GRID, n=8)
+    return build_space(t, n, c, d, SMALL_GRID, AutoencoderConfig(steps=5, batch_size=8), seed=1, progress=False)
+
+
+def test_build_contents(tiny_space):
+    s = tiny_space
+    assert s.latents.shape == (8, 6)
+    np.testing.assert_allclose(np.linalg.norm(s.latents, axis=1), 1.0, rtol=1e-6)
+    assert list(s.medians) == ["small_car", "car", "large_car", "suv", "all"]
+    for m in s.medians.values():
+        assert np.linalg.norm(m) == pytest.approx(1.0)
+    np.testing.assert_allclose(s.class_dims("suv"), [4.7, 1.75, 1.9])
+
+
+def test_save_load_round_trip_without_pickle(tiny_space, tmp_path):
+    p = tiny_space.save(tmp_path / "s.npz")
+    assert not list(tmp_path.glob(".*"))  # no temporary left behind
+    with np.load(p, allow_pickle=False) as z:  # would raise on any object array
+        assert all(z[k].dtype != object for k in z.files)
+        assert int(z["format_version"]) == 1
+    s = ShapeSpace.load(p)
+    assert s.names == tiny_space.names and s.classes == tiny_space.classes and s.grid == tiny_space.grid
+    assert s.config == tiny_space.config
+    np.testing.assert_array_equal(s.latents, tiny_space.latents)
+    z = sample_sphere(6, 3, np.random.default_rng(0))
+    np.testing.assert_array_equal(s.decode_tsdf(z), tiny_space.decode_tsdf(z))
+    t = car_family(SMALL_GRID, n=2, seed=9)[0]
+    np.testing.assert_array_equal(s.encode(t), tiny_space.encode(t))
+
+
+def test_load_errors_name_the_problem(tiny_space, tmp_path):
+    with pytest.raises(ShapeSpaceError, match="no such shape space"):
+        ShapeSpace.load(tmp_path / "missing.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a zip")
+    with pytest.raises(ShapeSpaceError, match="not a shape space"):
+        ShapeSpace.load(junk)
+    p = tiny_space.save(tmp_path / "s.npz")
+    with np.load(p) as z:
+        a = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "v9.npz", **{**a, "format_version": np.array(9)})
+    with pytest.raises(ShapeSpaceError, match="format version 9"):
+        ShapeSpace.load(tmp_path / "v9.npz")
+    np.savez(tmp_path / "nolat.npz", **{k: v for k, v in a.items() if k != "latents"})
+    with pytest.raises(ShapeSpaceError, match="missing latents"):
+        ShapeSpace.load(tmp_path / "nolat.npz")
+    np.savez(tmp_path / "noweights.npz", **{k: v for k, v in a.items() if not k.startswith("decoder/")})
+    with pytest.raises(ShapeSpaceError, match="weights"):
+        ShapeSpace.load(tmp_path / "noweights.npz").decode_tsdf(a["latents"][:1])
+    with pytest.raises(ShapeSpaceError, match="no median 'van'"):
+        tiny_space.median("van")
+
+
+def test_slerp_endpoints_unit_norm_constant_speed():
+    rng = np.random.default_rng(0)
+    a, b = sample_sphere(6, 2, rng)
+    path = slerp(a, b, np.linspace(0, 1, 21))
+    np.testing.assert_allclose(path[0], a, atol=1e-12)
+    np.testing.assert_allclose(path[-1], b, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(path, axis=1), 1.0)
+    steps = np.arccos(np.clip(np.sum(path[1:] * path[:-1], axis=1), -1, 1))
+    np.testing.assert_allclose(steps, np.arccos(a @ b) / 20, rtol=1e-6)
+    with pytest.raises(ValueError, match="antipodal"):
+        slerp(a, -a, [0.5])
+
+
+def test_cap_samples_stay_in_the_cap_and_fill_it():
+    rng = np.random.default_rng(0)
+    c = sample_sphere(6, 1, rng)[0]
+    x = sample_cap(c, 0.6, 4000, rng)
+    ang = np.arccos(np.clip(x @ c, -1, 1))
+    np.testing.assert_allclose(np.linalg.norm(x, axis=1), 1.0)
+    assert ang.max() <= 0.6 + 1e-9 and ang.max() > 0.58
+    # Uniform on the cap: P(angle < t) = int_0^t sin^4 / int_0^0.6 sin^4 (d = 6).
+    th = np.linspace(0, 0.6, 10001)
+    f = np.sin(th) ** 4
+    expected = np.trapezoid(f[th < 0.4], th[th < 0.4]) / np.trapezoid(f, th)
+    assert (ang < 0.4).mean() == pytest.approx(expected, abs=0.03)
+    # On the whole sphere, the cap test of a uniform sample agrees too.
+    y = sample_sphere(6, 20000, rng)
+    assert (y @ c > np.cos(np.pi / 2)).mean() == pytest.approx(0.5, abs=0.02)
+
+
+def test_decode_mesh_and_empty_error(tiny_space):
+    class AllOutside(ShapeSpace):
+        def decode_tsdf(self, latents):
+            return np.ones((1, *self.grid.shape), np.float32)
+
+    s = AllOutside(**{k: getattr(tiny_space, k) for k in
+                      ("grid", "config", "names", "classes", "dims_lhw", "latents", "medians", "weights", "meta")})
+    with pytest.raises(EmptyIsosurfaceError, match="no zero crossing"):
+        s.decode_mesh(tiny_space.medians["all"], (4.0, 1.5, 1.8))
+
+
+@pytest.mark.skipif(not bundled_space_path().is_file(), reason="bundled space not built (make shape-space)")
+def test_bundled_space_medians_decode_to_cars():
+    s = ShapeSpace.load()
+    assert s.grid.shape == (64, 32, 32) and s.latent_dim == 6
+    assert {"small_car", "car", "large_car", "suv", "all"} <= set(s.medians)
+    assert not any(n.lower().startswith(("apollo",)) or "apolloscape" in n.lower() for n in s.names)
+    assert bundled_space_path().stat().st_size < 5_000_000
+    with zipfile.ZipFile(bundled_space_path()) as z:
+        assert all(not n.endswith(".pkl") for n in z.namelist())
+    for name, z in s.medians.items():
+        mesh = s.decode_mesh(z, s.class_dims(name))
+        assert largest_component_fraction(mesh) >= 0.95, name
+        np.testing.assert_allclose(mesh.extents, s.class_dims(name)[[0, 1, 2]], rtol=0.15)
