@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from augkit.errors import ShapeSpaceError
@@ -45,6 +46,7 @@ __all__ = [
     "unsigned_distance",
     "winding_number",
     "closest_point_on_triangles",
+    "parity_occupancy",
 ]
 
 #: Largest number of surface samples; beyond it the lattice is coarsened (paper-size grids).
@@ -115,36 +117,54 @@ def closest_point_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: n
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Deterministic samples on a barycentric lattice of every triangle.
+    """Deterministic samples of every triangle, in rows parallel to its longest edge.
+
+    A triangle with longest edge ``a -> b`` and apex ``c`` at height ``h`` above it gets
+    ``ceil(h / spacing) + 1`` rows (from the edge up to the apex), each sampled every
+    ``<= spacing`` from side to side, ends included. The count grows with the area
+    (about ``area / spacing^2`` plus the perimeter), so skinny triangles are not
+    over-sampled. A surface point is within about ``0.7 spacing`` of a sample (at most
+    ``1.12 spacing`` beside a very sharp corner).
 
     Parameters
     ----------
     vertices : (V, 3) float64
     faces : (F, 3) int
     spacing : float
-        Largest lattice edge, in the units of ``vertices``. Every triangle with longest edge
-        ``L`` is cut into ``ceil(L / spacing)`` steps per edge.
+        Largest step between rows and along a row, in the units of ``vertices``.
 
     Returns
     -------
     points : (S, 3) float64
-        Samples (all corners and edge points included; shared ones repeat).
+        Samples (corners shared by triangles repeat).
     face_index : (S,) int64
         The triangle each sample lies on.
     """
     tri = vertices[faces]
-    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)
-    n_div = np.maximum(1, np.ceil(edges.max(axis=1) / spacing)).astype(np.int64)
-    pts, idx = [], []
-    for n in np.unique(n_div):
-        sel = np.nonzero(n_div == n)[0]
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = (i + j) <= n
-        bary = np.stack([n - i[keep] - j[keep], i[keep], j[keep]], axis=1).astype(np.float64) / n  # (B, 3)
-        p = np.einsum("bk,fkd->fbd", bary, tri[sel]).reshape(-1, 3)
-        pts.append(p)
-        idx.append(np.repeat(sel, len(bary)))
-    return np.concatenate(pts), np.concatenate(idx)
+    edge_len = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # edge k runs from corner k to k + 1
+    k = np.argmax(edge_len, axis=1)
+    order = np.stack([k, (k + 1) % 3, (k + 2) % 3], axis=1)
+    t = np.take_along_axis(tri, order[:, :, None], axis=1)
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    base = np.linalg.norm(b - a, axis=1)
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    height = np.where(base > 0, area2 / np.maximum(base, 1e-300), 0.0)
+    n_rows = np.maximum(1, np.ceil(height / spacing)).astype(np.int64) + 1  # rows 0 .. n_rows - 1
+    row_tri = np.repeat(np.arange(len(tri)), n_rows)
+    first = np.cumsum(n_rows) - n_rows
+    row_k = np.arange(len(row_tri)) - np.repeat(first, n_rows)
+    row_t = row_k / (n_rows[row_tri] - 1)  # 0 at the base, 1 at the apex
+    p0 = a[row_tri] + row_t[:, None] * (c[row_tri] - a[row_tri])
+    p1 = b[row_tri] + row_t[:, None] * (c[row_tri] - b[row_tri])
+    n_seg = np.maximum(1, np.ceil((1.0 - row_t) * base[row_tri] / spacing)).astype(np.int64)
+    n_seg[row_t >= 1.0] = 0  # the apex row is one point
+    n_pts = n_seg + 1
+    pt_row = np.repeat(np.arange(len(row_tri)), n_pts)
+    first = np.cumsum(n_pts) - n_pts
+    j = np.arange(len(pt_row)) - np.repeat(first, n_pts)
+    u = j / np.maximum(n_seg[pt_row], 1)
+    pts = p0[pt_row] + u[:, None] * (p1[pt_row] - p0[pt_row])
+    return pts, row_tri[pt_row]
 
 
 def unsigned_distance(
@@ -176,6 +196,7 @@ def unsigned_distance(
         Distances; ``inf`` beyond ``max_distance``.
     """
     tree = cKDTree(samples)
+    # Querying far from a surface-like cloud is slow; callers pre-filter with a band mask.
     d_s, i_s = tree.query(points, k=k, distance_upper_bound=max_distance)
     d_s = d_s.reshape(len(points), k)
     i_s = i_s.reshape(len(points), k)
@@ -289,6 +310,20 @@ def ray_vote_occupancy(
     return inside
 
 
+def _band_mask(samples: np.ndarray, grid: GridSpec, max_distance: float) -> np.ndarray:
+    """(X*Y*Z,) bool: voxels that may lie within ``max_distance`` of a sample (cheap EDT bound)."""
+    ijk = np.rint((samples - grid.lo) / grid.spacing).astype(np.int64)
+    shape = np.asarray(grid.shape)
+    ok = np.all((ijk >= 0) & (ijk < shape), axis=1)
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[tuple(ijk[ok].T)] = True
+    if not occ.any():
+        return np.ones(occ.size, dtype=bool)
+    # A sample lies within half a voxel diagonal of its voxel's centre.
+    edt = distance_transform_edt(~occ, sampling=grid.spacing)
+    return (edt <= max_distance + 0.5 * float(np.linalg.norm(grid.spacing)) + 1e-9).ravel()
+
+
 def _default_dims(vertices: np.ndarray) -> np.ndarray:
     ext = vertices.max(axis=0) - vertices.min(axis=0)
     return np.array([ext[0], ext[1], ext[2]])  # (l, h, w): x, y, z extents
@@ -343,8 +378,10 @@ def mesh_to_tsdf(
     samples, sample_face = surface_samples(vn, f, s)
 
     trunc = grid.truncation
-    dist = unsigned_distance(pts, vn, f, samples, sample_face, max_distance=trunc + s)
-    inside = ray_vote_occupancy(pts, samples, pixel=1.5 * s)
+    dist = np.full(len(pts), np.inf)
+    band = _band_mask(samples, grid, trunc + s)
+    dist[band] = unsigned_distance(pts[band], vn, f, samples, sample_face, max_distance=trunc + s)
+    inside = ray_vote_occupancy(pts, samples, pixel=1.7 * s)
     sdf = np.where(inside, -dist, dist)
     tsdf = np.clip(sdf, -trunc, trunc) / trunc
     return tsdf.reshape(grid.shape).astype(np.float32)
@@ -386,3 +423,48 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 2048)
         )
         out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
     return out
+
+
+def parity_occupancy(mesh_canonical: trimesh.Trimesh, grid: GridSpec = GridSpec(), dims_lhw=None) -> np.ndarray:
+    """Exact inside test for **watertight** meshes by ray parity along +z, on the TSDF grid.
+
+    The reference the ray vote is checked against: for every grid column ``(x_i, y_j)`` the
+    crossings of the line with all triangles are found by a 2-D point-in-triangle test in
+    the x-y plane (columns nudged by ~1e-7 so no line passes through an edge or vertex), and
+    a sample is inside when an odd number of crossings lie beyond it. Wrong for open or
+    self-overlapping meshes (that is what :func:`mesh_to_tsdf` is for).
+
+    Returns
+    -------
+    (X, Y, Z) bool, ``grid.shape``
+        True inside; frames and axes as :func:`mesh_to_tsdf`.
+    """
+    v, f = _check_mesh(mesh_canonical)
+    dims = _default_dims(v) if dims_lhw is None else np.asarray(dims_lhw, dtype=np.float64)
+    tri = metric_to_normalised(v, dims)[f]
+    X, Y, Z = grid.shape
+    xs = grid.lo[0] + np.arange(X) * grid.spacing[0] + 1.234567e-7
+    ys = grid.lo[1] + np.arange(Y) * grid.spacing[1] + 7.654321e-8
+    zs = grid.lo[2] + np.arange(Z) * grid.spacing[2]
+    count = np.zeros((X, Y, Z), dtype=np.int64)
+    lo = tri[:, :, :2].min(axis=1)
+    hi = tri[:, :, :2].max(axis=1)
+    i0 = np.searchsorted(xs, lo[:, 0]); i1 = np.searchsorted(xs, hi[:, 0], side="right")
+    j0 = np.searchsorted(ys, lo[:, 1]); j1 = np.searchsorted(ys, hi[:, 1], side="right")
+    for t in np.nonzero((i1 > i0) & (j1 > j0))[0]:
+        gx, gy = np.meshgrid(xs[i0[t]:i1[t]], ys[j0[t]:j1[t]], indexing="ij")
+        a, b, c = tri[t]
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+        if d == 0:
+            continue
+        l1 = ((b[0] - gx) * (c[1] - gy) - (c[0] - gx) * (b[1] - gy)) / d
+        l2 = ((c[0] - gx) * (a[1] - gy) - (a[0] - gx) * (c[1] - gy)) / d
+        l3 = 1.0 - l1 - l2
+        hit = (l1 > 0) & (l2 > 0) & (l3 > 0)
+        if not hit.any():
+            continue
+        zc = l1 * a[2] + l2 * b[2] + l3 * c[2]
+        ii, jj = np.nonzero(hit)
+        beyond = zs[None, :] < zc[ii, jj][:, None]  # (H, Z) crossings beyond each sample
+        np.add.at(count, (ii + i0[t], jj + j0[t]), beyond.astype(np.int64))
+    return (count % 2) == 1

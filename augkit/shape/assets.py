@@ -1,0 +1,459 @@
+r"""Car assets: manifest records, importers, and the canonical car frame.
+
+Canonical car frame
+-------------------
+Every asset is brought to the frame of :mod:`augkit.shape.grid` (the KITTI object frame):
+
+* **x forward** — along the car's length, the front of the car (headlights) at ``+x``;
+* **y down** — up is ``-y``; the car spans ``y in [-h, 0]``;
+* **z left** — ``z = x cross y`` (right-handed), ``+z`` is the car's left;
+* **origin** at the centre of the bottom face of the mesh's axis-aligned bounding box
+  (x and z centred, lowest point at ``y = 0``), **metres**.
+
+A source frame is described by ``units`` (``m``, ``cm``, ``mm``, ``in``), ``up_axis`` (a signed
+axis, e.g. ``+z``), ``length_axis`` (``x``, ``y`` or ``z``) and ``forward_sign`` (``+1`` when the
+front of the car is at ``+length_axis``). :func:`to_canonical` builds the proper rotation with
+rows ``(forward, -up, up x forward)`` (never a mirror), scales, and recentres.
+
+Forward direction per source (checked from data, see ``tests/shape/test_assets.py``):
+
+* Quaternius "Realistic" pack: cm, ``+z`` up, length along ``y``, **front at +y** — the
+  ``Headlights`` material sits at ``+y`` and ``TailLights`` at ``-y`` in all 8 meshes.
+* ApolloScape JSON: metres, x width, ``y`` down, length along ``z``, **front at +z** — in 66 of
+  the 67 models the roof (top 5 % of heights) lies at ``-z`` and the ends at ``+z`` are lower
+  (hood) than at ``-z`` (trunk / hatch), the shape of a car seen with its nose at ``+z``.
+* The parametric family (:mod:`augkit.shape.parametric`) is generated in the canonical frame.
+
+:func:`front_score` is that heuristic as a function (positive when the front is at ``+x``).
+
+Manifest
+--------
+CSV with a fixed header (:data:`MANIFEST_COLUMNS`), one asset per line; described in
+``assets_spec/README.md``. Paths are relative to the repository root (or absolute). Parametric
+assets have ``path = parametric:<class>/<index>?seed=<seed>`` and are regenerated, not stored.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from augkit.errors import ShapeSpaceError
+
+__all__ = [
+    "CAR_CLASSES",
+    "MANIFEST_COLUMNS",
+    "REPO_ROOT",
+    "APOLLOSCAPE_DIR",
+    "AssetRecord",
+    "read_manifest",
+    "write_manifest",
+    "load_mesh",
+    "load_apolloscape_json",
+    "apolloscape_manifest",
+    "to_canonical",
+    "front_score",
+    "bundled_manifest",
+    "load_asset",
+]
+
+#: The four classes of the paper, in this order everywhere.
+CAR_CLASSES = ("small_car", "car", "large_car", "suv")
+
+#: Repository root: relative manifest paths are resolved against it.
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+#: Where the ApolloScape JSON cars live when present (never copied into the repository).
+APOLLOSCAPE_DIR = REPO_ROOT.parent / "shared" / "data" / "car_models" / "apolloscape_license_unclear"
+
+#: The bundled CC0 meshes and their manifest.
+QUATERNIUS_DIR = REPO_ROOT / "data" / "car_models" / "quaternius_cc0"
+QUATERNIUS_MANIFEST = QUATERNIUS_DIR / "manifest.csv"
+
+MANIFEST_COLUMNS = (
+    "name", "source", "licence", "car_class", "length_m", "height_m", "width_m",
+    "path", "units", "up_axis", "length_axis", "forward_sign", "notes",
+)
+
+_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+_AXES = {"x": 0, "y": 1, "z": 2}
+_SIGNED_AXIS = re.compile(r"^([+-]?)([xyz])$")
+
+
+@dataclass(frozen=True)
+class AssetRecord:
+    """One car asset of a manifest."""
+
+    name: str
+    """Unique identifier (letters, digits, ``_ - .``)."""
+    source: str
+    """Where it comes from (repository and path, or the generator)."""
+    licence: str
+    """Licence of the asset as its source states it."""
+    car_class: str
+    """One of :data:`CAR_CLASSES`."""
+    dims_lhw: tuple[float, float, float]
+    """Metric extents (length, height, width) of the canonical mesh's AABB, metres."""
+    path: str
+    """Mesh file relative to the repository root (or absolute), or ``parametric:<class>/<i>?seed=<s>``."""
+    notes: str = ""
+    """Free text."""
+    units: str = "m"
+    """Native length unit of the file: ``m``, ``cm``, ``mm`` or ``in``."""
+    up_axis: str = "-y"
+    """Native up axis, signed (``+z``, ``-y`` ...)."""
+    length_axis: str = "x"
+    """Native axis along the car's length (``x``, ``y`` or ``z``)."""
+    forward_sign: int = 1
+    """``+1`` when the car's front is at ``+length_axis``, ``-1`` otherwise."""
+
+    def __post_init__(self):
+        if self.car_class not in CAR_CLASSES:
+            raise ShapeSpaceError(f"asset {self.name!r}: car_class must be one of {list(CAR_CLASSES)}, got {self.car_class!r}")
+        dims = tuple(float(d) for d in self.dims_lhw)
+        if len(dims) != 3 or not all(np.isfinite(dims)) or min(dims) <= 0:
+            raise ShapeSpaceError(f"asset {self.name!r}: dims_lhw must be 3 positive metres, got {self.dims_lhw!r}")
+        object.__setattr__(self, "dims_lhw", dims)
+        _parse_frame(self.units, self.up_axis, self.length_axis, self.forward_sign)
+
+
+def _parse_frame(units, up_axis, length_axis, forward_sign):
+    """Validate a source-frame description; returns (scale, up vector, forward vector)."""
+    if units not in _UNITS:
+        raise ShapeSpaceError(f"units must be one of {sorted(_UNITS)}, got {units!r}")
+    m = _SIGNED_AXIS.match(str(up_axis))
+    if not m:
+        raise ShapeSpaceError(f"up_axis must be a signed axis like '+z' or '-y', got {up_axis!r}")
+    up = np.zeros(3)
+    up[_AXES[m.group(2)]] = -1.0 if m.group(1) == "-" else 1.0
+    if length_axis not in _AXES:
+        raise ShapeSpaceError(f"length_axis must be 'x', 'y' or 'z', got {length_axis!r}")
+    if length_axis == m.group(2):
+        raise ShapeSpaceError(f"length_axis {length_axis!r} cannot be the up axis {up_axis!r}")
+    if forward_sign not in (1, -1):
+        raise ShapeSpaceError(f"forward_sign must be +1 or -1, got {forward_sign!r}")
+    fwd = np.zeros(3)
+    fwd[_AXES[length_axis]] = float(forward_sign)
+    return _UNITS[units], up, fwd
+
+
+# ----------------------------------------------------------------------------- manifest I/O
+
+
+def read_manifest(path: str | os.PathLike) -> list[AssetRecord]:
+    """Read a manifest CSV strictly.
+
+    Parameters
+    ----------
+    path : path-like
+        CSV with exactly the header :data:`MANIFEST_COLUMNS`.
+
+    Returns
+    -------
+    list of AssetRecord
+        In file order.
+
+    Raises
+    ------
+    ShapeSpaceError
+        Missing file, wrong header, wrong field count, bad value or duplicate name; the
+        message names ``path:line`` and the bad token.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ShapeSpaceError(f"{path}: cannot read manifest: {e.strerror}") from None
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise ShapeSpaceError(f"{path}:1: empty manifest, expected header {','.join(MANIFEST_COLUMNS)}") from None
+    if tuple(h.strip() for h in header) != MANIFEST_COLUMNS:
+        raise ShapeSpaceError(f"{path}:1: header {','.join(header)!r} != expected {','.join(MANIFEST_COLUMNS)!r}")
+    records, seen = [], {}
+    for row in reader:
+        line = reader.line_num
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(MANIFEST_COLUMNS):
+            raise ShapeSpaceError(f"{path}:{line}: expected {len(MANIFEST_COLUMNS)} fields, got {len(row)}: {row!r}")
+        v = dict(zip(MANIFEST_COLUMNS, (c.strip() for c in row)))
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]+", v["name"]):
+            raise ShapeSpaceError(f"{path}:{line}: bad name {v['name']!r} (letters, digits, _ - . only)")
+        if v["name"] in seen:
+            raise ShapeSpaceError(f"{path}:{line}: duplicate name {v['name']!r} (first on line {seen[v['name']]})")
+        seen[v["name"]] = line
+        dims = []
+        for col in ("length_m", "height_m", "width_m"):
+            try:
+                d = float(v[col])
+            except ValueError:
+                raise ShapeSpaceError(f"{path}:{line}: {col} must be a number, got {v[col]!r}") from None
+            if not (np.isfinite(d) and d > 0):
+                raise ShapeSpaceError(f"{path}:{line}: {col} must be > 0, got {v[col]!r}")
+            dims.append(d)
+        if v["forward_sign"] not in ("1", "+1", "-1"):
+            raise ShapeSpaceError(f"{path}:{line}: forward_sign must be +1 or -1, got {v['forward_sign']!r}")
+        if not v["path"]:
+            raise ShapeSpaceError(f"{path}:{line}: empty path")
+        try:
+            rec = AssetRecord(
+                name=v["name"], source=v["source"], licence=v["licence"], car_class=v["car_class"],
+                dims_lhw=tuple(dims), path=v["path"], notes=v["notes"], units=v["units"],
+                up_axis=v["up_axis"], length_axis=v["length_axis"], forward_sign=int(v["forward_sign"]),
+            )
+        except ShapeSpaceError as e:
+            raise ShapeSpaceError(f"{path}:{line}: {e}") from None
+        records.append(rec)
+    return records
+
+
+def write_manifest(records: list[AssetRecord], path: str | os.PathLike) -> None:
+    """Write records as a manifest CSV that :func:`read_manifest` reads back identically.
+
+    Dimensions are written with ``repr`` precision so the round trip is exact.
+    """
+    names = [r.name for r in records]
+    if len(set(names)) != len(names):
+        raise ShapeSpaceError(f"duplicate asset names: {sorted({n for n in names if names.count(n) > 1})}")
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(MANIFEST_COLUMNS)
+    for r in records:
+        w.writerow([r.name, r.source, r.licence, r.car_class, repr(r.dims_lhw[0]), repr(r.dims_lhw[1]),
+                    repr(r.dims_lhw[2]), r.path, r.units, r.up_axis, r.length_axis, f"{r.forward_sign:+d}", r.notes])
+    Path(path).write_text(buf.getvalue(), encoding="utf-8")
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def to_canonical(
+    mesh: trimesh.Trimesh,
+    *,
+    units: str = "m",
+    up_axis: str = "-y",
+    length_axis: str = "x",
+    forward_sign: int = 1,
+) -> trimesh.Trimesh:
+    """Bring a mesh from its source frame into the canonical car frame.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Vertices in the source frame and unit.
+    units, up_axis, length_axis, forward_sign
+        The source frame (see the module docstring). The defaults describe the canonical
+        frame itself, so then only the recentring happens.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        New mesh (geometry only), x forward, y down, z left, origin at the bottom centre of
+        its AABB, metres. Faces are unchanged (a proper rotation keeps the winding).
+    """
+    scale, up, fwd = _parse_frame(units, up_axis, length_axis, forward_sign)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if len(v) == 0 or len(mesh.faces) == 0:
+        raise ShapeSpaceError("cannot canonicalise an empty mesh")
+    R = np.stack([fwd, -up, np.cross(up, fwd)])  # rows: canonical x, y, z in source coordinates
+    vc = (v @ R.T) * scale
+    lo, hi = vc.min(axis=0), vc.max(axis=0)
+    vc = vc - np.array([0.5 * (lo[0] + hi[0]), hi[1], 0.5 * (lo[2] + hi[2])])
+    return trimesh.Trimesh(vc, np.asarray(mesh.faces), process=False)
+
+
+def front_score(mesh_canonical: trimesh.Trimesh) -> float:
+    """Heuristic evidence that the car's front is at ``+x``; positive when it is.
+
+    Two cues, each a fraction of the length / height, summed: the roof (vertices in the top
+    5 % of the height) lies behind the centre, and the body is lower over the front 15 % of
+    the length (hood and nose) than over the rear 15 % (trunk deck or hatch).
+    """
+    v = np.asarray(mesh_canonical.vertices)
+    x, hgt = v[:, 0], -v[:, 1]
+    lo, hi = x.min(), x.max()
+    L = hi - lo
+    H = hgt.max() - hgt.min()
+    top = hgt >= hgt.min() + 0.95 * H
+    roof = -(x[top].mean() - 0.5 * (lo + hi)) / L
+    front = hgt[x >= hi - 0.15 * L].max()
+    rear = hgt[x <= lo + 0.15 * L].max()
+    return float(roof + (rear - front) / H)
+
+
+# ----------------------------------------------------------------------------- importers
+
+
+def load_mesh(
+    path: str | os.PathLike,
+    *,
+    units: str = "m",
+    up_axis: str = "+y",
+    length_axis: str = "z",
+    forward_sign: int = 1,
+) -> trimesh.Trimesh:
+    """Load an OBJ / PLY / GLB / glTF / STL / OFF car and bring it to the canonical frame.
+
+    Parameters
+    ----------
+    path : path-like
+        The mesh file. Scenes (several parts, node transforms) are flattened into one mesh
+        with their transforms applied; materials and textures are dropped.
+    units, up_axis, length_axis, forward_sign
+        The file's frame (defaults: glTF's metres, ``+y`` up, ``+z`` front). See
+        :func:`to_canonical`.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Canonical frame, metres; possibly open and multi-part (use :func:`augkit.shape.tsdf.mesh_to_tsdf`).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ShapeSpaceError(f"{path}: no such mesh file")
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for bad files
+        raise ShapeSpaceError(f"{path}: cannot load mesh: {e}") from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ShapeSpaceError(f"{path}: file has no triangles")
+    return to_canonical(loaded, units=units, up_axis=up_axis, length_axis=length_axis, forward_sign=forward_sign)
+
+
+def _read_apolloscape(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ShapeSpaceError(f"{path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise ShapeSpaceError(f"{path}:{e.lineno}: invalid JSON: {e.msg}") from None
+    missing = [k for k in ("car_type", "vertices", "faces") if k not in doc]
+    if missing:
+        raise ShapeSpaceError(f"{path}: ApolloScape car JSON lacks key(s) {missing}")
+    v = np.asarray(doc["vertices"], dtype=np.float64)
+    f = np.asarray(doc["faces"], dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise ShapeSpaceError(f"{path}: vertices must be (V, 3) and faces (F, 3), got {v.shape}, {f.shape}")
+    if f.min() < 1 or f.max() > len(v):
+        raise ShapeSpaceError(f"{path}: faces must be 1-based indices in [1, {len(v)}], got [{f.min()}, {f.max()}]")
+    return str(doc["car_type"]), v, f - 1
+
+
+def load_apolloscape_json(path: str | os.PathLike) -> trimesh.Trimesh:
+    """Load an ApolloScape / ApolloCar3D car model (``car_type``, ``vertices``, 1-based ``faces``).
+
+    The native frame is metres, x width, y down, z length with the front at ``+z``.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Canonical frame, metres; ``mesh.metadata["car_type"]`` is the source's type (``2x``,
+        ``3x`` or ``SUV``).
+    """
+    path = Path(path)
+    car_type, v, f = _read_apolloscape(path)
+    mesh = to_canonical(trimesh.Trimesh(v, f, process=False), units="m", up_axis="-y", length_axis="z", forward_sign=1)
+    mesh.metadata["car_type"] = car_type
+    return mesh
+
+
+def _class_from_type(car_type: str, length_m: float) -> str:
+    # The proposal rule of ../shared/data/car_models/PROVENANCE.md.
+    if car_type.upper() == "SUV":
+        return "suv"
+    if length_m < 4.3:
+        return "small_car"
+    if length_m >= 4.95:
+        return "large_car"
+    return "car"
+
+
+def apolloscape_manifest(folder: str | os.PathLike = APOLLOSCAPE_DIR) -> list[AssetRecord]:
+    """Records for every ApolloScape JSON in ``folder`` (empty list when it is absent).
+
+    The class is ``suv`` for ``car_type == "SUV"``, else by length (< 4.3 m ``small_car``,
+    >= 4.95 m ``large_car``, else ``car``). Paths are relative to the repository root when the
+    folder is under its parent (``../shared/...``), else absolute.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    out = []
+    for p in sorted(folder.glob("*.json")):
+        mesh = load_apolloscape_json(p)
+        ext = mesh.extents
+        try:
+            rel = os.path.relpath(p, REPO_ROOT)
+        except ValueError:
+            rel = str(p)
+        out.append(AssetRecord(
+            name="apollo_" + re.sub(r"[^A-Za-z0-9_.\-]", "_", p.stem),
+            source="ApolloScape / ApolloCar3D car_models_json (Baidu)",
+            licence="UNCLEAR: non-commercial research only; never redistribute",
+            car_class=_class_from_type(mesh.metadata["car_type"], float(ext[0])),
+            dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(float(ext[2]), 4)),
+            path=rel, notes=f"car_type={mesh.metadata['car_type']}",
+            units="m", up_axis="-y", length_axis="z", forward_sign=1,
+        ))
+    return out
+
+
+# ----------------------------------------------------------------------------- bundled set
+
+
+def bundled_manifest(n_per_class: int = 13, seed: int = 0) -> list[AssetRecord]:
+    """Assets shipped with augkit: the 8 CC0 Quaternius cars, then the parametric family.
+
+    Parameters
+    ----------
+    n_per_class, seed
+        Size and seed of the parametric family (:func:`augkit.shape.parametric.sample_family`);
+        the default gives 52 parametric cars.
+
+    Returns
+    -------
+    list of AssetRecord
+        Quaternius records read from ``data/car_models/quaternius_cc0/manifest.csv``, then the
+        parametric ones (generated, ``path = parametric:...``). Load any with :func:`load_asset`.
+    """
+    from augkit.shape.parametric import sample_family  # parametric imports this module
+
+    records = read_manifest(QUATERNIUS_MANIFEST)
+    records += [rec for rec, _ in sample_family(n_per_class, seed)]
+    return records
+
+
+_PARAMETRIC = re.compile(r"^parametric:([a-z_]+)/(\d+)\?seed=(-?\d+)$")
+
+
+def load_asset(record: AssetRecord, root: str | os.PathLike = REPO_ROOT) -> trimesh.Trimesh:
+    """The canonical-frame mesh of a manifest record.
+
+    Parametric records are regenerated; ``.json`` files are read as ApolloScape cars; any
+    other file goes through :func:`load_mesh` with the record's frame fields. Relative paths
+    are resolved against ``root`` (default: the repository root).
+    """
+    m = _PARAMETRIC.match(record.path)
+    if m:
+        from augkit.shape.parametric import parametric_asset
+
+        return parametric_asset(m.group(1), int(m.group(2)), int(m.group(3)))[1]
+    if record.path.startswith("parametric:"):
+        raise ShapeSpaceError(f"asset {record.name!r}: bad parametric path {record.path!r}, expected parametric:<class>/<i>?seed=<s>")
+    p = Path(record.path)
+    if not p.is_absolute():
+        p = Path(root) / p
+    if p.suffix.lower() == ".json":
+        return load_apolloscape_json(p)
+    return load_mesh(p, units=record.units, up_axis=record.up_axis, length_axis=record.length_axis,
+                     forward_sign=record.forward_sign)
