@@ -109,7 +109,7 @@ def make_detections(gt: list, rng: np.random.Generator, *, fp_per_frame: float =
         found = rng.random(len(sel)) < np.clip(0.97 - 0.006 * z, 0.5, 1.0)
         b = b[found]
         n = len(b)
-        quality = np.exp(-0.03 * b[:, 2]) * rng.uniform(0.6, 1.0, n)
+        quality = 0.45 + 0.5 * np.exp(-0.03 * b[:, 2]) * rng.uniform(0.6, 1.0, n)
         noisy = b.copy()
         noisy[:, 2] += rng.normal(0, 0.02 * b[:, 2] + 0.05, n)
         noisy[:, 0] += rng.normal(0, 0.15, n)
@@ -128,14 +128,14 @@ def make_detections(gt: list, rng: np.random.Generator, *, fp_per_frame: float =
                    rng.uniform(-np.pi, np.pi, nfp)]
         boxes = np.concatenate([noisy, d, fp])
         boxes[:, 6] = _wrap(boxes[:, 6])
-        score = np.concatenate([quality + rng.normal(0, 0.1, n), quality[dup] * 0.5, rng.uniform(0, 0.5, nfp)])
+        score = np.concatenate([quality + rng.normal(0, 0.1, n), quality[dup] * 0.5, rng.beta(2, 5, nfp)])
         box2d, _ = _project(boxes)
         # A detector's 2D box is better than the projection of its 3D guess: start from the
         # true box of the detected objects, with pixel noise.
         box2d[:n] = lab.bbox[sel][found]
         box2d[n:n + len(d)] = lab.bbox[sel][found][dup]
         size = np.hypot(box2d[:, 2] - box2d[:, 0], box2d[:, 3] - box2d[:, 1])[:, None]
-        box2d = box2d + rng.normal(0, 1, box2d.shape) * (0.5 + 0.04 * np.nan_to_num(size))
+        box2d = box2d + rng.normal(0, 1, box2d.shape) * (0.3 + 0.015 * np.nan_to_num(size))
         ok = np.isfinite(box2d).all(1)
         box2d = np.c_[np.minimum(box2d[:, :2], box2d[:, 2:]), np.maximum(box2d[:, :2], box2d[:, 2:])]
         m = len(boxes)

@@ -236,3 +236,21 @@ def test_bad_inputs_name_the_problem(golden_copy):
     with pytest.raises(KittiFormatError, match="999999.txt: label file not found"):
         evaluate(golden_copy / "gt", golden_copy / "pred", ids=["000000", "999999"])
     assert issubclass(EvaluationError, AugkitError)
+
+
+def test_eval_imports_no_heavy_or_gpu_module():
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    code = (
+        "import sys\n"
+        "for m in ('torch', 'pyrender', 'OpenGL', 'trimesh', 'numba', 'shapely'):\n"
+        "    sys.modules[m] = None  # any import of these now raises ImportError\n"
+        "from augkit.eval import evaluate\n"
+        f"r = evaluate({str(GOLDEN / 'gt')!r}, {str(GOLDEN / 'pred')!r})\n"
+        "print('matplotlib' in sys.modules, round(r['Car']['strict']['R40']['3d'][1], 2))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0 and r.stdout.split() == ["False", "47.09"], r.stderr
