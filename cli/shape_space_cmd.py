@@ -26,21 +26,47 @@ def shape_space() -> None:
     """Build the TSDF autoencoder shape space from car assets, or render one."""
 
 
+def _records(models):
+    """Manifest records for the ``--models`` values (see the option's help)."""
+    from pathlib import Path
+
+    from augkit.errors import ShapeSpaceError
+    from augkit.shape import assets
+
+    out = []
+    for m in models or (BUNDLED,):
+        p = Path(m)
+        if m == BUNDLED:
+            out += assets.bundled_manifest()
+        elif p.is_file():
+            out += assets.read_manifest(p)
+        elif p.is_dir():
+            manifests = [q for q in (p / "manifest.csv", p / "MANIFEST.csv") if q.is_file()]
+            if manifests:
+                out += assets.read_manifest(manifests[0])
+            elif any(p.glob("*.json")):
+                out += assets.apolloscape_manifest(p)
+            else:
+                raise ShapeSpaceError(f"{p}: folder has no manifest.csv and no ApolloScape .json cars")
+        else:
+            raise ShapeSpaceError(f"{m}: no such manifest or folder (or use '{BUNDLED}')")
+    return out
+
+
 @shape_space.command("build")
 @click.option("--models", "models", multiple=True, metavar="MANIFEST_OR_DIR",
-              help=f"Asset manifest, or a folder holding one; repeatable. '{BUNDLED}' = the bundled CC0 cars.")
-@click.option("--parametric", "n_parametric", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Also add this many parametric cars per class (4 classes).")
+              help=f"Asset manifest CSV, or a folder holding manifest.csv (or ApolloScape .json cars); "
+                   f"repeatable. Default '{BUNDLED}': the 8 bundled CC0 cars + 52 parametric cars.")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Shape space .npz to write.")
 @click.option("--grid", "grid_text", default="64x32x32", show_default=True,
               help="TSDF samples along x (length) x y (height) x z (width); multiples of 16.")
 @click.option("--latent-dim", type=click.IntRange(min=1), default=6, show_default=True)
 @click.option("--steps", type=click.IntRange(min=1), default=1500, show_default=True, help="Adam steps.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=32, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True, help="Training seed (and parametric family seed).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,
               help="torch threads; fixed so that a seed gives the same weights.")
-def build(models, n_parametric, out_path, grid_text, latent_dim, steps, batch_size, seed, threads) -> None:
+def build(models, out_path, grid_text, latent_dim, steps, batch_size, seed, threads) -> None:
     """Compute TSDFs of the assets, train the autoencoder, write one .npz shape space."""
     import time
 
@@ -48,7 +74,7 @@ def build(models, n_parametric, out_path, grid_text, latent_dim, steps, batch_si
     from tqdm import tqdm
 
     from augkit.errors import ShapeSpaceError
-    from augkit.shape import assets as assets_mod
+    from augkit.shape.assets import load_asset
     from augkit.shape.autoencoder import AutoencoderConfig, check_grid_shape
     from augkit.shape.grid import GridSpec
     from augkit.shape.space import build_space
@@ -61,32 +87,22 @@ def build(models, n_parametric, out_path, grid_text, latent_dim, steps, batch_si
         grid = GridSpec(grid_shape)
     except ValueError as e:
         raise click.BadParameter(str(e), param_hint="--grid") from e
-    if not models and n_parametric == 0:
-        raise click.UsageError("nothing to train on: give --models and/or --parametric")
-    # (record, mesh loader) pairs: meshes are loaded one at a time inside the progress loop.
-    items = []
-    for m in models:
-        records = assets_mod.bundled_manifest() if m == BUNDLED else assets_mod.read_manifest(m)
-        items += [(r, (lambda r=r: assets_mod.load_asset(r))) for r in records]
-    if n_parametric:
-        from augkit.shape.parametric import sample_family
-
-        items += [(r, (lambda mesh=mesh: mesh)) for r, mesh in sample_family(n_parametric, seed=seed)]
-    names = [r.name for r, _ in items]
+    records = _records(models)
+    names = [r.name for r in records]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ShapeSpaceError(f"asset names must be unique, repeated: {', '.join(dup)}")
-    if len(items) < 2:
-        raise ShapeSpaceError(f"need at least 2 assets to learn a shape space, got {len(items)}")
-    tsdfs = np.empty((len(items), *grid.shape), np.float32)
-    for i, (rec, load) in enumerate(tqdm(items, desc="TSDF", unit="asset")):
-        tsdfs[i] = mesh_to_tsdf(load(), grid, np.asarray(rec.dims_lhw, dtype=np.float64))
+    if len(records) < 2:
+        raise ShapeSpaceError(f"need at least 2 assets to learn a shape space, got {len(records)}")
+    tsdfs = np.empty((len(records), *grid.shape), np.float32)
+    for i, rec in enumerate(tqdm(records, desc="TSDF", unit="asset")):
+        tsdfs[i] = mesh_to_tsdf(load_asset(rec), grid, np.asarray(rec.dims_lhw, dtype=np.float64))
     cfg = AutoencoderConfig(latent_dim=latent_dim, steps=steps, batch_size=batch_size, threads=threads)
-    space = build_space(tsdfs, names, [r.car_class for r, _ in items], np.array([r.dims_lhw for r, _ in items]),
+    space = build_space(tsdfs, names, [r.car_class for r in records], np.array([r.dims_lhw for r in records]),
                         grid, cfg, seed=seed, progress=True)
     space.save(out_path)
     counts = ", ".join(f"{(np.array(space.classes) == c).sum()} {c}" for c in space.medians if c != "all")
-    click.echo(f"{out_path}: {len(items)} assets ({counts}), {latent_dim}-D latent, grid {grid_text}, "
+    click.echo(f"{out_path}: {len(records)} assets ({counts}), {latent_dim}-D latent, grid {grid_text}, "
                f"loss {space.meta['final_loss']:.4f} (rec {space.meta['final_terms']['rec']:.4f}), "
                f"{time.perf_counter() - t0:.0f} s")
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from _space_helpers import SMALL_GRID, car_family
+from ._space_helpers import SMALL_GRID, car_family
 from augkit.shape.pca import fit_pca
 
 

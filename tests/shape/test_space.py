@@ -5,7 +5,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from _space_helpers import SMALL_GRID, car_family
+from ._space_helpers import SMALL_GRID, car_family
 from augkit.errors import EmptyIsosurfaceError, ShapeSpaceError
 from augkit.shape.autoencoder import AutoencoderConfig
 from augkit.shape.mesh import largest_component_fraction
