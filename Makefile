@@ -45,3 +45,9 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+# The bundled shape space: 8 CC0 cars + 52 parametric cars -> TSDFs -> autoencoder (a few minutes on 2 cores).
+SHAPE_SPACE ?= data/shape_space/default.npz
+shape-space: $(STAMP)
+	$(BIN)/augkit shape-space build --models bundled --out $(SHAPE_SPACE)
+	$(BIN)/augkit shape-space show $(SHAPE_SPACE) --out out/shape_space.png
