@@ -9,8 +9,11 @@ misses, duplicates and false positives, written as KITTI text files to a tempora
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -38,14 +41,25 @@ def main() -> None:
             res = evaluate_labels(g, p, ["Car"])
             t2 = time.perf_counter()
             runs.append((t2 - t0, t1 - t0, t2 - t1))
+        # The command a user runs: interpreter start, imports, parsing, evaluation, JSON.
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "cli.main", "evaluate", "--gt", os.path.join(root, "gt"),
+                            "--pred", os.path.join(root, "pred"), "--json", os.path.join(root, "ap.json")],
+                           capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
+        t_cli = time.perf_counter() - t0
+        if r.returncode != 0:
+            raise SystemExit(r.stderr)
     total, parse, ev = min(runs)
     print(f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}")
     print(format_table(res))
     print(f"augkit evaluate: {total:.2f} s (parse {parse:.2f} s + evaluate {ev:.2f} s; best of {len(runs)}, "
           f"first run {runs[0][0]:.2f} s)")
+    print(f"augkit evaluate (CLI, fresh interpreter, JSON written): {t_cli:.2f} s")
     print(REFERENCE)
     lo, hi = REFERENCE_S
-    print(f"ratio: {lo / total:.1f}x - {hi / total:.1f}x faster (goal: under a third, i.e. < {lo / 3:.1f} s)")
+    worst = max(total, t_cli)  # conservative: the slower of library and CLI
+    print(f"ratio (on {worst:.2f} s): {lo / worst:.1f}x - {hi / worst:.1f}x faster "
+          f"(goal: under a third of the reference, i.e. < {lo / 3:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -22,11 +22,13 @@ def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, j
     import re
     import time
 
-    from augkit.eval import evaluate_labels, format_table, plot_recall, read_eval_labels, recall_by_bins
+    from augkit.eval import EvaluationError, evaluate_labels, format_table, plot_recall, read_eval_labels, recall_by_bins
     from augkit.io import atomic_write_text
     from augkit.kitti import read_split
 
     names = [c.strip() for c in classes.split(",") if c.strip()]
+    if not names:
+        raise EvaluationError(f"--classes names no class, got {classes!r}")
     t0 = time.perf_counter()
     ids = read_split(split_file) if split_file else None
     gt, pred, missing = read_eval_labels(gt_dir, pred_dir, ids)

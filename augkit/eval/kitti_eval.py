@@ -26,7 +26,8 @@ true positives give 41 score thresholds (``getThresholds``). At each threshold i
 again, this time to the free detection of greatest overlap (an ignored detection only when
 no valid one overlaps), and counts TP / FP. Precision is made monotone by the maximum over
 higher recalls; ``R11`` averages it at indices 0, 4, ..., 40 of the 41 points, ``R40`` at
-indices 1 .. 40. AOS accumulates ``(1 + cos(alpha_gt - alpha_det)) / 2`` over the TPs.
+indices 1 .. 40. AOS accumulates ``(1 + cos(alpha_gt - alpha_det)) / 2`` over the TPs; the
+heading similarity (AHS) of BEV / 3D does the same with ``rotation_y``.
 
 Minimum overlaps (bbox, BEV, 3D): "strict" Car 0.7 / 0.7 / 0.7, Pedestrian and Cyclist
 0.5 / 0.5 / 0.5; "loose" Car 0.7 / 0.5 / 0.5, Pedestrian and Cyclist 0.5 / 0.25 / 0.25.
@@ -225,6 +226,8 @@ def thresholds_from_scores(scores: np.ndarray, n_gt: int, n_sample_pts: int = N_
     m = len(v)
     if m == 0:
         return v
+    if n_gt <= 0:
+        raise ValueError(f"n_gt must be positive when there are scores, got {n_gt}")
     i = np.arange(m)
     l_recall = (i + 1) / n_gt
     r_recall = np.where(i < m - 1, (i + 2) / n_gt, l_recall)
@@ -254,7 +257,7 @@ class _Edges:
     ign_gt: np.ndarray  # (E,) 0 valid, 1 ignored
     sim: np.ndarray | None  # (E,) orientation similarity, for AOS
     n_det: int  # U
-    rounds: list  # per round: (edge positions, segment starts within them, segment count)
+    rounds: list  # per round: (edge positions, segment starts within them, segment lengths)
 
 
 def _make_edges(g, d_global, overlap, score, ign_det, ign_gt, sim, gt_frame) -> _Edges:
@@ -419,7 +422,7 @@ def _evaluate_class(gt: _Objects, det: _Objects, cls: str) -> dict:
                 min_ov = MIN_OVERLAP[cls][s][mi]
                 key = (metric, min_ov)
                 if key not in cache:
-                    m = (ov[metric][: len(pi)] > min_ov) & (ign_det[pj] != -1)
+                    m = (ov[metric] > min_ov) & (ign_det[pj] != -1)
                     dc_hit = in_dontcare(min_ov) if metric == "bbox" else np.zeros(len(d_sel), bool)
                     counted = (ign_det == 0) & ~dc_hit
                     edges = _make_edges(pi[m], pj[m], ov[metric][m], d_score[pj[m]], ign_det[pj[m]],
@@ -441,8 +444,10 @@ def evaluate_labels(gt: Sequence, pred: Sequence, classes: Sequence[str] = ("Car
     Returns
     -------
     dict ``{class: {"strict"|"loose": {"R11"|"R40": {"bbox"|"aos"|"bev"|"3d": [easy,
-    moderate, hard]}}}}``, AP in percent. AOS is None where a detection of the class has no
-    orientation (``alpha == -10``), as the devkit then skips it.
+    moderate, hard]}}}}``, AP in percent; each innermost dict also has ``"bev_ahs"`` and
+    ``"3d_ahs"``: AOS's similarity ``(1 + cos(ry_gt - ry_det)) / 2`` under BEV / 3D matching
+    (average heading similarity, as devkit forks report it). AOS and AHS are None where a
+    detection of the class has no orientation (``alpha == -10``); the devkit then skips AOS.
     """
     if len(gt) != len(pred):
         raise ValueError(f"gt and pred need one entry per frame, got {len(gt)} and {len(pred)}")

@@ -52,6 +52,8 @@ def test_existing_json_is_untouched_on_error(tmp_path):
     assert out.read_text() == "old\n"
     r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", GOLDEN / "pred", "--classes", "Car,Bus")
     assert r.returncode == 2 and r.stderr.strip() == "augkit: error: unknown class 'Bus'; valid: Car, Pedestrian, Cyclist"
+    r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", GOLDEN / "pred", "--classes", ",")
+    assert r.returncode == 2 and "--classes names no class" in r.stderr
 
 
 def test_help_lists_evaluate():

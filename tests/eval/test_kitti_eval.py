@@ -4,6 +4,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from augkit.errors import AugkitError, KittiFormatError
 from augkit.eval import EvaluationError, evaluate, evaluate_labels, read_eval_labels, thresholds_from_scores
@@ -75,6 +77,13 @@ def test_matches_devkit_loops_on_crowded_frames(seed, cls):
     fast = evaluate_labels(gts, dets, [cls])[cls]
     ref = evaluate_reference(gts, dets, cls)
     assert _max_diff(fast, ref) < 1e-9
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), cls=st.sampled_from(["Car", "Pedestrian", "Cyclist"]))
+def test_matches_devkit_loops_property(seed, cls):
+    gts, dets = stress_frames(np.random.default_rng(seed), 8, cls)
+    assert _max_diff(evaluate_labels(gts, dets, [cls])[cls], evaluate_reference(gts, dets, cls)) < 1e-9
 
 
 def test_ground_truth_as_prediction_scores_100(tmp_path):
