@@ -129,6 +129,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--space", default=None, help="shape space .npz (default: the bundled one)")
     ap.add_argument("--ae-steps", type=int, default=600, help="training steps of the ApolloScape space")
+    ap.add_argument("--fit-steps", type=int, default=100, help="latent refinement steps for held-out cars")
     ap.add_argument("--no-cache", action="store_true", help="recompute every TSDF")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -174,12 +175,19 @@ def main(argv=None) -> int:
         a_names, a_cls = [r.name for r in apollo_recs], [r.car_class for r in apollo_recs]
         mean_tsdf = np.repeat(train.mean(axis=0, keepdims=True), len(apollo), axis=0)
         ae_iou2, ae_ch2 = reconstruction("ae", apollo, space.decode_tsdf(space.encode(apollo)), a_dims, grid)
+        t0 = time.perf_counter()
+        fit_z = space.fit(apollo, steps=args.fit_steps)
+        fit_s = (time.perf_counter() - t0) / len(apollo)
+        fit_iou2, fit_ch2 = reconstruction("fit", apollo, space.decode_tsdf(fit_z), a_dims, grid)
         pca_iou2, pca_ch2 = reconstruction("pca", apollo, pca.decode(pca.encode(apollo)), a_dims, grid)
         mean_iou2, mean_ch2 = reconstruction("mean", apollo, mean_tsdf, a_dims, grid)
         print(f"\n== 2. held-out real cars: {len(apollo)} ApolloScape models the bundled space never saw")
-        per_asset_table(a_names, a_cls, {"AE IoU": ae_iou2, "PCA IoU": pca_iou2, "mean IoU": mean_iou2,
-                                         "AE cm": ae_ch2, "PCA cm": pca_ch2, "mean cm": mean_ch2})
-        print(summary("bundled autoencoder", ae_iou2, ae_ch2))
+        per_asset_table(a_names, a_cls, {"AE IoU": ae_iou2, "AE+fit IoU": fit_iou2, "PCA IoU": pca_iou2,
+                                         "mean IoU": mean_iou2, "AE cm": ae_ch2, "AE+fit cm": fit_ch2,
+                                         "PCA cm": pca_ch2, "mean cm": mean_ch2})
+        print(summary("bundled autoencoder (encoder)", ae_iou2, ae_ch2))
+        print(summary(f"bundled AE, encoder + {args.fit_steps}-step fit", fit_iou2, fit_ch2)
+              + f"  [{fit_s:.2f} s/car]")
         print(summary(f"bundled PCA-{d}", pca_iou2, pca_ch2))
         print(summary("mean TSDF of bundled training set", mean_iou2, mean_ch2))
 
@@ -195,19 +203,22 @@ def main(argv=None) -> int:
         a_pca = fit_pca(apollo[train_idx], d)
         te, te_dims = apollo[test_idx], a_dims[test_idx]
         r_ae = reconstruction("ae", te, a_space.decode_tsdf(a_space.encode(te)), te_dims, grid)
+        r_fit = reconstruction("fit", te, a_space.decode_tsdf(a_space.fit(te, steps=args.fit_steps)), te_dims, grid)
         r_pca = reconstruction("pca", te, a_pca.decode(a_pca.encode(te)), te_dims, grid)
         r_mean = reconstruction("mean", te, np.repeat(apollo[train_idx].mean(0, keepdims=True), len(te), 0), te_dims, grid)
         r_ae_tr = reconstruction("ae", apollo[train_idx], a_space.decode_tsdf(a_space.latents), a_dims[train_idx], grid)
         print(f"\n== 3. space built from ApolloScape: trained on {len(train_idx)} ({args.ae_steps} steps, "
               f"{train_s_apollo:.0f} s), tested on {len(test_idx)} held out")
         per_asset_table([a_names[i] for i in test_idx], [a_cls[i] for i in test_idx],
-                        {"AE IoU": r_ae[0], "PCA IoU": r_pca[0], "mean IoU": r_mean[0],
-                         "AE cm": r_ae[1], "PCA cm": r_pca[1], "mean cm": r_mean[1]})
+                        {"AE IoU": r_ae[0], "AE+fit IoU": r_fit[0], "PCA IoU": r_pca[0], "mean IoU": r_mean[0],
+                         "AE cm": r_ae[1], "AE+fit cm": r_fit[1], "PCA cm": r_pca[1], "mean cm": r_mean[1]})
         print(summary("Apollo autoencoder, held out", *r_ae))
+        print(summary(f"Apollo AE + {args.fit_steps}-step fit, held out", *r_fit))
         print(summary(f"Apollo PCA-{d}, held out", *r_pca))
         print(summary("mean TSDF of the 55, held out", *r_mean))
         print(summary("Apollo autoencoder, its training 55", *r_ae_tr))
         print(summary("bundled autoencoder, same 12", ae_iou2[test_idx], ae_ch2[test_idx]))
+        print(summary("bundled AE + fit, same 12", fit_iou2[test_idx], fit_ch2[test_idx]))
 
     # ---------------------------------------------------------------- smoothness
     print(f"\n== 4. smoothness of the bundled space (non-empty and largest piece >= 95 % of the surface)")

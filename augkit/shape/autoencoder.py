@@ -30,28 +30,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from augkit.shape.ae_config import AutoencoderConfig
+
+__all__ = ["AutoencoderConfig", "Encoder", "Decoder", "train_autoencoder", "encode", "decode", "fit_latents"]
+
 #: Channel counts of the feature maps, from the input TSDF to the bottleneck.
 CHANNELS = (1, 8, 16, 32, 32)
-
-
-@dataclass(frozen=True)
-class AutoencoderConfig:
-    """Hyper-parameters of the TSDF autoencoder and its training."""
-
-    latent_dim: int = 6
-    """Size of the latent vector (the paper: 6)."""
-    steps: int = 1500
-    """Number of Adam steps."""
-    batch_size: int = 32
-    """Training TSDFs per step (all of them when there are fewer)."""
-    lr: float = 2e-3
-    """Adam learning rate (cosine-decayed to 5 % over the steps)."""
-    w_norm: float = 0.1
-    """Weight of the unit-norm term ``|(||E(phi)|| - 1)|``."""
-    w_tv: float = 0.02
-    """Weight of the total-variation term ``|grad D(E(phi))|``."""
-    threads: int = 2
-    """torch intra-op threads; fixed because the reduction order (hence the bytes) depends on it."""
 
 
 class Encoder(nn.Module):
@@ -217,6 +201,40 @@ def decode(decoder: Decoder, latents: np.ndarray, threads: int = 2, batch: int =
             z = project_to_sphere(torch.from_numpy(latents[s:s + batch]))
             out.append(decoder(z)[:, 0].numpy())
     return np.concatenate(out, axis=0)
+
+
+def fit_latents(decoder: Decoder, tsdfs: np.ndarray, init: np.ndarray, steps: int = 100, lr: float = 0.05,
+                threads: int = 2) -> np.ndarray:
+    """Refine latents by gradient descent on ``mean|D(z / |z|) - phi|`` with the decoder frozen.
+
+    The analysis-by-synthesis counterpart of :func:`encode` (ROI-10D labels KITTI cars by a
+    search in the latent space, not with the encoder). Deterministic.
+
+    Parameters
+    ----------
+    tsdfs : (N, X, Y, Z) target TSDFs.
+    init : (N, d) starting latents (e.g. the encoder's).
+
+    Returns
+    -------
+    (N, d) float64 unit latents.
+    """
+    target = torch.from_numpy(np.asarray(tsdfs, dtype=np.float32)).unsqueeze(1)
+    with deterministic_torch(threads):
+        z = torch.tensor(np.asarray(init, dtype=np.float32), requires_grad=True)
+        opt = torch.optim.Adam([z], lr=lr)
+        for p in decoder.parameters():
+            p.requires_grad_(False)
+        try:
+            for _ in range(steps):
+                loss = (decoder(project_to_sphere(z)) - target).abs().mean(dim=(1, 2, 3, 4)).sum()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+        finally:
+            for p in decoder.parameters():
+                p.requires_grad_(True)
+        return project_to_sphere(z.detach()).double().numpy()
 
 
 def state_to_arrays(module: nn.Module, prefix: str) -> dict[str, np.ndarray]:

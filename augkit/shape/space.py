@@ -147,6 +147,16 @@ class ShapeSpace:
             raise ValueError(f"tsdfs must be (N, {', '.join(map(str, self.grid.shape))}), got {t.shape}")
         return ae.encode(self._nets[0], t, self.config.threads)
 
+    def fit(self, tsdfs: np.ndarray, steps: int = 100, lr: float = 0.05) -> np.ndarray:
+        """(N, X, Y, Z) TSDFs -> (N, d) unit latents: :meth:`encode`, then refined by
+        gradient descent on the decoder's L1 error (:func:`augkit.shape.autoencoder.fit_latents`)."""
+        from augkit.shape import autoencoder as ae
+
+        t = np.asarray(tsdfs, dtype=np.float32)
+        if t.ndim == 3:
+            t = t[None]
+        return ae.fit_latents(self._nets[1], t, self.encode(t), steps, lr, self.config.threads)
+
     def decode_tsdf(self, latents: np.ndarray) -> np.ndarray:
         """(N, d) or (d,) latents (projected onto the sphere) -> (N, X, Y, Z) float32 TSDFs."""
         from augkit.shape import autoencoder as ae
@@ -221,7 +231,7 @@ class ShapeSpace:
     @classmethod
     def load(cls, path: str | os.PathLike | None = None) -> "ShapeSpace":
         """Read a space written by :meth:`save` (``None``: the bundled one); raise ShapeSpaceError if malformed."""
-        from augkit.shape.autoencoder import AutoencoderConfig
+        from augkit.shape.ae_config import AutoencoderConfig
 
         path = bundled_space_path() if path is None else Path(path)
         if not path.is_file():

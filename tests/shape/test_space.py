@@ -121,3 +121,29 @@ def test_bundled_space_medians_decode_to_cars():
         mesh = s.decode_mesh(z, s.class_dims(name))
         assert largest_component_fraction(mesh) >= 0.95, name
         np.testing.assert_allclose(mesh.extents, s.class_dims(name)[[0, 1, 2]], rtol=0.15)
+
+
+def test_fit_improves_on_the_encoder_and_is_deterministic(tiny_space):
+    t = car_family(SMALL_GRID, n=3, seed=7)[0]
+    z0 = tiny_space.encode(t)
+    z1 = tiny_space.fit(t, steps=15)
+    np.testing.assert_allclose(np.linalg.norm(z1, axis=1), 1.0, rtol=1e-6)
+    err = [np.abs(tiny_space.decode_tsdf(z) - t).mean() for z in (z0, z1)]
+    assert err[1] < err[0]
+    assert tiny_space.fit(t, steps=15).tobytes() == z1.tobytes()
+
+
+def test_only_the_autoencoder_needs_torch(tiny_space, tmp_path):
+    import subprocess
+    import sys
+
+    p = tiny_space.save(tmp_path / "s.npz")
+    code = (
+        "import sys\n"
+        "sys.modules['torch'] = None\n"
+        "from augkit.shape import median, mesh, pca, space\n"
+        f"s = space.ShapeSpace.load({str(p)!r})\n"
+        "print(len(s.names), s.latent_dim, s.cap()[1] > 0)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.split() == ["8", "6", "True"], r.stderr
