@@ -44,3 +44,7 @@ class MissingDependencyError(AugkitError, ImportError):
 
 class ShapeSpaceError(AugkitError, ValueError):
     """A shape space file or asset is malformed or inconsistent."""
+
+
+class EvaluationError(AugkitError, ValueError):
+    """The evaluation cannot run on this input (no frames, unknown class, missing directory)."""

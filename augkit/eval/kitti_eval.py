@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from augkit.errors import AugkitError
+from augkit.errors import EvaluationError
 from augkit.geometry.iou import bev_iou_pairs, box3d_iou_pairs
 
 DIFFICULTIES = ("easy", "moderate", "hard")
@@ -64,9 +64,6 @@ MIN_OVERLAP = {
 #: The devkit's neighbouring classes: ignored ground truth, never false negatives.
 NEIGHBOUR = {"Car": "Van", "Pedestrian": "Person_sitting"}
 
-
-class EvaluationError(AugkitError, ValueError):
-    """The evaluation cannot run on this input (no frames, unknown class, missing directory)."""
 
 
 # --------------------------------------------------------------------------------------------
