@@ -224,7 +224,7 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
                         f"wheel arch at x={x:.3f} m does not fit under the beltline ({y_belt:.3f} m) "
                         f"for wheel radius {R:.3f} m: {p}")
                 y_bot_out = max(y_bot, min(arch, limit))
-        z_in = hw - inset - p.tire_width - 0.05
+        z_in = hw - inset - p.tire_width - 0.036  # tyre inner face 6 mm past the arch ramp
         if y_belt - (y_bot_out + rb) < 0.02 or z_in <= 0.05 or hw_top - rt <= 0.05:
             raise ShapeSpaceError(f"degenerate cross-section at x={x:.3f} m: {p}")
         crown = 0.02 if green > 0.5 else 0.01

@@ -30,6 +30,8 @@ How it is computed (numpy + scipy only, no ray-tracing library):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import trimesh
 from scipy.ndimage import distance_transform_edt
@@ -42,6 +44,10 @@ __all__ = [
     "mesh_to_tsdf",
     "ray_directions",
     "ray_vote_occupancy",
+    "vote_maps",
+    "far_depth_maps",
+    "count_escapes",
+    "FarDepthMaps",
     "surface_samples",
     "unsigned_distance",
     "winding_number",
@@ -175,8 +181,11 @@ def unsigned_distance(
     sample_face: np.ndarray,
     max_distance: float,
     k: int = 4,
-) -> np.ndarray:
-    """Distance from each point to the triangle surface, exact up to the lattice covering radius.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from each point to the triangle surface, and the closest surface point.
+
+    Exact where the closest triangle owns one of the ``k`` nearest samples, otherwise over
+    by at most the sampling's covering radius.
 
     Parameters
     ----------
@@ -192,8 +201,10 @@ def unsigned_distance(
 
     Returns
     -------
-    (N,) float64
+    dist : (N,) float64
         Distances; ``inf`` beyond ``max_distance``.
+    closest : (N, 3) float64
+        Closest surface points (NaN where ``dist`` is ``inf``).
     """
     tree = cKDTree(samples)
     # Querying far from a surface-like cloud is slow; callers pre-filter with a band mask.
@@ -201,21 +212,25 @@ def unsigned_distance(
     d_s = d_s.reshape(len(points), k)
     i_s = i_s.reshape(len(points), k)
     dist = np.full(len(points), np.inf)
+    closest = np.full((len(points), 3), np.nan)
     near = np.isfinite(d_s[:, 0])
     if not near.any():
-        return dist
+        return dist, closest
     p = points[near]
-    best = d_s[near, 0].copy()
+    best = np.full(len(p), np.inf)
+    best_q = np.zeros_like(p)
     tri = vertices[faces]
     for col in range(k):
         ok = np.isfinite(d_s[near, col])
         fi = sample_face[np.where(ok, i_s[near, col], 0)]
-        a, b, c = tri[fi, 0], tri[fi, 1], tri[fi, 2]
-        q = closest_point_on_triangles(p, a, b, c)
+        q = closest_point_on_triangles(p, tri[fi, 0], tri[fi, 1], tri[fi, 2])
         d = np.linalg.norm(p - q, axis=1)
-        best = np.where(ok, np.minimum(best, d), best)
+        better = ok & (d < best)
+        best = np.where(better, d, best)
+        best_q[better] = q[better]
     dist[near] = best
-    return dist
+    closest[near] = best_q
+    return dist, closest
 
 
 def ray_directions(n_horizon: int = 16, n_upper: int = 48) -> tuple[np.ndarray, np.ndarray]:
@@ -238,31 +253,68 @@ def ray_directions(n_horizon: int = 16, n_upper: int = 48) -> tuple[np.ndarray, 
     return horizon, upper
 
 
-def _escapes(points: np.ndarray, samples: np.ndarray, directions: np.ndarray, pixel: float) -> np.ndarray:
-    """(N,) int: how many of ``directions`` let a ray from each point leave the surface."""
-    count = np.zeros(len(points), dtype=np.int64)
-    lo_all = np.minimum(points.min(axis=0), samples.min(axis=0))
-    hi_all = np.maximum(points.max(axis=0), samples.max(axis=0))
-    radius = 0.5 * np.linalg.norm(hi_all - lo_all) + pixel
-    centre = 0.5 * (lo_all + hi_all)
+@dataclass(frozen=True)
+class FarDepthMaps:
+    """Orthographic far-depth maps of a sampled surface, one per ray direction.
+
+    ``maps[d, u * size + v]`` is the largest ``t = (x - centre) . directions[d]`` of the
+    samples that fall in pixel ``(u, v)`` of the plane ``(bases[d, :, 0], bases[d, :, 1])``
+    (``-inf`` where none fall). A ray from ``p`` along ``directions[d]`` escapes iff its own
+    ``t`` is at or beyond the far depth of its pixel.
+    """
+
+    directions: np.ndarray
+    """(D, 3) unit ray directions."""
+    bases: np.ndarray
+    """(D, 3, 3) columns ``u, v, t`` of each map's frame."""
+    maps: np.ndarray
+    """(D, size * size) float64 far depths."""
+    centre: np.ndarray
+    """(3,) centre of the samples' bounding box (map origin)."""
+    radius: float
+    """Half-width of every map, covering the samples' bounding sphere."""
+    pixel: float
+    """Pixel side."""
+    size: int
+    """Pixels per map side."""
+    lo: np.ndarray
+    """(3,) samples' bounding box: points outside it are outside the surface."""
+    hi: np.ndarray
+    """(3,) see ``lo``."""
+
+
+def far_depth_maps(samples: np.ndarray, directions: np.ndarray, pixel: float) -> FarDepthMaps:
+    """Splat surface samples into one far-depth map per direction (see :class:`FarDepthMaps`)."""
+    lo, hi = samples.min(axis=0), samples.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo)) + pixel
     size = int(np.ceil(2.0 * radius / pixel)) + 1
     s0 = samples - centre
-    p0 = points - centre
-    for d in directions:
+    bases = np.empty((len(directions), 3, 3))
+    maps = np.full((len(directions), size * size), -np.inf)
+    for i, d in enumerate(directions):
         helper = np.array([0.0, 1.0, 0.0]) if abs(d[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
         a = np.cross(d, helper)
         a /= np.linalg.norm(a)
-        b = np.cross(d, a)
-        basis = np.stack([a, b, d], axis=1)  # (3, 3): columns u, v, t
-        suvt = s0 @ basis
-        puvt = p0 @ basis
-        su = np.clip(((suvt[:, 0] + radius) / pixel).astype(np.int64), 0, size - 1)
-        sv = np.clip(((suvt[:, 1] + radius) / pixel).astype(np.int64), 0, size - 1)
-        far = np.full(size * size, -np.inf)
-        np.maximum.at(far, su * size + sv, suvt[:, 2])
-        pu = np.clip(((puvt[:, 0] + radius) / pixel).astype(np.int64), 0, size - 1)
-        pv = np.clip(((puvt[:, 1] + radius) / pixel).astype(np.int64), 0, size - 1)
-        count += puvt[:, 2] >= far[pu * size + pv]
+        bases[i] = np.stack([a, np.cross(d, a), d], axis=1)
+        uvt = s0 @ bases[i]
+        uv = np.clip(((uvt[:, :2] + radius) / pixel).astype(np.int64), 0, size - 1)
+        np.maximum.at(maps[i], uv[:, 0] * size + uv[:, 1], uvt[:, 2])
+    return FarDepthMaps(np.asarray(directions, dtype=np.float64), bases, maps, centre, radius, pixel, size, lo, hi)
+
+
+def count_escapes(maps: FarDepthMaps, points: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
+    """(N,) int64: how many rays (of directions ``which``, default all) escape from each point.
+
+    ``points`` must lie inside the maps' bounding box (``maps.lo`` .. ``maps.hi``).
+    """
+    which = np.arange(len(maps.directions)) if which is None else np.asarray(which)
+    count = np.zeros(len(points), dtype=np.int64)
+    p0 = points - maps.centre
+    for i in which:
+        uvt = p0 @ maps.bases[i]
+        uv = np.clip(((uvt[:, :2] + maps.radius) / maps.pixel).astype(np.int64), 0, maps.size - 1)
+        count += uvt[:, 2] >= maps.maps[i][uv[:, 0] * maps.size + uv[:, 1]]
     return count
 
 
@@ -275,6 +327,7 @@ def ray_vote_occupancy(
     max_upper_escapes: int = 6,
     n_horizon: int = 16,
     n_upper: int = 48,
+    maps: "FarDepthMaps | None" = None,
 ) -> np.ndarray:
     """Inside test by ray voting against a sampled surface.
 
@@ -288,26 +341,65 @@ def ray_vote_occupancy(
         Side of a far-depth-map pixel, same units.
     max_horizon_escapes, max_upper_escapes : int
         A point is inside when at most this many horizon / upper-hemisphere rays escape.
+    n_horizon, n_upper : int
+        Ray counts (:func:`ray_directions`); ignored when ``maps`` is given.
+    maps : FarDepthMaps, optional
+        Precomputed :func:`vote_maps` of ``samples`` (reused across calls; ``samples`` may
+        then be None).
 
     Returns
     -------
     (N,) bool
         True inside.
     """
-    horizon, upper = ray_directions(n_horizon, n_upper)
+    if maps is None:
+        maps = vote_maps(samples, pixel, n_horizon=n_horizon, n_upper=n_upper)
+    n_h = int(np.sum(maps.directions[:, 1] == 0.0))
     inside = np.zeros(len(points), dtype=bool)
     # Points outside the surface's bounding box are outside; skip them.
-    lo, hi = samples.min(axis=0), samples.max(axis=0)
-    cand = np.nonzero(np.all((points >= lo) & (points <= hi), axis=1))[0]
+    cand = np.nonzero(np.all((points >= maps.lo) & (points <= maps.hi), axis=1))[0]
     if len(cand) == 0:
         return inside
     p = points[cand]
-    ok = _escapes(p, samples, horizon, pixel) <= max_horizon_escapes
+    ok = count_escapes(maps, p, np.arange(n_h)) <= max_horizon_escapes
     idx = np.nonzero(ok)[0]
     if len(idx):
-        ok_up = _escapes(p[idx], samples, upper, pixel) <= max_upper_escapes
+        ok_up = count_escapes(maps, p[idx], np.arange(n_h, len(maps.directions))) <= max_upper_escapes
         inside[cand[idx[ok_up]]] = True
     return inside
+
+
+def vote_maps(samples: np.ndarray, pixel: float, *, n_horizon: int = 16, n_upper: int = 48) -> FarDepthMaps:
+    """The far-depth maps of :func:`ray_vote_occupancy`: horizon directions first, then upper."""
+    horizon, upper = ray_directions(n_horizon, n_upper)
+    return far_depth_maps(samples, np.concatenate([horizon, upper]), pixel)
+
+
+def _refine_near_surface(inside, pts, dist, closest, maps):
+    """Re-decide the sign of points closer to the surface than a depth-map pixel.
+
+    A ray passing within half a pixel of a surface counts as blocked by it, so the vote
+    dilates the solid by up to half a pixel (grazing rays along floors and roofs). For such
+    a point ``p`` with closest surface point ``q``, vote instead at ``q +- D n``,
+    ``n = (p - q) / |p - q|``, ``D = 1.25 pixel``: if the two disagree, the surface at ``q``
+    separates inside from outside and ``p`` takes the side it is on; if they agree (a thin
+    sheet, or a point in a gap), the original vote stays.
+    """
+    near = np.nonzero(dist < maps.pixel)[0]
+    if len(near) == 0:
+        return inside
+    p, q = pts[near], closest[near]
+    n = p - q
+    ln = np.linalg.norm(n, axis=1)
+    ok = ln > 1e-12
+    near, p, q, n = near[ok], p[ok], q[ok], n[ok] / ln[ok, None]
+    D = 1.25 * maps.pixel
+    both = ray_vote_occupancy(np.concatenate([q + D * n, q - D * n]), None, maps.pixel, maps=maps)
+    plus, minus = both[: len(near)], both[len(near):]
+    decided = plus != minus
+    out = inside.copy()
+    out[near[decided]] = plus[decided]
+    return out
 
 
 def _band_mask(samples: np.ndarray, grid: GridSpec, max_distance: float) -> np.ndarray:
@@ -379,9 +471,13 @@ def mesh_to_tsdf(
 
     trunc = grid.truncation
     dist = np.full(len(pts), np.inf)
+    closest = np.full((len(pts), 3), np.nan)
     band = _band_mask(samples, grid, trunc + s)
-    dist[band] = unsigned_distance(pts[band], vn, f, samples, sample_face, max_distance=trunc + s)
-    inside = ray_vote_occupancy(pts, samples, pixel=1.7 * s)
+    dist[band], closest[band] = unsigned_distance(pts[band], vn, f, samples, sample_face, max_distance=trunc + s)
+    pixel = 1.7 * s
+    maps = vote_maps(samples, pixel)
+    inside = ray_vote_occupancy(pts, samples, pixel, maps=maps)
+    inside = _refine_near_surface(inside, pts, dist, closest, maps)
     sdf = np.where(inside, -dist, dist)
     tsdf = np.clip(sdf, -trunc, trunc) / trunc
     return tsdf.reshape(grid.shape).astype(np.float32)
