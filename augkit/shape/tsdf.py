@@ -289,7 +289,7 @@ def far_depth_maps(samples: np.ndarray, directions: np.ndarray, pixel: float) ->
     centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo)) + pixel
     size = int(np.ceil(2.0 * radius / pixel)) + 1
-    s0 = samples - centre
+    cols = [np.ascontiguousarray(samples[:, k] - centre[k]) for k in range(3)]
     bases = np.empty((len(directions), 3, 3))
     maps = np.full((len(directions), size * size), -np.inf)
     for i, d in enumerate(directions):
@@ -297,9 +297,8 @@ def far_depth_maps(samples: np.ndarray, directions: np.ndarray, pixel: float) ->
         a = np.cross(d, helper)
         a /= np.linalg.norm(a)
         bases[i] = np.stack([a, np.cross(d, a), d], axis=1)
-        uvt = s0 @ bases[i]
-        uv = np.clip(((uvt[:, :2] + radius) / pixel).astype(np.int64), 0, size - 1)
-        np.maximum.at(maps[i], uv[:, 0] * size + uv[:, 1], uvt[:, 2])
+        u, v, t = _project(cols, bases[i])
+        np.maximum.at(maps[i], _pixel_index(u, v, radius, pixel, size), t)
     return FarDepthMaps(np.asarray(directions, dtype=np.float64), bases, maps, centre, radius, pixel, size, lo, hi)
 
 
@@ -310,12 +309,24 @@ def count_escapes(maps: FarDepthMaps, points: np.ndarray, which: np.ndarray | No
     """
     which = np.arange(len(maps.directions)) if which is None else np.asarray(which)
     count = np.zeros(len(points), dtype=np.int64)
-    p0 = points - maps.centre
+    cols = [np.ascontiguousarray(points[:, k] - maps.centre[k]) for k in range(3)]
     for i in which:
-        uvt = p0 @ maps.bases[i]
-        uv = np.clip(((uvt[:, :2] + maps.radius) / maps.pixel).astype(np.int64), 0, maps.size - 1)
-        count += uvt[:, 2] >= maps.maps[i][uv[:, 0] * maps.size + uv[:, 1]]
+        u, v, t = _project(cols, maps.bases[i])
+        count += t >= maps.maps[i][_pixel_index(u, v, maps.radius, maps.pixel, maps.size)]
     return count
+
+
+def _project(cols: list[np.ndarray], basis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # Column-wise on purpose: ``points @ basis`` goes through multi-threaded BLAS, whose
+    # spinning threads made this 5x slower on a busy 2-core machine.
+    x, y, z = cols
+    return tuple(x * basis[0, k] + y * basis[1, k] + z * basis[2, k] for k in range(3))
+
+
+def _pixel_index(u: np.ndarray, v: np.ndarray, radius: float, pixel: float, size: int) -> np.ndarray:
+    iu = np.clip(((u + radius) * (1.0 / pixel)).astype(np.int64), 0, size - 1)
+    iv = np.clip(((v + radius) * (1.0 / pixel)).astype(np.int64), 0, size - 1)
+    return iu * size + iv
 
 
 def ray_vote_occupancy(
