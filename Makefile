@@ -36,6 +36,8 @@ demo: $(STAMP)
 	for f in 000001 000004 000008; do \
 	  $(BIN)/augkit inspect data/kitti --frame $$f --out $(DEMO_OUT)/inspect_$$f.png || exit 1; \
 	done
+	$(BIN)/augkit evaluate --gt tests/eval/golden/gt --pred tests/eval/golden/pred \
+	  --json $(DEMO_OUT)/eval_golden.json --plot $(DEMO_OUT)/recall_golden.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
