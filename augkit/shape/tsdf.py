@@ -206,8 +206,10 @@ def unsigned_distance(
     closest : (N, 3) float64
         Closest surface points (NaN where ``dist`` is ``inf``).
     """
-    tree = cKDTree(samples)
-    # Querying far from a surface-like cloud is slow; callers pre-filter with a band mask.
+    # Samples lie on a 2-D surface: median splits and shrunk node boxes (the defaults) made
+    # queries ~3x slower here. Querying far from the surface is slow too; callers pre-filter
+    # with a band mask.
+    tree = cKDTree(samples, balanced_tree=False, compact_nodes=False)
     d_s, i_s = tree.query(points, k=k, distance_upper_bound=max_distance)
     d_s = d_s.reshape(len(points), k)
     i_s = i_s.reshape(len(points), k)
@@ -438,6 +440,7 @@ def mesh_to_tsdf(
     dims_lhw: np.ndarray | None = None,
     *,
     sample_factor: float = 0.5,
+    distance_sample_factor: float = 1.0,
 ) -> np.ndarray:
     """Truncated signed distance grid of a car mesh, robust to open multi-part meshes.
 
@@ -453,7 +456,13 @@ def mesh_to_tsdf(
         Box extents ``(l, h, w)`` in metres used for the normalisation. Default: the mesh's
         own AABB extents along (x, y, z).
     sample_factor : float
-        Surface lattice spacing as a fraction of the smallest voxel spacing.
+        Spacing of the surface samples splatted for the ray vote, as a fraction of the
+        smallest voxel spacing (the depth-map pixel is 1.7 times it).
+    distance_sample_factor : float
+        Spacing of the surface samples that pick candidate triangles for the exact distance,
+        same unit. Coarser is faster; the distance stays exact wherever the closest triangle
+        owns one of a voxel's 4 nearest samples (measured: 99th percentile error 2e-5,
+        worst 2e-3 normalised units at 128 x 64 x 64).
 
     Returns
     -------
@@ -475,16 +484,18 @@ def mesh_to_tsdf(
 
     tri = vn[f]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
-    s = sample_factor * float(grid.spacing.min())
-    # Lattice density is about 1.15 / s^2 per unit area (plus edge overhead): cap the count.
-    s = max(s, float(np.sqrt(2.0 * area / MAX_SAMPLES)))
-    samples, sample_face = surface_samples(vn, f, s)
+    # About 1 / s^2 samples per unit area (plus the perimeters): cap the count for big grids.
+    s_min = float(np.sqrt(2.0 * area / MAX_SAMPLES))
+    s = max(sample_factor * float(grid.spacing.min()), s_min)
+    s_d = max(distance_sample_factor * float(grid.spacing.min()), s_min)
+    samples, _ = surface_samples(vn, f, s)
+    d_samples, d_face = surface_samples(vn, f, s_d)
 
     trunc = grid.truncation
     dist = np.full(len(pts), np.inf)
     closest = np.full((len(pts), 3), np.nan)
-    band = _band_mask(samples, grid, trunc + s)
-    dist[band], closest[band] = unsigned_distance(pts[band], vn, f, samples, sample_face, max_distance=trunc + s)
+    band = _band_mask(d_samples, grid, trunc + s_d)
+    dist[band], closest[band] = unsigned_distance(pts[band], vn, f, d_samples, d_face, max_distance=trunc + s_d)
     pixel = 1.7 * s
     maps = vote_maps(samples, pixel)
     inside = ray_vote_occupancy(pts, samples, pixel, maps=maps)
