@@ -505,12 +505,13 @@ def mesh_to_tsdf(
     return tsdf.reshape(grid.shape).astype(np.float32)
 
 
-def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
+def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 256) -> np.ndarray:
     """Generalised winding number (Jacobson et al. 2013), naive O(N F) numpy reference.
 
     The sign libigl's ``winding_number`` gives: about 1 inside a closed, consistently wound
     mesh, 0 outside; fractional for open shells and off for mixed winding. Kept as the
-    reference the ray vote is compared with (tests, ``bench/bench_tsdf.py``).
+    reference the ray vote is compared with (tests, ``bench/bench_tsdf.py``). Slow: about
+    1 s per 10^7 point-triangle pairs.
 
     Parameters
     ----------
@@ -524,21 +525,22 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 2048)
     """
     v, f = _check_mesh(mesh)
     tri = v[f]
+    t = [[np.ascontiguousarray(tri[:, i, k]) for k in range(3)] for i in range(3)]  # t[corner][axis]
     pts = np.asarray(points, dtype=np.float64)
     out = np.empty(len(pts))
     for s in range(0, len(pts), chunk):
         p = pts[s : s + chunk]
-        a = tri[None, :, 0] - p[:, None]
-        b = tri[None, :, 1] - p[:, None]
-        c = tri[None, :, 2] - p[:, None]
-        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
-        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
-        den = (
-            la * lb * lc
-            + np.einsum("pfi,pfi->pf", a, b) * lc
-            + np.einsum("pfi,pfi->pf", b, c) * la
-            + np.einsum("pfi,pfi->pf", c, a) * lb
-        )
+        # Per-coordinate (P, F) arrays: no (P, F, 3) temporaries.
+        a = [t[0][k][None, :] - p[:, k, None] for k in range(3)]
+        b = [t[1][k][None, :] - p[:, k, None] for k in range(3)]
+        c = [t[2][k][None, :] - p[:, k, None] for k in range(3)]
+        la, lb, lc = (np.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) for x in (a, b, c))
+        det = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+               + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        ab = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+        bc = b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
+        ca = c[0] * a[0] + c[1] * a[1] + c[2] * a[2]
+        den = la * lb * lc + ab * lc + bc * la + ca * lb
         out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
     return out
 
