@@ -9,23 +9,35 @@ the unit cube, ``n = (X - (0, -h/2, 0)) / (l, h, w)``, and ``tsdf[i, j, k]`` sam
 value at a voxel is its Euclidean distance (normalised units) to the scaled surface,
 clipped to ``+-truncation`` and divided by it, negative inside.
 
-How it is computed (numpy + scipy only, no ray-tracing library):
+How it is computed (numpy + scipy only, no ray-tracing library; ~0.4 s per car at the
+default 64 x 32 x 32 on one core, ~21 s at the paper's 256 x 128 x 128):
 
-* **Unsigned distance.** The triangles are sampled on a regular barycentric lattice whose
-  spacing ``s`` is half the smallest voxel spacing; a KD-tree of the samples gives, for every
-  voxel within the truncation band, its ``k`` nearest samples, and the exact point-triangle
-  distance to their triangles is taken (so the error is zero where the nearest triangle is
-  among them, and at most the lattice's covering radius ``0.58 s`` elsewhere).
-* **Sign by ray voting.** CAD shells are open, made of several overlapping parts and have
-  mixed winding, so neither parity nor the winding number nor pseudo-normals are reliable.
-  A voxel is *inside* when almost every ray it casts hits the surface: rays over the horizon
-  ring and the upper hemisphere (up is -y), never downwards (car bodies are often open
-  underneath). For each ray direction ``d`` the surface samples are splatted into an
-  orthographic *far-depth map* (per pixel, the largest ``t = p . d`` of any sample); a ray
-  from voxel ``p`` along ``d`` escapes iff ``p . d`` is at or beyond the far depth of its
-  pixel. The pixel size (1.5 ``s``) is above twice the lattice's covering radius, so a
-  projected surface leaves no hole. The horizon ring is voted separately so that the thin
-  space under the car body (open to the sides, closed above) counts as outside.
+* **Surface samples.** Each triangle is sampled in rows parallel to its longest edge
+  (:func:`surface_samples`), so the count follows the area, not the longest edge.
+* **Unsigned distance.** A KD-tree of samples at the smallest voxel spacing gives, for
+  every voxel that an EDT bound puts within the truncation band, its 4 nearest samples; the
+  exact point-triangle distance to their triangles is kept (exact wherever the closest
+  triangle is among them; measured 99th-percentile error 2e-5, worst 2e-3 normalised units).
+* **Sign by ray voting.** CAD shells are open, made of many overlapping parts and of mixed
+  winding, so parity, the winding number and pseudo-normals all fail on them. A voxel is
+  *inside* when at most 2 of 16 rays along the horizon and at most 6 of 48 rays over the
+  upper hemisphere (up is -y) escape; rays never go down, since car bodies are often open
+  underneath, and the horizon ring is voted on its own so that the thin space under the body
+  (closed above, open to the sides) stays outside. For each direction the samples (at half
+  the smallest voxel spacing) are splatted into an orthographic *far-depth map*
+  (:class:`FarDepthMaps`: per pixel the largest ``t = p . d``); a ray escapes iff its start
+  is at or beyond the far depth of its pixel. Pixels are 1.7 sample spacings, above twice
+  the samples' covering radius, so a surface leaves no holes in its map.
+* **Near-surface refinement.** A ray passing within half a pixel of a surface counts as
+  blocked, which dilates the solid by up to half a pixel (grazing rays along floors and
+  roofs). A voxel closer than a pixel to the surface therefore takes the vote of the point
+  1.25 pixels beyond its closest surface point on its own side, whenever the points on the
+  two sides vote differently (:func:`_refine_near_surface`).
+
+Accuracy (``bench/bench_tsdf.py``): occupancy IoU vs exact parity on watertight parametric
+cars 0.99; the same cars with 5 % of the faces removed and half of the rest flipped 0.99,
+where the winding number gives 0.002. The vote fills cavities open only downwards (the
+wheel-well pockets inboard of the tyres); that is the known difference to exact occupancy.
 """
 
 from __future__ import annotations
@@ -55,7 +67,7 @@ __all__ = [
     "parity_occupancy",
 ]
 
-#: Largest number of surface samples; beyond it the lattice is coarsened (paper-size grids).
+#: Largest number of surface samples per set; beyond it the sampling is coarsened (paper-size grids).
 MAX_SAMPLES = 1_500_000
 
 
