@@ -53,6 +53,8 @@ __all__ = [
     "MANIFEST_COLUMNS",
     "REPO_ROOT",
     "APOLLOSCAPE_DIR",
+    "QUATERNIUS_DIR",
+    "QUATERNIUS_MANIFEST",
     "AssetRecord",
     "read_manifest",
     "write_manifest",
