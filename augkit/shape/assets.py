@@ -20,8 +20,9 @@ Forward direction per source (checked from data, see ``tests/shape/test_assets.p
 * Quaternius "Realistic" pack: cm, ``+z`` up, length along ``y``, **front at +y** — the
   ``Headlights`` material sits at ``+y`` and ``TailLights`` at ``-y`` in all 8 meshes.
 * ApolloScape JSON: metres, x width, ``y`` down, length along ``z``, **front at +z** — in 66 of
-  the 67 models the roof (top 5 % of heights) lies at ``-z`` and the ends at ``+z`` are lower
-  (hood) than at ``-z`` (trunk / hatch), the shape of a car seen with its nose at ``+z``.
+  the 67 models the roof (top 5 % of heights) lies at ``-z``, in all 67 the end at ``+z`` is
+  lower (hood) than the one at ``-z`` (trunk / hatch), and :func:`front_score` of the
+  canonical mesh is above 0.1 for all 67: the shape of a car with its nose at ``+z``.
 * The parametric family (:mod:`augkit.shape.parametric`) is generated in the canonical frame.
 
 :func:`front_score` is that heuristic as a function (positive when the front is at ``+x``).

@@ -267,7 +267,7 @@ def test_apolloscape_import_when_present():
             assert np.allclose([l, h, w], [float(shared[f.name][k]) for k in ("length_m", "height_m", "width_m")], atol=0.01)
         if front_score(mesh) <= 0:
             wrong_front.append(f.name)
-    assert len(wrong_front) <= 2, wrong_front  # measured: 0 or 1 of 67 look rear-heavy
+    assert len(wrong_front) <= 1, wrong_front  # measured: none of the 67 (all scores > 0.1)
 
 
 def test_apolloscape_manifest_when_present():
