@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     ap.add_argument("--space", default=None, help="shape space .npz (default: the bundled one)")
     ap.add_argument("--ae-steps", type=int, default=600, help="training steps of the ApolloScape space")
     ap.add_argument("--fit-steps", type=int, default=100, help="latent refinement steps for held-out cars")
+    ap.add_argument("--time-tsdf", type=int, default=4, help="TSDFs always computed afresh, for the timing")
     ap.add_argument("--no-cache", action="store_true", help="recompute every TSDF")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -255,6 +256,9 @@ def main(argv=None) -> int:
     # ---------------------------------------------------------------- timings
     print("\n== 5. timings (this machine; wall clock)")
     tt = t_train_tsdf + t_apollo_tsdf
+    if not tt and args.time_tsdf:
+        sample = (train_recs[::max(1, len(train_recs) // args.time_tsdf)] + apollo_recs[:1])[:args.time_tsdf]
+        tt = compute_tsdfs(sample, grid, use_cache=False)[1]
     if tt:
         print(f"  TSDF per asset (2 worker processes): mean {np.mean(tt):.2f} s, median {np.median(tt):.2f} s, "
               f"over {len(tt)} computed now")

@@ -108,12 +108,12 @@ def test_decode_mesh_and_empty_error(tiny_space):
         s.decode_mesh(tiny_space.medians["all"], (4.0, 1.5, 1.8))
 
 
-@pytest.mark.skipif(not bundled_space_path().is_file(), reason="bundled space not built (make shape-space)")
 def test_bundled_space_medians_decode_to_cars():
-    s = ShapeSpace.load()
+    s = ShapeSpace.load()  # shipped in the repository; rebuilt by `make shape-space`
     assert s.grid.shape == (64, 32, 32) and s.latent_dim == 6
     assert {"small_car", "car", "large_car", "suv", "all"} <= set(s.medians)
-    assert not any(n.lower().startswith(("apollo",)) or "apolloscape" in n.lower() for n in s.names)
+    assert len(s.names) == 60 and sum(n.startswith("quaternius_") for n in s.names) == 8
+    assert not any("apollo" in n.lower() for n in s.names)  # never trained on licence-unclear models
     assert bundled_space_path().stat().st_size < 5_000_000
     with zipfile.ZipFile(bundled_space_path()) as z:
         assert all(not n.endswith(".pkl") for n in z.namelist())
