@@ -176,7 +176,7 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     trimesh.Trimesh
         Body plus four wheels (5 disjoint watertight parts, outward wound), in the canonical
         car frame (x forward, y down, z left, origin at the AABB bottom centre, metres);
-        about 14k triangles. Pure function: the same parameters give identical vertex bytes.
+        11-12k triangles. Pure function: the same parameters give identical vertex bytes.
 
     Raises
     ------
