@@ -10,7 +10,7 @@ from scipy import ndimage
 
 from augkit.errors import ShapeSpaceError
 from augkit.shape.assets import QUATERNIUS_MANIFEST, load_asset, read_manifest
-from augkit.shape.grid import GridSpec, metric_to_normalised
+from augkit.shape.grid import GridSpec, metric_to_normalised, normalised_to_metric
 from augkit.shape.parametric import parametric_asset
 from augkit.shape.tsdf import (
     closest_point_on_triangles,
@@ -151,6 +151,17 @@ def test_sign_matches_exact_occupancy_on_watertight_car(car_class, index):
     # Measured 0.985-0.995: the vote fills the wheel-well pockets open only downwards.
     assert _iou(occ, ref) > 0.97
     assert (ref & ~occ).sum() < 0.002 * ref.sum()  # nothing inside is lost
+
+
+def test_sign_matches_trimesh_contains_on_watertight_car():
+    # trimesh's own inside test (ray parity through rtree) on a coarse grid: 5 s, so one car.
+    pytest.importorskip("rtree")
+    grid = GridSpec(shape=(32, 16, 16))
+    _, car = parametric_asset("car", 5)
+    contains = car.contains(normalised_to_metric(grid.points(), car.extents)).reshape(grid.shape)
+    assert np.array_equal(contains, parity_occupancy(car, grid))  # the fast reference agrees
+    occ = mesh_to_tsdf(car, grid) < 0
+    assert _iou(occ, contains) > 0.97  # measured 0.98 here, 0.994 at 64 x 32 x 32
 
 
 def test_winding_number_reference_on_closed_sphere():
