@@ -247,6 +247,7 @@ def main(argv=None) -> int:
         (f"PCA-{d} one coefficient at +-2 sigma, {len(axis)}", pca.decode(axis)),
         (f"PCA-{d} all coefficients +-2 sigma, 200", pca.decode(corners)),
         (f"PCA-{d} Gaussian N(0, sigma^2), 200", pca.decode(gauss)),
+        (f"PCA-{d} all coefficients +-3 sigma, 200 (info)", pca.decode(1.5 * corners)),
         ("AE whole sphere, uniform, 200 (info)", space.decode_tsdf(sphere)),
     ]
     for label, tsdfs in rows:
