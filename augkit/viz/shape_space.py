@@ -22,8 +22,11 @@ def _draw_mesh(ax, mesh, rgb, extent: float) -> None:
 
     # Canonical (x fwd, y down, z left) -> display (x, z, -y): right-handed with up = +Z.
     v = np.asarray(mesh.vertices)[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
-    tris = v[np.asarray(mesh.faces)]
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    faces = np.asarray(mesh.faces)
+    tris = v[faces]
+    # Shade by the face's mean vertex normal: marching-cubes facets then read as a smooth body.
+    vn = np.asarray(mesh.vertex_normals)[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+    n = vn[faces].mean(axis=1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     shade = 0.35 + 0.65 * np.clip(n @ (_LIGHT / np.linalg.norm(_LIGHT)), 0, 1)
     colors = np.clip(np.asarray(rgb)[None] * shade[:, None] + 0.08, 0, 1)
@@ -76,7 +79,10 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
     fig = plt.figure(figsize=(2.3 * cols, 1.75 * rows + 0.5))
     extent = float(space.dims_lhw[:, 0].max()) * 1.05
     ts = np.linspace(0, 1, steps)
-    cells = [(0, i, space.medians[n], space.class_dims(n), n, n) for i, n in enumerate(names)]
+    cells = []
+    for i, n in enumerate(names):
+        dims = space.class_dims(n)
+        cells.append((0, i, space.medians[n], dims, f"{n}  ({dims[0]:.1f} x {dims[1]:.1f} x {dims[2]:.1f} m)", n))
     for r, (a, b) in enumerate(pairs, start=1):
         da, db = space.class_dims(a), space.class_dims(b)
         for i, (t, z) in enumerate(zip(ts, space.slerp(a, b, ts))):
