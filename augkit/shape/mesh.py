@@ -99,35 +99,16 @@ def point_to_mesh_distance(points: np.ndarray, mesh, k: int = 16) -> np.ndarray:
     """
     from scipy.spatial import cKDTree
 
+    from augkit.shape.tsdf import closest_point_on_triangles
+
     p = np.asarray(points, dtype=np.float64)
     tris = np.asarray(mesh.triangles, dtype=np.float64)
     k = min(k, len(tris))
     _, idx = cKDTree(tris.mean(axis=1)).query(p, k=k)
     idx = idx.reshape(len(p), k)
-    d = point_triangle_distance(np.repeat(p, k, axis=0), tris[idx.ravel()]).reshape(len(p), k)
-    return d.min(axis=1)
-
-
-def point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """(N,) distance from points p (N, 3) to triangles tri (N, 3, 3), pairwise."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    n = np.cross(b - a, c - a)
-    nn = np.einsum("ij,ij->i", n, n)
-    # Barycentric test of the projection onto the plane; inside -> the plane distance.
-    w = p - a
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s1 = np.einsum("ij,ij->i", np.cross(b - a, w), n) / nn
-        s2 = np.einsum("ij,ij->i", np.cross(w, c - a), n) / nn
-        plane = np.abs(np.einsum("ij,ij->i", w, n)) / np.sqrt(nn)
-    inside = (nn > 0) & (s1 >= 0) & (s2 >= 0) & (s1 + s2 <= 1)
-
-    def seg(p0, p1):
-        e = p1 - p0
-        t = np.clip(np.einsum("ij,ij->i", p - p0, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300), 0, 1)
-        return np.linalg.norm(p - (p0 + t[:, None] * e), axis=1)
-
-    edge = np.minimum(np.minimum(seg(a, b), seg(b, c)), seg(c, a))
-    return np.where(inside, plane, edge)
+    q, t = np.repeat(p, k, axis=0), tris[idx.ravel()]
+    d = np.linalg.norm(q - closest_point_on_triangles(q, t[:, 0], t[:, 1], t[:, 2]), axis=1)
+    return d.reshape(len(p), k).min(axis=1)
 
 
 def sample_surface(mesh, n: int, rng: np.random.Generator) -> np.ndarray:

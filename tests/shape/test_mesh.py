@@ -6,11 +6,11 @@ import trimesh
 
 from augkit.errors import EmptyIsosurfaceError
 from augkit.shape.grid import GridSpec
+from augkit.shape.tsdf import closest_point_on_triangles
 from augkit.shape.mesh import (
     chamfer_distance,
     largest_component_fraction,
     point_to_mesh_distance,
-    point_triangle_distance,
     tsdf_iou,
     tsdf_to_mesh,
 )
@@ -95,26 +95,13 @@ def test_largest_component_fraction_of_two_spheres():
     assert largest_component_fraction(both) == pytest.approx(big.area / (big.area + small.area))
 
 
-def test_point_triangle_distance_against_dense_sampling():
-    rng = np.random.default_rng(0)
-    tri = rng.normal(size=(200, 3, 3))
-    p = rng.normal(size=(200, 3)) * 2
-    d = point_triangle_distance(p, tri)
-    # Brute force: the minimum over a dense barycentric lattice upper-bounds and nearly equals it.
-    m = 80
-    uv = np.array([(i / m, j / m) for i in range(m + 1) for j in range(m + 1 - i)])
-    pts = tri[:, None, 0] + uv[None, :, :1] * (tri[:, None, 1] - tri[:, None, 0]) + uv[None, :, 1:] * (tri[:, None, 2] - tri[:, None, 0])
-    brute = np.linalg.norm(pts - p[:, None], axis=2).min(axis=1)
-    assert (d <= brute + 1e-9).all()
-    np.testing.assert_allclose(d, brute, atol=0.05)
-
-
 def test_point_to_mesh_matches_all_triangles_and_chamfer_of_concentric_spheres():
     inner = trimesh.creation.icosphere(4, radius=1.0)
     outer = trimesh.creation.icosphere(4, radius=1.05)
     p = np.random.default_rng(1).normal(size=(300, 3))
     tris = np.asarray(inner.triangles)
-    brute = np.array([point_triangle_distance(np.repeat(q[None], len(tris), 0), tris).min() for q in p])
+    brute = np.array([np.linalg.norm(q - closest_point_on_triangles(np.repeat(q[None], len(tris), 0), *tris.transpose(1, 0, 2)),
+                                     axis=1).min() for q in p])
     np.testing.assert_allclose(point_to_mesh_distance(p, inner), brute, atol=1e-12)
     assert chamfer_distance(inner, outer, n_points=2000) == pytest.approx(0.05, abs=0.003)
     assert chamfer_distance(inner, inner, n_points=2000) < 1e-3
