@@ -18,7 +18,9 @@ The decoder only ever sees latents projected onto the unit hypersphere, ``z = E(
     L = mean|D(z) - phi| + w_norm * |(||E(phi)|| - 1)| + w_tv * mean|grad D(z)|
 
 where ``grad`` is the forward difference along x, y and z (total variation). Training is
-full-batch Adam and bitwise deterministic for a given seed, thread count and torch build.
+mini-batch Adam (``batch_size`` TSDFs per step, in an order drawn from a seeded
+``torch.Generator``) with a cosine learning-rate decay, and bitwise deterministic for a given
+seed, thread count and torch build (``torch.use_deterministic_algorithms``).
 """
 
 from __future__ import annotations
