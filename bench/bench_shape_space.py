@@ -218,6 +218,10 @@ def main(argv=None) -> int:
         print(summary(f"Apollo PCA-{d}, held out", *r_pca))
         print(summary("mean TSDF of the 55, held out", *r_mean))
         print(summary("Apollo autoencoder, its training 55", *r_ae_tr))
+        a_c, a_r = a_space.cap()
+        a_share, a_empty = smooth_share(a_space.decode_tsdf(sample_cap(a_c, a_r, 200, rng)), grid, a_space.class_dims("all"))
+        print(f"  Apollo space smoothness: cap (radius {np.degrees(a_r):.0f} deg), 200 latents: {100 * a_share:.1f} % good"
+              + (f" ({a_empty} empty)" if a_empty else ""))
         print(summary("bundled autoencoder, same 12", ae_iou2[test_idx], ae_ch2[test_idx]))
         print(summary("bundled AE + fit, same 12", fit_iou2[test_idx], fit_ch2[test_idx]))
 
