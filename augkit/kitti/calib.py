@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
+from augkit.kitti._text import read_ascii
 from augkit.io import atomic_write_text
 
 CALIB_KEYS = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
@@ -85,12 +86,7 @@ def parse_calib(text: str, path: str | os.PathLike | None = None) -> Calib:
 def read_calib(path: str | os.PathLike) -> Calib:
     """Read a calib file; see :func:`parse_calib`."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise KittiFormatError(path, "calib file not found") from None
-    except UnicodeDecodeError as e:
-        raise KittiFormatError(path, f"not an ASCII text file (byte {e.start})") from None
+    text = read_ascii(path, "calib")
     return parse_calib(text, path)
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
+from augkit.kitti._text import read_ascii
 from augkit.io import atomic_write_text
 
 #: Object types of the KITTI object benchmark.
@@ -163,12 +164,7 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
 def read_label(path: str | os.PathLike, *, with_score: bool | None = None) -> Labels:
     """Read a ``label_2`` file; see :func:`parse_labels`. A missing file is an error."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise KittiFormatError(path, "label file not found") from None
-    except UnicodeDecodeError as e:
-        raise KittiFormatError(path, f"not an ASCII text file (byte {e.start})") from None
+    text = read_ascii(path, "label")
     return parse_labels(text, path, with_score=with_score)
 
 

@@ -6,18 +6,14 @@ import os
 from pathlib import Path
 
 from augkit.errors import KittiFormatError
+from augkit.kitti._text import read_ascii
 from augkit.io import atomic_write_text
 
 
 def read_split(path: str | os.PathLike) -> list[str]:
     """Frame ids of a split file, in file order, as 6-digit strings. Duplicates are an error."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise KittiFormatError(path, "split file not found") from None
-    except UnicodeDecodeError as e:
-        raise KittiFormatError(path, f"not an ASCII text file (byte {e.start})") from None
+    text = read_ascii(path, "split")
     ids, seen = [], {}
     for lineno, line in enumerate(text.split("\n"), 1):
         tok = line.strip()
