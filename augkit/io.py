@@ -39,3 +39,28 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` (UTF-8, ``\\n`` newlines) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_npz(path: str | os.PathLike, arrays: dict, *, compress: bool = True) -> None:
+    """Write arrays as an ``.npz`` atomically, **byte-reproducibly**.
+
+    ``np.savez`` stamps each zip member with the current time, so the same arrays give
+    different bytes; here every member gets the fixed 1980-01-01 timestamp and members are
+    written in the given order. Loads with ``np.load(path, allow_pickle=False)``.
+    """
+    import io
+    import zipfile
+
+    import numpy as np
+
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=method) as zf:
+            for name, value in arrays.items():
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = method
+                info.external_attr = 0o644 << 16
+                zf.writestr(info, buf.getvalue())
+        os.chmod(tmp, 0o644)

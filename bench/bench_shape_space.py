@@ -269,9 +269,8 @@ def main(argv=None) -> int:
               f"over {len(tt)} computed now")
     else:
         print("  TSDF per asset: all read from out/bench_cache (run with --no-cache to time them)")
-    if "train_seconds" in space.meta:
-        print(f"  autoencoder training, bundled space: {space.meta['train_seconds']:.0f} s for "
-              f"{space.config.steps} steps on {space.meta.get('n_assets')} assets ({space.config.threads} threads)")
+    print(f"  autoencoder training, bundled space: see `make shape-space` (its summary line prints the time; "
+          f"{space.config.steps} steps on {space.meta.get('n_assets')} assets)")
     if train_s_apollo is not None:
         print(f"  autoencoder training, ApolloScape space: {train_s_apollo:.0f} s for {args.ae_steps} steps on 55 assets")
     print(f"  decode + marching cubes per shape: {decode_mc_ms:.0f} ms (mean of {n_timed})")

@@ -11,7 +11,7 @@ key                  value
 ``grid_pad``         float — GridSpec pad
 ``grid_truncation``  float — GridSpec truncation
 ``config_json``      str — the :class:`AutoencoderConfig` as JSON
-``meta_json``        str — seed, losses, torch version, training time
+``meta_json``        str — seed, losses, torch version (no timings: same inputs, same bytes)
 ``names``            (N,) str — training asset names
 ``classes``          (N,) str — their classes (small_car, car, large_car, suv)
 ``dims_lhw``         (N, 3) float — their metric extents (l, h, w), metres
@@ -32,13 +32,13 @@ from __future__ import annotations
 import functools
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from augkit.errors import ShapeSpaceError
+from augkit.io import save_npz
 from augkit.shape.grid import GridSpec
 from augkit.shape.median import weiszfeld_sphere
 
@@ -216,16 +216,8 @@ class ShapeSpace:
             "median_latents": np.stack(list(self.medians.values())),
             **self.weights,
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, **arrays)
-            os.chmod(tmp, 0o644)  # mkstemp makes it private
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        # Same arrays -> same bytes (np.savez would stamp the current time into the zip).
+        save_npz(path, arrays)
         return path
 
     @classmethod
@@ -279,7 +271,6 @@ def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg
     cfg : :class:`AutoencoderConfig` (default config when None).
     seed : training seed; the same inputs and seed give the same weights and latents (bytes).
     """
-    import time
 
     import torch
 
@@ -296,12 +287,10 @@ def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg
         ae.check_grid_shape(grid.shape)
     except ValueError as e:
         raise ShapeSpaceError(str(e)) from e
-    t0 = time.perf_counter()
     trained = ae.train_autoencoder(tsdfs, cfg, seed=seed, progress=progress)
-    train_s = time.perf_counter() - t0
     latents = ae.encode(trained.encoder, tsdfs, cfg.threads)
     weights = {**ae.state_to_arrays(trained.encoder, "encoder/"), **ae.state_to_arrays(trained.decoder, "decoder/")}
     meta = {"seed": seed, "n_assets": n, "final_loss": float(trained.losses[-1]),
-            "final_terms": trained.final_terms, "torch": torch.__version__, "train_seconds": round(train_s, 1)}
+            "final_terms": trained.final_terms, "torch": torch.__version__}
     return ShapeSpace(grid, cfg, tuple(map(str, names)), tuple(map(str, classes)),
                       np.asarray(dims_lhw, dtype=np.float64), latents, class_medians(latents, classes), weights, meta)

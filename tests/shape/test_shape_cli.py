@@ -41,6 +41,7 @@ def test_build_is_deterministic(tiny, tmp_path):
     a, b = ShapeSpace.load(d / "tiny.npz"), ShapeSpace.load(tmp_path / "again.npz")
     assert all(a.weights[k].tobytes() == b.weights[k].tobytes() for k in a.weights)
     assert a.latents.tobytes() == b.latents.tobytes()
+    assert (d / "tiny.npz").read_bytes() == (tmp_path / "again.npz").read_bytes()  # same seed, same bytes
 
 
 def test_show_writes_a_png(tiny, tmp_path):
