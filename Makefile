@@ -38,6 +38,7 @@ demo: $(STAMP)
 	done
 	$(BIN)/augkit evaluate --gt tests/eval/golden/gt --pred tests/eval/golden/pred \
 	  --json $(DEMO_OUT)/eval_golden.json --plot $(DEMO_OUT)/recall_golden.png
+	$(BIN)/augkit shape-space show --out $(DEMO_OUT)/shape_space.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
