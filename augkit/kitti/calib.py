@@ -6,7 +6,6 @@ Required keys: ``P0 P1 P2 P3`` (3 x 4), ``R0_rect`` (3 x 3), ``Tr_velo_to_cam`` 
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
-from augkit.kitti._text import read_ascii
+from augkit.kitti._text import parse_finite, read_ascii
 from augkit.io import atomic_write_text
 
 CALIB_KEYS = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
@@ -64,15 +63,7 @@ def parse_calib(text: str, path: str | os.PathLike | None = None) -> Calib:
         toks = rest.split()
         if len(toks) != shape[0] * shape[1]:
             raise KittiFormatError(path, f"{key}: expected {shape[0] * shape[1]} values, got {len(toks)}", lineno)
-        vals = []
-        for t in toks:
-            try:
-                v = float(t)
-            except ValueError:
-                raise KittiFormatError(path, f"{key}: expected a number, got {t!r}", lineno) from None
-            if not math.isfinite(v):
-                raise KittiFormatError(path, f"{key}: value must be finite, got {t!r}", lineno)
-            vals.append(v)
+        vals = [parse_finite(t, path, lineno, key) for t in toks]
         mats[key] = np.array(vals, dtype=np.float64).reshape(shape)
     missing = [k for k in CALIB_KEYS if k not in mats]
     if missing:

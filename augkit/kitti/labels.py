@@ -6,7 +6,6 @@ Box geometry follows :mod:`augkit.geometry.conventions`.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
-from augkit.kitti._text import read_ascii
+from augkit.kitti._text import parse_finite, read_ascii
 from augkit.io import atomic_write_text
 
 #: Object types of the KITTI object benchmark.
@@ -78,16 +77,6 @@ class Labels:
                       cat("location"), cat("rotation_y"), cat("score") if scored == {True} else None)
 
 
-def _num(tok: str, path, lineno: int, col: str) -> float:
-    try:
-        v = float(tok)
-    except ValueError:
-        raise KittiFormatError(path, f"column '{col}': expected a number, got {tok!r}", lineno) from None
-    if not math.isfinite(v):
-        raise KittiFormatError(path, f"column '{col}': value must be finite, got {tok!r}", lineno)
-    return v
-
-
 def _is_number(tok: str) -> bool:
     try:
         float(tok)
@@ -130,7 +119,7 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
         typ = toks[0]
         if _is_number(typ):
             raise KittiFormatError(path, f"column 'type': expected an object type, got number {typ!r}", lineno)
-        vals = [_num(t, path, lineno, _COLUMNS[i + 1]) for i, t in enumerate(toks[1:])]
+        vals = [parse_finite(t, path, lineno, f"column '{_COLUMNS[i + 1]}'") for i, t in enumerate(toks[1:])]
         occ = vals[1]
         if occ != int(occ) or int(occ) not in (-1, 0, 1, 2, 3):
             raise KittiFormatError(path, f"column 'occluded': expected -1, 0, 1, 2 or 3, got {toks[2]!r}", lineno)
