@@ -106,7 +106,7 @@ def render_inspect(frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_
     bev[24:34, W - 210 : W - 10] = bar[None]
     cv2.putText(bev, "2 m", (W - 240, 33), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (200, 200, 200), 1, cv2.LINE_AA)
     cv2.putText(bev, "60 m", (W - 40, 48), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (200, 200, 200), 1, cv2.LINE_AA)
-    title = f"KITTI {frame.frame_id}  {W}x{H}  {len(objs)} objects"
+    title = f"KITTI {frame.frame_id} | {W} x {H} px | {len(objs)} objects"
     cv2.putText(img, title, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(img, title, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
     return np.concatenate([img, bev], 0)
