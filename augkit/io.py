@@ -8,6 +8,15 @@ import tempfile
 from pathlib import Path
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path`` (same suffix); on success it replaces ``path``.
@@ -20,6 +29,8 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
+        # mkstemp makes the file private (0600); give it the mode a plain open() would.
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -63,4 +74,3 @@ def save_npz(path: str | os.PathLike, arrays: dict, *, compress: bool = True) ->
                 info.compress_type = method
                 info.external_attr = 0o644 << 16
                 zf.writestr(info, buf.getvalue())
-        os.chmod(tmp, 0o644)

@@ -55,14 +55,12 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
     -------
     dict with ``n_meshes`` drawn and ``n_empty`` latents that decoded to no surface.
     """
-    import os
-    import tempfile
-    from pathlib import Path
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from augkit.io import atomic_path
 
     from augkit.errors import EmptyIsosurfaceError
 
@@ -114,17 +112,9 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
                  fontsize=11)
     fig.subplots_adjust(left=0.02, right=0.995, bottom=0.0, top=1 - 0.5 / (1.75 * rows + 0.5) - 0.01,
                         wspace=0.0, hspace=0.05)
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".png", dir=out.parent)
-    os.close(fd)
     try:
-        os.chmod(tmp, 0o644)
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_path(out_png) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
     finally:
         plt.close(fig)
     return {"n_meshes": len(cells), "n_empty": n_empty}

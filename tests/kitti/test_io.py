@@ -188,3 +188,12 @@ def test_input_never_modified(tmp_path):
     for fid in list_frames(KITTI_ROOT):
         load_frame(KITTI_ROOT, fid)
     assert {p: p.read_bytes() for p in KITTI_ROOT.rglob("*") if p.is_file()} == before
+
+
+def test_atomic_outputs_get_the_usual_file_mode(tmp_path):
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    write_label(tmp_path / "l.txt", read_label(KITTI_ROOT / "training" / "label_2" / "000008.txt"))
+    assert (tmp_path / "l.txt").stat().st_mode & 0o777 == 0o666 & ~mask
