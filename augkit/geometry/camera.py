@@ -103,10 +103,9 @@ def corners_to_box2d(corners, P, image_size=None, *, near: float = 0.1):
     uv, _ = project(pts, P)
     uv = uv.reshape(n, 24, 2)
     k2 = np.concatenate([keep, keep], 1)
-    big = np.where(k2[..., None], uv, np.nan)
-    with np.errstate(invalid="ignore"):
-        lo = np.nanmin(np.where(k2[..., None], big, np.inf), 1)
-        hi = np.nanmax(np.where(k2[..., None], big, -np.inf), 1)
+    # Kept endpoints lie at depth >= near, so their projections are finite.
+    lo = np.where(k2[..., None], uv, np.inf).min(1)
+    hi = np.where(k2[..., None], uv, -np.inf).max(1)
     box = np.concatenate([lo, hi], 1)
     none = ~keep.any(1)
     box[none] = np.nan

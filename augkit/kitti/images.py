@@ -14,16 +14,23 @@ from augkit.io import atomic_path
 MAX_DEPTH_M = 65535 / 256.0
 
 
+def _imread(path: Path, flags: int, kind: str, hint: str = "") -> np.ndarray:
+    """``cv2.imread`` with a KittiFormatError for a missing or undecodable file."""
+    import cv2
+
+    if not path.is_file():
+        raise KittiFormatError(path, f"{kind} file not found")
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise KittiFormatError(path, f"{kind} does not decode{hint}")
+    return img
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as (H, W, 3) uint8 **RGB**. Raises KittiFormatError if it does not decode."""
     import cv2
 
-    path = Path(path)
-    if not path.is_file():
-        raise KittiFormatError(path, "image file not found")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise KittiFormatError(path, "image does not decode (not a valid PNG/JPEG?)")
+    img = _imread(Path(path), cv2.IMREAD_COLOR, "image", " (not a valid PNG/JPEG?)")
     return np.ascontiguousarray(img[:, :, ::-1])
 
 
@@ -66,11 +73,7 @@ def read_depth(path: str | os.PathLike) -> np.ndarray:
     import cv2
 
     path = Path(path)
-    if not path.is_file():
-        raise KittiFormatError(path, "depth file not found")
-    u16 = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
-    if u16 is None:
-        raise KittiFormatError(path, "depth map does not decode")
+    u16 = _imread(path, cv2.IMREAD_ANYDEPTH, "depth map")
     if u16.dtype != np.uint16 or u16.ndim != 2:
         raise KittiFormatError(path, f"depth map must be a single-channel uint16 PNG, got {u16.dtype} {u16.shape}")
-    return (u16.astype(np.float32) / 256.0).astype(np.float32)
+    return u16.astype(np.float32) / np.float32(256.0)
