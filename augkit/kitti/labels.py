@@ -158,8 +158,7 @@ def read_label(path: str | os.PathLike, *, with_score: bool | None = None) -> La
 
 
 def _fmt(v: float, decimals: int) -> str:
-    s = f"{v:.{decimals}f}"
-    return s
+    return f"{v:.{decimals}f}"
 
 
 def format_labels(labels: Labels, *, decimals: int = 2, score_decimals: int = 4) -> str:
