@@ -35,7 +35,8 @@ def _register() -> None:
     from cli import inspect_cmd
 
     augkit.add_command(inspect_cmd.inspect)
-    for name in ("evaluate_cmd", "shape_space_cmd"):
+    # One module per stage; each defines ``register(group)``. A module not written yet is skipped.
+    for name in ("evaluate_cmd", "shape_space_cmd", "annotate_cmd", "meshes_cmd", "render_cmd", "train_cmd"):
         try:
             mod = __import__(f"cli.{name}", fromlist=["register"])
         except ModuleNotFoundError as e:

@@ -48,7 +48,9 @@ CLASSES = ("small_car", "car", "large_car", "suv")
 
 def bundled_space_path() -> Path:
     """Path of the shape space shipped in the repository (``data/shape_space/default.npz``)."""
-    return Path(__file__).resolve().parents[2] / "data" / "shape_space" / "default.npz"
+    from augkit.resources import bundled_space_path as _p
+
+    return _p()
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
