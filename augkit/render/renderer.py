@@ -1,0 +1,294 @@
+"""Offscreen rendering of textured meshes with a KITTI camera: colour, metric depth, instances.
+
+The world is the rectified camera-0 frame of KITTI (x right, y down, z forward; see
+:mod:`augkit.geometry.conventions`); the camera is camera 2 as ``P2 = K [I | t2]`` describes
+it. pyrender's camera looks down -z with +y up, so its pose is ``diag(1, -1, -1)`` placed at
+camera 2's centre ``-t2``; OpenGL puts the centre of pixel ``i`` at ``i + 0.5`` while augkit
+puts it at ``i``, so the principal point handed over is ``(cx + 0.5, cy + 0.5)``.
+
+Exact labels: every buffer is rendered with **one sample per pixel**. pyrender's default 4x
+multisampling resolves colour as an average over four samples but copies depth from one of
+them, so edge pixels would get the colour of a mix and the depth (and instance) of a single
+sample; at one sample per pixel colour, depth and instance describe the same surface point,
+the one under the pixel centre. The soft edge a composite needs is added afterwards, in 2D
+(:mod:`augkit.augment`), where it cannot touch the labels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from augkit.errors import MissingDependencyError
+from augkit.render.gl import import_pyrender
+
+
+class RenderItem(NamedTuple):
+    """One object to draw.
+
+    ``mesh`` : trimesh.Trimesh in its object frame, metres, with a texture
+    (``TextureVisuals`` with UVs) or vertex / face colours; drawn unlit (its colours are
+    shown as they are). ``T_cam_from_obj`` : (4, 4) float — object frame -> rectified
+    camera-0 frame (for a KITTI label: ``[R_y(ry) | (x, y, z)]``).
+    """
+
+    mesh: object
+    T_cam_from_obj: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class RenderLayers:
+    """What one render returns; all (H, W) in the image's pixel grid.
+
+    ``color`` : (H, W, 3) uint8 RGB of the objects (black where ``instance == 0``).
+    ``depth`` : (H, W) float32 metres, the third row of ``P2 @ [X, 1]`` of the surface point
+    under the pixel centre (z in camera 2's frame), 0 = background.
+    ``instance`` : (H, W) int32, ``k + 1`` where item ``k`` is the front surface, 0 = none.
+    """
+
+    color: np.ndarray
+    depth: np.ndarray
+    instance: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool — any object."""
+        return self.instance > 0
+
+
+def T_from_box(box) -> np.ndarray:
+    """(4, 4) ``T_cam_from_obj`` of a KITTI label box ``(x, y, z, h, w, l, ry)``.
+
+    The object frame is the one of ``docs/pipeline_formats.md`` (x forward, y down, z left,
+    origin at the bottom-face centre), so ``X_cam = R_y(ry) X_obj + (x, y, z)``.
+    """
+    from augkit.geometry import yaw_to_matrix
+
+    b = np.asarray(box, dtype=np.float64)
+    if b.shape != (7,):
+        raise ValueError(f"box must be (7,) as (x, y, z, h, w, l, ry), got {b.shape}")
+    T = np.eye(4)
+    T[:3, :3] = yaw_to_matrix(b[6])
+    T[:3, 3] = b[:3]
+    return T
+
+
+def _split_P2(P2) -> tuple[np.ndarray, np.ndarray]:
+    P2 = np.asarray(P2, dtype=np.float64)
+    if P2.shape != (3, 4) or not np.isfinite(P2).all():
+        raise ValueError(f"P2 must be a finite (3, 4) matrix, got shape {P2.shape}")
+    K = P2[:, :3]
+    if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise ValueError(f"P2 must be K [I | t] with K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got K = {K.tolist()}")
+    return K, np.linalg.solve(K, P2[:, 3])
+
+
+class Renderer:
+    """An offscreen pyrender renderer of fixed size (one GL context; keep one per process).
+
+    Parameters
+    ----------
+    width, height : image size in pixels.
+    znear, zfar : clip range, metres. The depth buffer has 24 bits; the error of the metric
+        depth read back grows as ``z^2 / (znear * 2^24)``: 0.4 mm at 60 m for ``znear = 0.5``
+        (a KITTI depth PNG stores 1/256 m = 3.9 mm steps).
+
+    Raises
+    ------
+    MissingDependencyError : no GL context can be made (names the backend tried).
+    """
+
+    #: pyrender meshes kept uploaded, keyed by the trimesh object they came from.
+    CACHE_SIZE = 256
+
+    def __init__(self, width: int, height: int, *, znear: float = 0.5, zfar: float = 300.0):
+        if int(width) < 1 or int(height) < 1:
+            raise ValueError(f"image size must be positive, got {width} x {height}")
+        if not 0 < znear < zfar:
+            raise ValueError(f"need 0 < znear < zfar, got {znear}, {zfar}")
+        self._pyrender, self.backend = import_pyrender()
+        pr = self._pyrender
+        try:
+            self._offscreen = pr.OffscreenRenderer(int(width), int(height))
+        except Exception as e:  # GL raises many types (RuntimeError, AssertionError, GLError...)
+            other = "osmesa" if self.backend == "egl" else "egl"
+            raise MissingDependencyError(
+                f"cannot create an offscreen OpenGL context with PYOPENGL_PLATFORM={self.backend} "
+                f"({type(e).__name__}: {e}); try PYOPENGL_PLATFORM={other}") from e
+        self.width, self.height = int(width), int(height)
+        self.znear, self.zfar = float(znear), float(zfar)
+        self._scene = pr.Scene(bg_color=np.zeros(4), ambient_light=np.ones(3))
+        self._cam_node = None
+        self._meshes: OrderedDict[int, tuple[object, object]] = OrderedDict()
+        self._use_crop = True  # tests switch it off to prove the window changes no pixel
+
+    # -- public ------------------------------------------------------------------------
+
+    def resize(self, width: int, height: int) -> None:
+        """Change the image size (KITTI images range from 1224 x 370 to 1242 x 376)."""
+        self.width, self.height = int(width), int(height)
+
+    def render(self, items: Sequence[RenderItem | tuple], P2) -> RenderLayers:
+        """Render ``items`` seen by camera 2.
+
+        Parameters
+        ----------
+        items : sequence of ``(mesh, T_cam_from_obj)`` (see :class:`RenderItem`).
+        P2 : (3, 4) float64 — KITTI projection of the rectified frame into ``image_2``.
+
+        Returns
+        -------
+        RenderLayers — colour, depth (m, 0 = background) and instance (k + 1) maps.
+        """
+        pr = self._pyrender
+        K, t2 = _split_P2(P2)
+        H, W = self.height, self.width
+        color = np.zeros((H, W, 3), np.uint8)
+        depth = np.zeros((H, W), np.float32)
+        instance = np.zeros((H, W), np.int32)
+        if not items:
+            return RenderLayers(color, depth, instance)
+        poses = []
+        for k, item in enumerate(items):
+            mesh, T = item
+            T = np.asarray(T, dtype=np.float64)
+            if T.shape != (4, 4) or not np.isfinite(T).all():
+                raise ValueError(f"item {k}: T_cam_from_obj must be a finite (4, 4) matrix, got {T.shape}")
+            poses.append(T)
+        crop = self._crop(items, poses, K, t2)
+        if crop is None:
+            return RenderLayers(color, depth, instance)
+        x0, y0, cw, ch = crop
+        self._set_camera(K, t2, x0, y0)
+        self._offscreen.viewport_width, self._offscreen.viewport_height = cw, ch
+        nodes = []
+        try:
+            for (mesh, _), T in zip(items, poses):
+                nodes.append(self._scene.add(self._pyrender_mesh(mesh), pose=T))
+            with _single_sample(pr):
+                c, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT)
+                # Instance ids as flat colours: id = R + 256 G + 65536 B.
+                seg = {n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
+                       for k, n in enumerate(nodes)}
+                s, _ = self._offscreen.render(self._scene, pr.RenderFlags.SEG, seg)
+        finally:
+            for n in nodes:
+                self._scene.remove_node(n)
+        s = s.astype(np.int32)
+        inst = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
+        c = np.where((inst > 0)[..., None], c, 0)
+        color[y0:y0 + ch, x0:x0 + cw] = c
+        depth[y0:y0 + ch, x0:x0 + cw] = d
+        instance[y0:y0 + ch, x0:x0 + cw] = inst
+        return RenderLayers(color, depth, instance)
+
+    def _crop(self, items, poses, K, t2):
+        """Viewport ``(x0, y0, w, h)`` covering every item's projected bounding box, or None
+        when nothing can be seen. Rendering only this window gives the same pixels as the
+        full image (same camera, shifted principal point) at a fraction of the fill and
+        read-back cost. Sizes are rounded up to 64 px so the framebuffer is rarely rebuilt."""
+        H, W = self.height, self.width
+        if not self._use_crop:
+            return 0, 0, W, H
+        lo, hi = np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
+        for (mesh, _), T in zip(items, poses):
+            b = np.asarray(mesh.bounds, dtype=np.float64)
+            corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+            cam = corners @ T[:3, :3].T + T[:3, 3] + t2
+            if (cam[:, 2] <= self.znear).any():
+                return 0, 0, W, H  # reaches the near plane: its projection is unbounded
+            if (cam[:, 2] >= self.zfar).all():
+                continue
+            uv = cam @ K.T
+            uv = uv[:, :2] / uv[:, 2:3]
+            lo, hi = np.minimum(lo, uv.min(0)), np.maximum(hi, uv.max(0))
+        if not np.isfinite(lo).all():
+            return None
+        x0, y0 = int(max(0, np.floor(lo[0]) - 1)), int(max(0, np.floor(lo[1]) - 1))
+        x1, y1 = int(min(W, np.ceil(hi[0]) + 2)), int(min(H, np.ceil(hi[1]) + 2))
+        if x1 <= x0 or y1 <= y0:
+            return None
+        cw, ch = min(W, -(-(x1 - x0) // 64) * 64), min(H, -(-(y1 - y0) // 64) * 64)
+        return min(x0, W - cw), min(y0, H - ch), cw, ch
+
+    def close(self) -> None:
+        """Free the GL context (also done when the process ends)."""
+        if self._offscreen is not None:
+            self._offscreen.delete()
+            self._offscreen = None
+            self._meshes.clear()
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _set_camera(self, K: np.ndarray, t2: np.ndarray, x0: int = 0, y0: int = 0) -> None:
+        pr = self._pyrender
+        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5 - x0, cy=K[1, 2] + 0.5 - y0,
+                                  znear=self.znear, zfar=self.zfar)
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[:3, 3] = -t2  # camera 2's centre in the rectified camera-0 frame
+        if self._cam_node is not None:
+            self._scene.remove_node(self._cam_node)
+        self._cam_node = self._scene.add(cam, pose=pose)
+
+    def _pyrender_mesh(self, mesh):
+        key = id(mesh)
+        hit = self._meshes.get(key)
+        if hit is not None and hit[0] is mesh:
+            self._meshes.move_to_end(key)
+            return hit[1]
+        if not hasattr(mesh, "faces") or not hasattr(mesh, "vertices"):
+            raise TypeError(f"expected a trimesh.Trimesh, got {type(mesh).__name__}")
+        pm = self._pyrender.Mesh.from_trimesh(mesh, smooth=False)
+        for prim in pm.primitives:
+            # A texture is shown as it is: its lighting is baked in. trimesh gives textured
+            # OBJ materials a grey diffuse factor (0.4) that glTF would multiply in.
+            if getattr(prim.material, "baseColorTexture", None) is not None:
+                prim.material.baseColorFactor = np.ones(4)
+        self._meshes[key] = (mesh, pm)  # holding ``mesh`` keeps its id from being reused
+        while len(self._meshes) > self.CACHE_SIZE:
+            self._meshes.popitem(last=False)
+        return pm
+
+
+@contextlib.contextmanager
+def _single_sample(pr):
+    """Make pyrender allocate its 'multisample' framebuffer with 0 samples (= one per pixel).
+
+    pyrender hard-codes 4 samples in ``Renderer._configure_main_framebuffer`` and has no
+    option for it; the framebuffer is (re)allocated on the first render and after a resize,
+    which happens inside this context.
+    """
+    mod = pr.renderer
+    orig = mod.glRenderbufferStorageMultisample
+    mod.glRenderbufferStorageMultisample = lambda target, samples, fmt, w, h: orig(target, 0, fmt, w, h)
+    try:
+        yield
+    finally:
+        mod.glRenderbufferStorageMultisample = orig
+
+
+_PROCESS_RENDERER: Renderer | None = None
+
+
+def get_renderer(width: int, height: int) -> Renderer:
+    """The process-wide renderer (created on first use, resized when the image size changes).
+
+    One GL context per process: creating contexts is slow (~0.1-0.5 s) and leaks under some
+    drivers; a worker process keeps this one for all its frames.
+    """
+    global _PROCESS_RENDERER
+    if _PROCESS_RENDERER is None or _PROCESS_RENDERER._offscreen is None:
+        _PROCESS_RENDERER = Renderer(width, height)
+    elif (_PROCESS_RENDERER.width, _PROCESS_RENDERER.height) != (int(width), int(height)):
+        _PROCESS_RENDERER.resize(width, height)
+    return _PROCESS_RENDERER

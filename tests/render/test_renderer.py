@@ -1,0 +1,144 @@
+"""The renderer against the geometry: KITTI label boxes rendered as meshes must cover their
+projected 2D box to a pixel and give the exact depth of the surface under each pixel centre."""
+
+import numpy as np
+import pytest
+
+from augkit.geometry import backproject, box_to_corners, corners_to_box2d, yaw_to_matrix
+from tests.conftest import FRAMES, KITTI_ROOT
+from tests.render.conftest import box_mesh
+
+pytestmark = pytest.mark.render
+
+
+def _cars(frames):
+    for fid in FRAMES:
+        f = frames[fid]
+        for k in np.nonzero(f.labels.type != "DontCare")[0]:
+            yield f, f.labels.boxes[k]
+
+
+def _ray_box_depth(uv, box, P2):
+    """Naive reference: depth (third row of P2 X) of the first hit of each pixel ray with the box, NaN on a miss."""
+    X1 = backproject(uv, np.ones(len(uv)), P2)
+    X2 = backproject(uv, np.full(len(uv), 2.0), P2)
+    R = yaw_to_matrix(box[6])
+    o = (X1 - box[:3]) @ R  # object frame (R^T x)
+    d = (X2 - X1) @ R
+    h, w, l = box[3:6]
+    lo, hi = np.array([-l / 2, -h, -w / 2]), np.array([l / 2, 0.0, w / 2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - o) / d, (hi - o) / d
+    tn = np.nanmax(np.minimum(t1, t2), 1)
+    tf = np.nanmin(np.maximum(t1, t2), 1)
+    hit = (tn <= tf) & (tf > 0)
+    X = X1 + tn[:, None] * (X2 - X1)
+    z = X @ P2[2, :3] + P2[2, 3]
+    return np.where(hit, z, np.nan)
+
+
+def test_box_covers_projected_box_to_a_pixel(renderer, frames):
+    n = 0
+    for f, box in _cars(frames):
+        renderer.resize(*f.image_size)
+        L = renderer.render([(box_mesh(box), _T(box))], f.calib.P2)
+        ys, xs = np.nonzero(L.instance == 1)
+        b2d, _ = corners_to_box2d(box_to_corners(box), f.calib.P2, f.image_size)
+        if np.isnan(b2d).any():
+            assert len(xs) == 0
+            continue
+        # A pixel is drawn when its centre is inside: first column ceil(x1), last floor(x2).
+        got = np.array([xs.min(), ys.min(), xs.max(), ys.max()])
+        want = np.array([np.ceil(b2d[0]), np.ceil(b2d[1]), np.floor(b2d[2]), np.floor(b2d[3])])
+        assert np.abs(got - want).max() <= 1, (f.frame_id, box, got, b2d)
+        assert (L.depth > 0).sum() == len(xs)
+        n += 1
+    assert n >= 12
+
+
+def _T(box):
+    from augkit.render import T_from_box
+
+    return T_from_box(box)
+
+
+def test_depth_is_third_row_of_P2(renderer, frames):
+    for f, box in list(_cars(frames))[:12]:
+        renderer.resize(*f.image_size)
+        L = renderer.render([(box_mesh(box), _T(box))], f.calib.P2)
+        ys, xs = np.nonzero(L.instance == 1)
+        ref = _ray_box_depth(np.stack([xs, ys], 1).astype(np.float64), box, f.calib.P2)
+        ok = ~np.isnan(ref)
+        assert ok.mean() > 0.99  # a few pixels exactly on an edge may miss the naive slab test
+        err = np.abs(L.depth[ys, xs][ok] - ref[ok])
+        # 24-bit depth buffer: z^2 / (znear 2^24) is 0.2 mm at 40 m.
+        assert err.max() < 1e-3 + 2e-7 * ref[ok].max() ** 2, (f.frame_id, err.max())
+
+
+def test_crop_window_changes_no_pixel(renderer, frames):
+    f = frames["000008"]
+    renderer.resize(*f.image_size)
+    items = [(box_mesh(b, (30 * i, 90, 200)), _T(b)) for i, b in enumerate(f.labels.boxes[3:6])]
+    a = renderer.render(items, f.calib.P2)
+    renderer._use_crop = False
+    try:
+        b = renderer.render(items, f.calib.P2)
+    finally:
+        renderer._use_crop = True
+    assert a.instance.any()
+    np.testing.assert_array_equal(a.instance, b.instance)
+    # Another projection matrix rounds the 24-bit depth buffer differently (< 0.5 mm).
+    np.testing.assert_allclose(a.depth, b.depth, rtol=0, atol=5e-4)
+    np.testing.assert_array_equal(a.color, b.color)
+
+
+def test_nearer_object_wins_and_instances_are_item_indices(renderer, frames):
+    f = frames["000001"]
+    renderer.resize(*f.image_size)
+    far = np.array([0.0, 1.6, 20.0, 1.5, 1.6, 4.0, 0.0])
+    near = np.array([0.5, 1.6, 12.0, 1.5, 1.6, 4.0, 0.3])
+    L = renderer.render([(box_mesh(far), _T(far)), (box_mesh(near), _T(near))], f.calib.P2)
+    assert set(np.unique(L.instance)) == {0, 1, 2}
+    assert L.depth[L.instance == 2].max() < L.depth[L.instance == 1].min()
+    # Everything drawn has depth, nothing else does.
+    np.testing.assert_array_equal(L.depth > 0, L.instance > 0)
+
+
+def test_texture_is_drawn_unlit(renderer, frames):
+    """Lighting is baked into extracted textures: texels must come out as they are."""
+    import trimesh
+    from PIL import Image
+
+    f = frames["000001"]
+    renderer.resize(*f.image_size)
+    box = np.array([0.0, 1.6, 15.0, 1.5, 1.6, 4.0, 0.0])
+    m = box_mesh(box)
+    tex = np.zeros((8, 8, 3), np.uint8)
+    tex[:] = (137, 66, 23)
+    m.visual = trimesh.visual.TextureVisuals(uv=np.full((len(m.vertices), 2), 0.5), image=Image.fromarray(tex))
+    L = renderer.render([(m, _T(box))], f.calib.P2)
+    px = L.color[L.instance == 1]
+    assert len(px) > 1000
+    assert np.abs(px.astype(int) - [137, 66, 23]).max() <= 1
+    assert (L.color[L.instance == 0] == 0).all()
+
+
+def test_nothing_to_draw_and_bad_input(renderer, frames):
+    f = frames["000001"]
+    renderer.resize(*f.image_size)
+    L = renderer.render([], f.calib.P2)
+    assert L.color.shape == (f.image_size[1], f.image_size[0], 3) and not L.instance.any()
+    behind = np.array([0.0, 1.6, -10.0, 1.5, 1.6, 4.0, 0.0])
+    assert not renderer.render([(box_mesh(behind), _T(behind))], f.calib.P2).instance.any()
+    with pytest.raises(ValueError, match="P2 must be"):
+        renderer.render([], np.eye(3))
+    with pytest.raises(ValueError, match="T_cam_from_obj"):
+        renderer.render([(box_mesh(behind), np.eye(3))], f.calib.P2)
+
+
+def test_backend_is_offscreen():
+    import os
+
+    import augkit.render  # noqa: F401  (sets the platform)
+
+    assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa")
