@@ -48,6 +48,8 @@ import numpy as np
 import trimesh
 
 from augkit.errors import ShapeSpaceError
+from augkit.io import atomic_write_text
+from augkit.resources import bundle_root
 
 __all__ = [
     "CAR_CLASSES",
@@ -72,7 +74,8 @@ __all__ = [
 CAR_CLASSES = ("small_car", "car", "large_car", "suv")
 
 #: Repository root: relative manifest paths are resolved against it.
-REPO_ROOT = Path(__file__).resolve().parents[2]
+#: (the checkout, or the copy inside an installed wheel: augkit.resources).
+REPO_ROOT = bundle_root()
 
 #: Where the ApolloScape JSON cars live when present (never copied into the repository).
 APOLLOSCAPE_DIR = REPO_ROOT.parent / "shared" / "data" / "car_models" / "apolloscape_license_unclear"
@@ -234,7 +237,7 @@ def write_manifest(records: list[AssetRecord], path: str | os.PathLike) -> None:
     for r in records:
         w.writerow([r.name, r.source, r.licence, r.car_class, repr(r.dims_lhw[0]), repr(r.dims_lhw[1]),
                     repr(r.dims_lhw[2]), r.path, r.units, r.up_axis, r.length_axis, f"{r.forward_sign:+d}", r.notes])
-    Path(path).write_text(buf.getvalue(), encoding="utf-8")
+    atomic_write_text(path, buf.getvalue())
 
 
 # ----------------------------------------------------------------------------- frames
