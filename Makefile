@@ -1,14 +1,17 @@
 # augkit — every target sets itself up on a fresh Debian machine and is idempotent.
 PYTHON ?= python3
 VENV   ?= .venv
-# Override for a CUDA build, e.g. `make test TORCH="torch==2.13.0 --index-url ..."`.
+# Any torch 2.x; changing TORCH re-installs torch (the stamp file is named after its value):
+#   CPU only: make test TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
+#   CUDA:     make test TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 TORCH  ?= torch==2.13.0
 PYRENDER ?= pyrender==0.1.45
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.augkit-installed
+TORCH_STAMP := $(VENV)/.torch-$(shell printf '%s' '$(TORCH)' | tr -c 'A-Za-z0-9.=+_-' '_')
 DEMO_OUT ?= out/demo
 
-.PHONY: setup sysdeps demo test bench shape-space clean
+.PHONY: setup sysdeps demo test bench shape-space clean wheel-check
 
 setup: $(STAMP)
 
@@ -22,12 +25,30 @@ sysdeps:
 	  else echo "note: libosmesa6 not installed (not root); EGL will be used"; fi; \
 	fi
 
-$(STAMP): pyproject.toml Makefile
-	$(MAKE) sysdeps
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+# Debian's python3 has no ensurepip without python3-venv: install it when venv fails (as root).
+$(BIN)/python:
+	@$(PYTHON) -m venv $(VENV) || { \
+	  rm -rf $(VENV); \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    v=$$($(PYTHON) -c 'import sys; print("%d.%d" % sys.version_info[:2])'); \
+	    echo "installing python$$v-venv (python3 -m venv failed)"; \
+	    (apt-get install -y -qq python$$v-venv >/dev/null 2>&1 || \
+	     (apt-get update -qq && apt-get install -y -qq python$$v-venv >/dev/null) || \
+	     apt-get install -y -qq python3-venv >/dev/null) && $(PYTHON) -m venv $(VENV); \
+	  else echo "error: $(PYTHON) -m venv failed; install python3-venv (apt-get install python3-venv)" >&2; exit 1; fi; }
+
+# Re-run whenever TORCH changes: a different value is a different stamp file. Uninstall first,
+# because pip keeps an installed 2.13.0+cpu for a "torch==2.13.0" from a CUDA index.
+$(TORCH_STAMP): | $(BIN)/python
 	$(BIN)/pip install -q --upgrade pip
+	rm -f $(VENV)/.torch-*
+	-$(BIN)/pip uninstall -y -q torch 2>/dev/null
 	$(BIN)/pip install -q $(TORCH)
-	$(BIN)/pip install -q -e ".[test]"
+	printf '%s\n' '$(TORCH)' > $@
+
+$(STAMP): pyproject.toml Makefile $(TORCH_STAMP)
+	$(MAKE) sysdeps
+	$(BIN)/pip install -q -e ".[all,test]"
 	$(BIN)/pip install -q --no-deps $(PYRENDER)
 	touch $@
 
@@ -54,3 +75,18 @@ SHAPE_SPACE ?= data/shape_space/default.npz
 shape-space: $(STAMP)
 	$(BIN)/augkit shape-space build --models bundled --out $(SHAPE_SPACE)
 	$(BIN)/augkit shape-space show $(SHAPE_SPACE) --out out/shape_space.png
+
+# The wheel, installed into a fresh venv outside the checkout, finds its bundled data
+# (KITTI frames, shape space): what `pip install .` gives a user. Reuses pip's cache.
+WHEEL_DIR ?= out/wheel
+wheel-check: $(STAMP)
+	rm -rf $(WHEEL_DIR) build && mkdir -p $(WHEEL_DIR)
+	$(BIN)/pip wheel -q --no-deps -w $(WHEEL_DIR) .
+	$(PYTHON) -m venv $(WHEEL_DIR)/venv
+	$(WHEEL_DIR)/venv/bin/pip install -q $(TORCH)
+	$(WHEEL_DIR)/venv/bin/pip install -q "$$(ls $(WHEEL_DIR)/augkit-*.whl)[shape]"
+	w=$$(realpath $(WHEEL_DIR)); tmp=$$(mktemp -d); cd $$tmp && \
+	  $$w/venv/bin/python -c 'import augkit.resources as r, sys; p = r.bundle_root(); print("bundle root:", p); sys.exit("not the wheel copy" if "site-packages" not in str(p) else 0)' && \
+	  $$w/venv/bin/augkit inspect --frame 000008 --out $$tmp/inspect.png && \
+	  $$w/venv/bin/augkit shape-space show --out $$tmp/space.png && \
+	  test -s $$tmp/inspect.png && test -s $$tmp/space.png && rm -rf $$tmp && echo "wheel-check: ok"

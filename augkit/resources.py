@@ -1,35 +1,74 @@
 """Where the bundled data lives: the ONE place that knows the paths.
 
 Every module that needs a bundled file (KITTI sample frames, the shape space, the CC0 cars,
-``assets_spec/``) asks here instead of walking ``Path(__file__).parents``. The hardening issue
-makes these resolve inside an installed wheel too; callers do not change.
+``assets_spec/``) asks here instead of walking ``Path(__file__).parents``.
 
-Resolution order: the environment variable ``AUGKIT_DATA`` (a folder laid out like the
-repository's ``data/``), then the source checkout.
+The bundled files sit under one **bundle root** laid out like the repository: ``data/``
+(``kitti/``, ``shape_space/``, ``car_models/``) and ``assets_spec/``. The root is
+
+1. the source checkout, when augkit is imported from one (``make setup``'s editable
+   install, or ``PYTHONPATH``);
+2. else the package data of an installed wheel, ``augkit/_bundled/`` (``setup.py`` copies
+   ``data/`` and ``assets_spec/`` there when it builds the wheel), found with
+   :mod:`importlib.resources`.
+
+The environment variable ``AUGKIT_DATA`` (a folder laid out like ``data/``) overrides the
+data folder, for a user who keeps the bundled data elsewhere.
 """
 
 from __future__ import annotations
 
 import os
+from importlib import resources as _ilr
 from pathlib import Path
 
-_REPO = Path(__file__).resolve().parents[1]
+__all__ = [
+    "bundle_root",
+    "repo_root",
+    "data_dir",
+    "assets_spec_dir",
+    "bundled_kitti_root",
+    "bundled_space_path",
+    "quaternius_dir",
+]
+
+_CHECKOUT = Path(__file__).resolve().parents[1]
+
+
+def _installed_root() -> Path:
+    # A wheel installs into a plain folder of site-packages, so the Traversable is a Path.
+    return Path(os.fspath(_ilr.files("augkit") / "_bundled"))
+
+
+def bundle_root() -> Path:
+    """Folder that holds ``data/`` and ``assets_spec/`` (the checkout, or the wheel's copy).
+
+    Returns
+    -------
+    Path
+        The source checkout when its ``data/`` exists, else ``<site-packages>/augkit/_bundled``
+        (which exists for a wheel install). Relative paths in the bundled manifests
+        (``data/car_models/...``) resolve against it.
+    """
+    if (_CHECKOUT / "data").is_dir() and (_CHECKOUT / "pyproject.toml").is_file():
+        return _CHECKOUT
+    return _installed_root()
 
 
 def repo_root() -> Path:
-    """The source checkout this package was imported from (may not exist for a wheel install)."""
-    return _REPO
+    """Alias of :func:`bundle_root`, kept for callers written before the wheel layout."""
+    return bundle_root()
 
 
 def data_dir() -> Path:
-    """Folder of the bundled data (``data/`` of the checkout, or ``$AUGKIT_DATA``)."""
+    """Folder of the bundled data (``$AUGKIT_DATA``, else ``<bundle root>/data``)."""
     env = os.environ.get("AUGKIT_DATA")
-    return Path(env) if env else _REPO / "data"
+    return Path(env) if env else bundle_root() / "data"
 
 
 def assets_spec_dir() -> Path:
-    """Folder of the asset specifications (``assets_spec/``)."""
-    return _REPO / "assets_spec"
+    """Folder of the asset specifications (``<bundle root>/assets_spec``)."""
+    return bundle_root() / "assets_spec"
 
 
 def bundled_kitti_root() -> Path:

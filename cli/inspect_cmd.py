@@ -6,16 +6,23 @@ import click
 
 
 @click.command("inspect")
-@click.argument("root", type=click.Path(file_okay=False, exists=True))
+@click.argument("root", type=click.Path(file_okay=False, exists=True), required=False)
 @click.option("--frame", "frame_id", required=True, help="Frame id, e.g. 000008.")
 @click.option("--out", "out_png", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
 def inspect(root: str, frame_id: str, out_png: str) -> None:
-    """Draw a frame's label boxes and LIDAR points on the image and in bird's-eye view."""
+    """Draw a frame's label boxes and LIDAR points on the image and in bird's-eye view.
+
+    ROOT is a KITTI object root (holding ``training/``) or ``training/`` itself; default: the
+    bundled sample frames (000000 000001 000002 000004 000008).
+    """
     import numpy as np
 
     from augkit.kitti import load_frame, write_image
+    from augkit.resources import bundled_kitti_root
     from augkit.viz.inspect import render_inspect
 
+    if root is None:
+        root = str(bundled_kitti_root())
     frame = load_frame(root, frame_id)
     pic = render_inspect(frame)
     write_image(out_png, np.ascontiguousarray(pic[:, :, ::-1]))

@@ -38,12 +38,13 @@ from scipy.interpolate import PchipInterpolator
 from scipy.ndimage import gaussian_filter1d
 
 from augkit.errors import ShapeSpaceError
+from augkit.resources import assets_spec_dir
 from augkit.shape.assets import CAR_CLASSES, AssetRecord
 
 __all__ = ["CarParams", "generate_car", "load_family_spec", "sample_car_params", "sample_family", "SPEC_PATH"]
 
 #: The family specification shipped with augkit.
-SPEC_PATH = Path(__file__).resolve().parents[2] / "assets_spec" / "parametric_cars.json"
+SPEC_PATH = assets_spec_dir() / "parametric_cars.json"
 
 #: Ring vertices per side segment (bottom, ramp, outer floor, lower corner, side, greenhouse,
 #: upper corner, top); the ring has ``2 * (1 + sum) - 2`` vertices.
