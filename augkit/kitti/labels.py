@@ -97,8 +97,9 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
 
     Raises
     ------
-    KittiFormatError : ``path:line: ...`` for a wrong column count, a non-number, NaN or
-        infinity, an unknown occlusion code, negative dimensions, an inverted 2D box.
+    KittiFormatError : ``path:line: ...`` for a wrong column count, an object type not in
+        :data:`KITTI_TYPES` (case matters), a non-number, NaN or infinity, an unknown occlusion
+        code, negative dimensions, an inverted 2D box.
     """
     rows = []
     ncols_seen = None
@@ -117,8 +118,14 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
         elif n != ncols_seen:
             raise KittiFormatError(path, f"expected {ncols_seen} columns like the lines before, got {n}", lineno)
         typ = toks[0]
-        if _is_number(typ):
-            raise KittiFormatError(path, f"column 'type': expected an object type, got number {typ!r}", lineno)
+        if typ not in KITTI_TYPES:
+            # The devkit compares types case-insensitively and skips unknown ones, so a typo
+            # ("Cars") silently scores 0: refuse it here.
+            near = [t for t in KITTI_TYPES if t.lower() == typ.lower()]
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            what = "number " if _is_number(typ) else ""
+            raise KittiFormatError(path, f"column 'type': expected an object type ({', '.join(KITTI_TYPES)}), "
+                                         f"got {what}{typ!r}{hint}", lineno)
         vals = [parse_finite(t, path, lineno, f"column '{_COLUMNS[i + 1]}'") for i, t in enumerate(toks[1:])]
         occ = vals[1]
         if occ != int(occ) or int(occ) not in (-1, 0, 1, 2, 3):

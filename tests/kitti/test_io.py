@@ -54,6 +54,11 @@ def test_label_values(frames):
         ("Car 0.00 0 1.0 5 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "x1 <= x2"),
         ("Car 0.00 0 1.0 1 2 3 4 -1.5 1.6 3.9 1 2 10 0.1", "dimensions h w l must be >= 0"),
         ("1.0 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "expected an object type"),
+        ("Cars 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1",
+         "column 'type': expected an object type (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, "
+         "Misc, DontCare), got 'Cars'"),
+        ("car 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "got 'car' (did you mean 'Car'?)"),
+        ("Bus 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "got 'Bus'"),
     ],
 )
 def test_label_errors_name_file_and_line(tmp_path, line, msg):
