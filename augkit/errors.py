@@ -48,3 +48,11 @@ class ShapeSpaceError(AugkitError, ValueError):
 
 class EvaluationError(AugkitError, ValueError):
     """The evaluation cannot run on this input (no frames, unknown class, missing directory)."""
+
+
+class AnnotateError(AugkitError, ValueError):
+    """annotate-shapes cannot run on this input (bad SHAPES file, mismatching space, bad mask or option)."""
+
+
+class MeshLibraryError(AugkitError, ValueError):
+    """extract-meshes cannot build a mesh library (bad SHAPES file, or no mesh could be written)."""

@@ -1,0 +1,210 @@
+r"""Per-instance LIDAR evidence of a KITTI frame: the car's points, its free space, its visibility.
+
+For every labelled object of a frame this module gathers, from the scan alone:
+
+* the object's **points**: scan points inside the label box (grown by
+  :attr:`ExtractConfig.box_margin`), with the **ground removed** — points within
+  :attr:`ExtractConfig.ground_clearance` of the frame's ground plane (a RANSAC plane fitted
+  to the low points of the scan) or of the box's bottom face;
+* the **rays** that pass through the box: scan points beyond the box whose ray from the
+  sensor crosses it (the space before their hit is free, so the car cannot be there);
+* which of the object's points the camera **sees**: a point is hidden when another scan
+  point that is not the object's (and not ground) projects within
+  :attr:`ExtractConfig.occlusion_radius_px` pixels and lies more than
+  :attr:`ExtractConfig.occlusion_depth_m` nearer. LIDAR and camera sit ~27 cm apart, so the
+  scanner sees points the camera does not; only seen points may seed an image mask.
+
+Frames: points are kept in the rectified camera frame (``points_cam``) and in the
+canonical object frame of the label (``points_obj``: x forward, y down, z left, origin at
+the bottom centre, metres; ``X_cam = R_y(ry) X_obj + t``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from augkit.geometry import points_in_boxes, project, yaw_to_matrix
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    """How an instance's points are cut out of the scan."""
+
+    box_margin: float = 0.1
+    """Metres added to the label box on every side (labels are not exact to the centimetre)."""
+    ground_clearance: float = 0.12
+    """Points closer than this (m) to the ground plane or above the box bottom are ground."""
+    occlusion_radius_px: int = 3
+    """Half size (px) of the window in which a nearer foreign point hides a point."""
+    occlusion_depth_m: float = 0.6
+    """A foreign point at least this much nearer (m) hides the point."""
+    max_free_rays: int = 4000
+    """At most this many through-box rays are kept per instance (evenly subsampled)."""
+
+
+@dataclass(frozen=True, eq=False)
+class InstanceEvidence:
+    """What the scan says about one labelled object."""
+
+    label_index: int
+    """0-based line in ``label_2``."""
+    box: np.ndarray
+    """(7,) float64 ``x, y, z, h, w, l, ry`` as read."""
+    points_cam: np.ndarray
+    """(N, 3) float64 object points (ground removed), rectified camera frame, metres."""
+    points_obj: np.ndarray
+    """(N, 3) float64 the same points in the canonical object frame, metres."""
+    visible: np.ndarray
+    """(N,) bool — the camera sees the point (not hidden behind a nearer foreign point)."""
+    origin_obj: np.ndarray
+    """(3,) float64 the LIDAR origin in the object frame, metres."""
+    through_obj: np.ndarray = field(repr=False)
+    """(R, 3) float64 hits of scan points beyond the box whose ray crosses it, object frame."""
+
+
+def _ransac_plane(points: np.ndarray, thresh: float, iters: int = 200) -> np.ndarray | None:
+    """Plane ``n . X + d = 0`` (unit ``n`` pointing up, i.e. n_y < 0) with most inliers; None if too few points."""
+    if len(points) < 50:
+        return None
+    # Fixed seed: ground fitting is part of the data extraction and must be reproducible.
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(points), size=(iters, 3))
+    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-9
+    n, a = n[ok] / norm[ok, None], a[ok]
+    n[n[:, 1] > 0] *= -1
+    # Ground is roughly horizontal: normal within 15 deg of "up" (-y).
+    keep = n[:, 1] < -np.cos(np.radians(15))
+    if not keep.any():
+        return None
+    n, a = n[keep], a[keep]
+    d = -(n * a).sum(1)
+    counts = (np.abs(points @ n.T + d) < thresh).sum(0)
+    best = int(np.argmax(counts))
+    inl = np.abs(points @ n[best] + d[best]) < thresh
+    # Least-squares refinement on the inliers (y as a function of x, z).
+    P = points[inl]
+    A = np.c_[P[:, 0], P[:, 2], np.ones(len(P))]
+    coef, *_ = np.linalg.lstsq(A, P[:, 1], rcond=None)
+    # y = c0 x + c1 z + c2  <=>  c0 x - y + c1 z + c2 = 0
+    nn = np.array([coef[0], -1.0, coef[1]])
+    s = np.linalg.norm(nn)
+    return np.array([*(nn / s), coef[2] / s])
+
+
+def ground_plane(points_cam: np.ndarray) -> np.ndarray | None:
+    """The frame's ground plane ``(nx, ny, nz, d)`` (``n . X + d = 0``, ``n`` up, unit) or None.
+
+    RANSAC over the scan points in front of the camera and below the camera's height (a
+    deterministic, fixed-seed sample).
+    """
+    p = points_cam
+    sel = (p[:, 2] > 2) & (p[:, 2] < 40) & (np.abs(p[:, 0]) < 20) & (p[:, 1] > 0.8)
+    return _ransac_plane(p[sel], 0.08)
+
+
+def height_above(plane: np.ndarray | None, points_cam: np.ndarray) -> np.ndarray:
+    """(N,) signed height (m) of points above a plane from :func:`ground_plane` (inf when None)."""
+    if plane is None:
+        return np.full(len(points_cam), np.inf)
+    return points_cam @ plane[:3] + plane[3]
+
+
+def _ray_box_entry(origin: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Slab test: (t_in, t_out) of rays ``origin + t dirs`` against the box [lo, hi]; t_in > t_out = miss."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dirs
+        t0 = (lo - origin) * inv
+        t1 = (hi - origin) * inv
+    t_in = np.nanmax(np.minimum(t0, t1), axis=1)
+    t_out = np.nanmin(np.maximum(t0, t1), axis=1)
+    return t_in, t_out
+
+
+def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size, indices,
+                      cfg: ExtractConfig = ExtractConfig()) -> dict[int, InstanceEvidence]:
+    """Cut each selected label's evidence out of one scan.
+
+    Parameters
+    ----------
+    points_velo : (P, 4) float32 scan (velodyne frame) or None (no scan: empty evidence).
+    calib : :class:`augkit.kitti.Calib`.
+    labels : :class:`augkit.kitti.Labels` of the frame (all lines).
+    image_size : (width, height) of ``image_2``.
+    indices : label lines to extract (0-based).
+
+    Returns
+    -------
+    {label_index: InstanceEvidence}
+    """
+    boxes = labels.boxes
+    out: dict[int, InstanceEvidence] = {}
+    empty3 = np.zeros((0, 3))
+    if points_velo is None or len(points_velo) == 0:
+        for k in indices:
+            out[k] = InstanceEvidence(k, boxes[k].copy(), empty3, empty3, np.zeros(0, bool),
+                                      np.zeros(3), empty3)
+        return out
+    pts = calib.velo_to_rect(points_velo)
+    origin = calib.velo_to_rect(np.zeros((1, 3)))[0]
+    plane = ground_plane(pts)
+    ground = height_above(plane, pts) < cfg.ground_clearance
+    real = np.array([t != "DontCare" for t in labels.type])
+    inside_any = points_in_boxes(pts, boxes[real], margin=cfg.box_margin) if real.any() else np.zeros((0, len(pts)), bool)
+    owner = np.full(len(pts), -1)
+    real_idx = np.flatnonzero(real)
+    for j in range(len(real_idx))[::-1]:
+        owner[inside_any[j]] = real_idx[j]
+    uv, depth = project(pts, calib.P2)
+    W, H = image_size
+    in_img = (depth > 0.5) & (uv[:, 0] > -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < H - 0.5)
+    pix = np.zeros((len(pts), 2), dtype=np.int64)
+    pix[in_img] = np.rint(uv[in_img]).astype(np.int64)
+    for k in indices:
+        b = boxes[k]
+        R = yaw_to_matrix(b[6])
+        mine = points_in_boxes(pts, b, margin=cfg.box_margin)
+        obj = (pts[mine] - b[:3]) @ R  # R^T (X - t), row form
+        keep = (~ground[mine]) & (obj[:, 1] < -cfg.ground_clearance)
+        pc, po = pts[mine][keep], obj[keep]
+        # Visibility: the nearest foreign, non-ground point around each of the object's pixels.
+        sel_idx = np.flatnonzero(mine)[keep]
+        vis = np.ones(len(pc), bool)
+        cand = sel_idx[in_img[sel_idx]]
+        if len(cand):
+            r = cfg.occlusion_radius_px
+            x1, y1 = pix[cand].min(0) - r
+            x2, y2 = pix[cand].max(0) + r
+            foreign = in_img & ~mine & ~ground & (pix[:, 0] >= x1) & (pix[:, 0] <= x2) & (pix[:, 1] >= y1) & (pix[:, 1] <= y2)
+            if foreign.any():
+                zb = np.full((y2 - y1 + 1, x2 - x1 + 1), np.inf, np.float32)
+                np.minimum.at(zb, (pix[foreign, 1] - y1, pix[foreign, 0] - x1), depth[foreign].astype(np.float32))
+                import cv2
+
+                zb = cv2.erode(zb, np.ones((2 * r + 1, 2 * r + 1), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                               borderValue=np.inf)
+                near = zb[pix[cand, 1] - y1, pix[cand, 0] - x1] < depth[cand] - cfg.occlusion_depth_m
+                pos = np.searchsorted(sel_idx, cand)
+                vis[pos[near]] = False
+        vis[~in_img[sel_idx]] = False
+        # Rays through the box that hit beyond it: free space inside the box before the hit.
+        o_obj = (origin - b[:3]) @ R
+        lo = np.array([-b[5] / 2, -b[3], -b[4] / 2])
+        hi = np.array([b[5] / 2, 0.0, b[4] / 2])
+        far = (~mine) & (~ground)
+        # Cheap pre-filter: only points whose distance exceeds the box's nearest distance.
+        p_obj = (pts[far] - b[:3]) @ R
+        d = p_obj - o_obj
+        rng_ = np.linalg.norm(d, axis=1)
+        dirs = d / np.maximum(rng_, 1e-9)[:, None]
+        t_in, t_out = _ray_box_entry(o_obj, dirs, lo, hi)
+        hit = (t_in < t_out) & (t_in > 0) & (rng_ > t_in + 0.05)
+        thr = p_obj[hit]
+        if len(thr) > cfg.max_free_rays:
+            thr = thr[np.linspace(0, len(thr) - 1, cfg.max_free_rays).astype(np.int64)]
+        out[k] = InstanceEvidence(k, b.copy(), pc, po, vis, o_obj, thr)
+    return out

@@ -1,0 +1,401 @@
+r"""annotate-shapes: fit the shape space to every labelled car of a set of KITTI frames.
+
+Order of work per frame (one function knows it, :func:`annotate_frame`):
+load frame -> LIDAR evidence of every labelled object (:mod:`augkit.annotate.instances`) ->
+masks, given or derived nearest first (:mod:`augkit.annotate.segment`) -> per selected
+instance: :func:`~augkit.annotate.objective.build_problem` -> greedy search from every
+median (:mod:`augkit.annotate.search`) -> measures on the fitted mesh -> one record.
+
+The library entry point for other stages is :func:`annotate_frames`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from augkit.annotate.instances import ExtractConfig, extract_instances
+from augkit.annotate.objective import FitConfig, build_problem
+from augkit.annotate.records import read_records, record_line, space_sha256
+from augkit.annotate.search import greedy_search, refine_gradient
+from augkit.annotate.segment import MaskConfig, depth_order, derive_masks, occluder_pixels
+from augkit.errors import AnnotateError, EmptyIsosurfaceError
+
+
+@dataclass(frozen=True)
+class AnnotateConfig:
+    """Everything annotate-shapes can be told (the CLI fills it)."""
+
+    classes: tuple[str, ...] = ("Car",)
+    """Label types to fit."""
+    fit: FitConfig = field(default_factory=FitConfig)
+    extract: ExtractConfig = field(default_factory=ExtractConfig)
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    refine: bool = False
+    """Follow the greedy search with gradient steps (finite differences through the decoder)."""
+    min_points: int = 20
+    """Fewer car points than this: ``quality.ok`` false ("too few points")."""
+    max_truncation: float = 0.5
+    """Label truncation above this: ``quality.ok`` false."""
+    max_occlusion: int = 2
+    """Label occlusion level at or above this: ``quality.ok`` false."""
+
+
+# --------------------------------------------------------------------------------------
+# Measures on the fitted mesh
+# --------------------------------------------------------------------------------------
+def mesh_silhouette(mesh, box: np.ndarray, P2: np.ndarray, image_size) -> np.ndarray:
+    """(H, W) bool silhouette of a canonical-frame mesh placed at a label box, projected with P2.
+
+    Exact polygon fill of every triangle (sub-pixel fixed point); triangles with a vertex
+    closer than 0.1 m to the camera plane are skipped.
+    """
+    import cv2
+
+    from augkit.geometry import project, yaw_to_matrix
+
+    W, H = image_size
+    v = np.asarray(mesh.vertices) @ yaw_to_matrix(box[6]).T + box[:3]
+    uv, depth = project(v, P2)
+    f = np.asarray(mesh.faces)
+    ok = (depth[f] > 0.1).all(1)
+    tri = uv[f[ok]]
+    sil = np.zeros((H, W), np.uint8)
+    if len(tri):
+        shift = 4
+        pts = np.rint(tri * (1 << shift)).astype(np.int32)
+        # Limit coordinates so cv2's fixed point arithmetic cannot overflow.
+        pts = np.clip(pts, -(1 << 24), 1 << 24)
+        cv2.fillPoly(sil, list(pts), 1, lineType=cv2.LINE_8, shift=shift)
+    return sil.astype(bool)
+
+
+def masked_iou(a: np.ndarray, b: np.ndarray, ignore: np.ndarray | None) -> float | None:
+    """IoU of two bool masks outside ``ignore``; None when both are empty there."""
+    if ignore is not None:
+        a, b = a & ~ignore, b & ~ignore
+    u = int((a | b).sum())
+    return None if u == 0 else float((a & b).sum() / u)
+
+
+def _measures(space, latent_tsdf, dims, box, points_obj, mask, ignore, P2, image_size):
+    """(points_to_surface_m or None, mask_iou or None, mesh or None) of one decoded shape."""
+    from augkit.shape.mesh import point_to_mesh_distance, tsdf_to_mesh
+
+    try:
+        mesh = tsdf_to_mesh(latent_tsdf, space.grid, dims)
+    except EmptyIsosurfaceError:
+        return None, None, None
+    p2s = float(np.median(point_to_mesh_distance(points_obj, mesh))) if len(points_obj) else None
+    iou = masked_iou(mesh_silhouette(mesh, box, P2, image_size), mask, ignore) if mask is not None else None
+    return p2s, iou, mesh
+
+
+def _r(x, nd=6):
+    return None if x is None else round(float(x), nd)
+
+
+# --------------------------------------------------------------------------------------
+# One instance, one frame
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ShapeFit:
+    """One fitted instance: its record and what the preview and mesh export need."""
+
+    record: dict
+    mesh: object | None
+    mask: np.ndarray | None
+    box: np.ndarray
+
+
+def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: str, ignore, P2, image_size,
+                 has_scan: bool, cfg: AnnotateConfig, rng: np.random.Generator, sha: str) -> ShapeFit:
+    """Fit one labelled instance and build its SHAPES record."""
+    t0 = time.perf_counter()
+    box = labels.boxes[k]
+    dims = np.array([box[5], box[3], box[4]])
+    fitcfg = cfg.fit
+    prob = build_problem(box, ev.points_obj, ev.origin_obj, ev.through_obj, mask, ignore, P2, labels.bbox[k],
+                         space.grid, fitcfg)
+    starts = dict(space.medians)
+    n_pts = len(ev.points_obj)
+    reasons = []
+    if not has_scan:
+        reasons.append("no velodyne scan: fit from the mask alone" if mask is not None else "no velodyne scan")
+    if n_pts == 0 and mask is None:
+        reasons.append("no LIDAR points and no mask: not fitted, mean shape recorded")
+    if not (n_pts == 0 and mask is None):
+        res = greedy_search(prob, space, starts, rng)
+        if cfg.refine:
+            res = refine_gradient(prob, space, res, starts[res.start])
+        latent, start, obj, terms, tsdf = res.latent, res.start, res.objective, res.terms, res.tsdf
+        mean_obj = res.start_objectives["all"]
+    else:
+        latent = starts["all"] / np.linalg.norm(starts["all"])
+        tsdf = space.decode_tsdf(latent)[0]
+        obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
+        start, obj, terms, mean_obj = "all", float(obj_a[0]), {t: float(v[0]) for t, v in terms_a.items()}, float(obj_a[0])
+    p2s, iou, mesh = _measures(space, tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
+    mean_tsdf = space.decode_tsdf(starts["all"])[0]
+    m_p2s, m_iou, _ = _measures(space, mean_tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
+    if 0 < n_pts < cfg.min_points:
+        reasons.append(f"too few points ({n_pts} < {cfg.min_points})")
+    if labels.truncated[k] > cfg.max_truncation:
+        reasons.append(f"heavily truncated ({labels.truncated[k]:.2f})")
+    if labels.occluded[k] >= cfg.max_occlusion:
+        reasons.append(f"heavily occluded (level {int(labels.occluded[k])})")
+    if (n_pts or mask is not None) and not obj < mean_obj - 1e-9:
+        reasons.append("fit no better than the mean shape")
+    if mesh is None:
+        reasons.append("fitted shape has no surface")
+    rec = {
+        "frame": frame_id,
+        "label_index": int(k),
+        "class": str(labels.type[k]),
+        "box": [float(x) for x in box],
+        "dims_lhw": [float(x) for x in dims],
+        "latent": [float(x) for x in latent / np.linalg.norm(latent)],
+        "space_sha256": sha,
+        "start_median": start,
+        "objective": _r(obj, 8),
+        "terms": {t: _r(v, 8) for t, v in terms.items()},
+        "n_points": int(n_pts),
+        "mask_source": mask_source,
+        "mask_iou": _r(iou, 4),
+        "points_to_surface_m": _r(p2s, 4),
+        "quality": {"ok": not reasons, "reason": "; ".join(reasons)},
+        "mean_shape": {"objective": _r(mean_obj, 8), "mask_iou": _r(m_iou, 4), "points_to_surface_m": _r(m_p2s, 4)},
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    return ShapeFit(rec, mesh, mask, box)
+
+
+def frame_masks(frame, evidence, cfg: AnnotateConfig, masks_dir: Path | None):
+    """{label_index: (mask or None, source)} for every labelled object, and the depth order."""
+    from augkit.kitti import read_mask
+
+    labels = frame.labels
+    real = [i for i in range(len(labels)) if labels.type[i] != "DontCare"]
+    order = depth_order(labels, real)
+    path = None if masks_dir is None else masks_dir / f"{frame.frame_id}.png"
+    if path is not None and path.is_file():
+        m = read_mask(path, frame.image_size, len(labels))
+        out = {}
+        for k in real:
+            mk = m == k + 1
+            out[k] = (mk, "given") if mk.any() else (None, "none")
+        return out, order
+    return derive_masks(frame.image, frame.calib, labels, evidence, order, cfg.mask), order
+
+
+def instance_rng(seed: int, frame_id: str, k: int) -> np.random.Generator:
+    """The generator of one instance: a function of the seed, frame and label line only, so any
+    number of workers and any resume give the same numbers."""
+    fid = int(frame_id) if frame_id.isdigit() else int.from_bytes(frame_id.encode()[:8], "little")
+    return np.random.default_rng([seed, fid, k])
+
+
+def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int, sha: str,
+                   masks_dir: Path | None = None, skip: frozenset = frozenset()) -> list[ShapeFit]:
+    """Fit every selected instance of one frame (label lines in ``skip`` are left out)."""
+    from augkit.kitti import load_frame
+
+    frame = load_frame(root, frame_id)
+    labels = frame.labels
+    sel = [i for i in range(len(labels)) if labels.type[i] in cfg.classes]
+    real = [i for i in range(len(labels)) if labels.type[i] != "DontCare"]
+    evidence = extract_instances(frame.points_velo, frame.calib, labels, frame.image_size, real, cfg.extract)
+    masks, order = frame_masks(frame, evidence, cfg, masks_dir)
+    fits = []
+    for k in sel:
+        if k in skip:
+            continue
+        mask, src = masks.get(k, (None, "none"))
+        ignore = occluder_pixels(masks, order, k, frame.image.shape[:2])
+        fits.append(fit_instance(space, frame.frame_id, k, labels, evidence[k], mask, src, ignore, frame.calib.P2,
+                                 frame.image_size, frame.points_velo is not None, cfg,
+                                 instance_rng(seed, frame.frame_id, k), sha))
+    return fits
+
+
+# --------------------------------------------------------------------------------------
+# Workers
+# --------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _worker_init(space_path: str, threads: int):
+    import torch
+
+    torch.set_num_threads(threads)
+    from augkit.shape.space import ShapeSpace
+
+    _WORKER["space"] = ShapeSpace.load(space_path)
+
+
+def _frame_job(args):
+    root, fid, cfg, seed, sha, masks_dir, skip, export_dir, preview_dir = args
+    try:
+        fits = annotate_frame(_WORKER["space"], root, fid, cfg, seed=seed, sha=sha, masks_dir=masks_dir, skip=skip)
+        _write_outputs(root, fid, fits, export_dir, preview_dir)
+    except Exception as e:  # noqa: BLE001 — carried to the parent, re-raised there
+        from augkit.errors import AugkitError
+
+        if isinstance(e, AugkitError):
+            return ("error", str(e))
+        raise
+    return ("ok", [f.record for f in fits])
+
+
+def _write_outputs(root, fid, fits, export_dir, preview_dir):
+    from augkit.io import atomic_path
+
+    if export_dir is not None:
+        for f in fits:
+            if f.mesh is not None:
+                with atomic_path(Path(export_dir) / f"{fid}_{f.record['label_index']}.ply") as tmp:
+                    f.mesh.export(tmp, file_type="ply")
+    if preview_dir is not None:
+        from augkit.annotate.preview import draw_preview
+
+        draw_preview(root, fid, fits, Path(preview_dir) / f"{fid}.png")
+
+
+def _selected_instances(root, frame_ids, classes) -> dict[str, list[int]]:
+    from augkit.kitti import read_label
+    from augkit.kitti.dataset import resolve_root
+
+    r = resolve_root(root)
+    out = {}
+    for fid in frame_ids:
+        labels = read_label(r / "label_2" / f"{fid}.txt", with_score=False)
+        out[fid] = [i for i in range(len(labels)) if labels.type[i] in classes]
+    return out
+
+
+def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: AnnotateConfig = AnnotateConfig(),
+                    seed: int = 0, workers: int = 1, masks_dir=None, export_dir=None, preview_dir=None,
+                    progress: bool = True) -> list[dict]:
+    """Fit every selected instance of ``frame_ids`` and write SHAPES.jsonl to ``out_path``.
+
+    Resumable: records already in ``out_path`` (or in its ``.partial`` journal) made with the
+    same shape space are kept and their instances not refitted. ``workers > 1`` uses spawned
+    processes; records are the same bytes (but ``seconds``) for any ``workers``.
+
+    Parameters
+    ----------
+    root : KITTI object root (holds ``training/``, or is it).
+    frame_ids : iterable of 6-digit frame ids, fitted in sorted order.
+    out_path : the SHAPES.jsonl to write.
+    space_path : shape-space ``.npz`` (None: the bundled one).
+    cfg : :class:`AnnotateConfig`.
+    seed : seeds every instance's search (with its frame and label line).
+    masks_dir : folder of ``mask_2``-format PNGs (``NNNNNN.png``); frames without one derive masks.
+    export_dir : write ``NNNNNN_K.ply`` fitted meshes (canonical object frame, metres) there.
+    preview_dir : write ``NNNNNN.png`` previews there.
+
+    Returns
+    -------
+    list of records (dicts), in file order.
+    """
+    from augkit.resources import bundled_space_path
+    from augkit.shape.space import ShapeSpace
+
+    space_path = Path(bundled_space_path() if space_path is None else space_path)
+    space = ShapeSpace.load(space_path)
+    # Fail now, not in a worker, when the weights do not fit the latent size.
+    space.decode_tsdf(space.medians["all"])
+    if "all" not in space.medians:
+        raise AnnotateError(f"{space_path}: the shape space has no 'all' median")
+    sha = space_sha256(space_path)
+    out_path = Path(out_path)
+    journal = out_path.with_name(out_path.name + ".partial")
+    frame_ids = sorted(dict.fromkeys(str(f) for f in frame_ids))
+    if not frame_ids:
+        raise AnnotateError("no frames to annotate")
+    masks_dir = None if masks_dir is None else Path(masks_dir)
+    if masks_dir is not None and not masks_dir.is_dir():
+        raise AnnotateError(f"{masks_dir}: --masks is not a directory")
+    wanted = _selected_instances(root, frame_ids, set(cfg.classes))
+    done: dict[tuple[str, int], dict] = {}
+    for src in (out_path, journal):
+        if src.is_file():
+            for i, rec in enumerate(read_records(src, allow_partial_tail=src == journal), 1):
+                if rec["space_sha256"] != sha:
+                    raise AnnotateError(
+                        f"{src}:{i}: record made with shape space {rec['space_sha256']}, this run uses {sha} "
+                        f"({space_path}, latent size {space.latent_dim}); use another --out or the same --shape-space")
+                if len(rec["latent"]) != space.latent_dim:
+                    raise AnnotateError(f"{src}:{i}: latent of size {len(rec['latent'])}, the space has {space.latent_dim}")
+                done[(rec["frame"], int(rec["label_index"]))] = rec
+    # Rewrite the journal with only complete lines, then append as frames finish.
+    keep_lines = "".join(record_line(done[k]) for k in sorted(done))
+    from augkit.io import atomic_write_text
+
+    atomic_write_text(journal, keep_lines)
+    jobs = []
+    for fid in frame_ids:
+        todo = [k for k in wanted[fid] if (fid, k) not in done]
+        if todo:
+            skip = frozenset(k for k in wanted[fid] if (fid, k) in done)
+            jobs.append((str(root), fid, cfg, seed, sha, masks_dir, skip, export_dir, preview_dir))
+    n_todo = sum(len(wanted[j[1]]) - len(j[6]) for j in jobs)
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_todo, desc="annotate-shapes", unit="inst", disable=not progress)
+    fd = os.open(journal, os.O_WRONLY | os.O_APPEND)
+    try:
+        def consume(results):
+            for kind, payload in results:
+                if kind == "error":
+                    raise AnnotateError(payload)
+                for rec in payload:
+                    done[(rec["frame"], rec["label_index"])] = rec
+                    # One write per whole line: a kill never leaves half a record.
+                    os.write(fd, record_line(rec).encode("utf-8"))
+                    bar.update(1)
+        if workers <= 1 or len(jobs) <= 1:
+            import torch
+
+            torch.set_num_threads(min(2, os.cpu_count() or 1))
+            _WORKER["space"] = space
+            consume(_frame_job(j) for j in jobs)
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_worker_init, initargs=(str(space_path), 1)) as pool:
+                consume(pool.imap(_frame_job, jobs))
+    finally:
+        os.close(fd)
+        bar.close()
+    keys = [(fid, k) for fid in frame_ids for k in wanted[fid]]
+    recs = [done[k] for k in keys]
+    atomic_write_text(out_path, "".join(record_line(r) for r in recs))
+    journal.unlink(missing_ok=True)
+    return recs
+
+
+def parse_frame_ids(spec: str | None, root) -> list[str]:
+    """``--frames``: None (every frame of the root), a comma-separated list, or a split file."""
+    from augkit.kitti import list_frames, read_split
+
+    if spec is None:
+        return list_frames(root)
+    p = Path(spec)
+    if p.is_file():
+        return [str(x) for x in read_split(p)]
+    ids = [s.strip() for s in spec.split(",") if s.strip()]
+    bad = [s for s in ids if not s.isdigit()]
+    if bad or not ids:
+        raise AnnotateError(f"--frames: expected comma-separated frame ids or a split file, got {spec!r}")
+    return [f"{int(s):06d}" for s in ids]
+
+
+def with_weights(cfg: AnnotateConfig, **fit_overrides) -> AnnotateConfig:
+    """A copy of ``cfg`` with some :class:`FitConfig` fields replaced."""
+    return replace(cfg, fit=replace(cfg.fit, **fit_overrides))

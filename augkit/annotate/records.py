@@ -1,0 +1,66 @@
+"""SHAPES.jsonl records (``docs/pipeline_formats.md``): building, reading, resuming.
+
+One JSON object per line, keys sorted, floats as JSON numbers, one line per instance in
+frame then label-line order. While a run is going, finished records are appended to
+``<out>.partial`` one complete line per ``write`` (a kill leaves only whole lines there, a
+trailing fragment is dropped on resume); when every frame is done the records are written
+to ``<out>`` atomically, in order, and the journal is removed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from augkit.errors import AnnotateError
+
+#: Keys every record carries (docs/pipeline_formats.md), plus ``mean_shape`` (extra, readers ignore it).
+FIELDS = ("frame", "label_index", "class", "box", "dims_lhw", "latent", "space_sha256", "start_median",
+          "objective", "terms", "n_points", "mask_source", "mask_iou", "points_to_surface_m", "quality", "seconds")
+
+
+def space_sha256(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the SHA-256 of a shape-space file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def record_line(rec: dict) -> str:
+    """One record as its JSONL line (keys sorted, trailing newline)."""
+    return json.dumps(rec, sort_keys=True, allow_nan=False) + "\n"
+
+
+def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -> list[dict]:
+    """Records of a SHAPES.jsonl (or its journal); raise AnnotateError naming ``path:line`` on a bad line.
+
+    ``allow_partial_tail``: a last line without its newline (a killed writer) is dropped.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    tail = lines.pop()  # "" when the file ends with a newline
+    if tail and not allow_partial_tail:
+        lines.append(tail)
+    out = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise AnnotateError(f"{path}:{i}: not a JSON record ({e.msg})") from None
+        missing = [k for k in ("frame", "label_index", "latent", "space_sha256") if k not in rec]
+        if not isinstance(rec, dict) or missing:
+            raise AnnotateError(f"{path}:{i}: not a SHAPES record (missing {', '.join(missing)})")
+        out.append(rec)
+    return out
+
+
+def without_seconds(rec: dict) -> dict:
+    """The record minus its only non-reproducible field."""
+    return {k: v for k, v in rec.items() if k != "seconds"}
