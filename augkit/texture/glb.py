@@ -1,0 +1,54 @@
+"""Binary glTF 2.0 (GLB) files of textured meshes: written by trimesh, byte-reproducibly.
+
+A GLB holds one triangle mesh: positions in the object frame (metres), UVs and the texture as
+an embedded PNG base-colour image (metallic 0, roughness 1; the colours are the image's own, so
+a reader draws it unlit). trimesh, pyrender, MeshLab and Blender open it with its texture.
+trimesh's exporter is used rather than a hand-written glTF writer: it follows the spec (buffer
+alignment, accessor bounds, the v-flip of UVs) and is what the render stage loads with.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from augkit.io import atomic_write_bytes
+from augkit.texture.texturing import TexturedMesh
+
+
+def glb_bytes(mesh: TexturedMesh) -> bytes:
+    """The GLB of a :class:`TexturedMesh` (same mesh -> same bytes)."""
+    import trimesh
+
+    tm = mesh.to_trimesh()
+    # Vertex normals are left out on purpose: the mesh is drawn unlit, and leaving them out
+    # keeps the file small and independent of trimesh's normal smoothing.
+    return trimesh.exchange.gltf.export_glb(trimesh.Scene(tm), include_normals=False)
+
+
+def write_glb(path: str | os.PathLike, mesh: TexturedMesh) -> int:
+    """Write ``mesh`` as a GLB atomically; returns the number of bytes."""
+    data = glb_bytes(mesh)
+    atomic_write_bytes(path, data)
+    return len(data)
+
+
+def read_glb(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Load a library GLB back with trimesh: (vertices (V, 3), faces (F, 3), uv (V, 2), texture (Ht, Wt, 3) uint8).
+
+    UVs in trimesh's convention (origin bottom-left). Raises ValueError if the file has no texture.
+    """
+    import trimesh
+
+    m = trimesh.load(Path(path), force="mesh")
+    vis = m.visual
+    if getattr(vis, "kind", None) != "texture" or vis.uv is None:
+        raise ValueError(f"{path}: the mesh has no texture coordinates")
+    mat = vis.material
+    img = getattr(mat, "baseColorTexture", None) or getattr(mat, "image", None)
+    if img is None:
+        raise ValueError(f"{path}: the mesh has no base-colour texture")
+    tex = np.asarray(img.convert("RGB"))
+    return np.asarray(m.vertices), np.asarray(m.faces), np.asarray(vis.uv, dtype=np.float64), tex

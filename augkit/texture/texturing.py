@@ -1,0 +1,288 @@
+r"""Projective texturing of a metric car mesh at its labelled pose, with symmetry mirroring and fill.
+
+Section 3.3 of ROI-10D ("Simple mesh texturing"): the mesh sits in the label box, surface
+points that face the camera and are visible take the colour at their projection with ``P2``,
+and the colours are mirrored along the car's symmetry plane for completion.
+
+Here every triangle of the mesh gets one of three sources (``face_source``):
+
+``SEEN`` (0)
+    its centre faces the camera (``cos > min_cos`` between the outward normal and the ray to
+    camera 2's centre), passes the depth test against the car itself (the z-buffer of its own
+    mesh at that pixel, within ``self_tol``) and against the occluders (nearest occluder depth
+    more than ``occluder_margin_m`` behind it), and its three corners project into the image.
+    UVs are the corners' projections: the texture is the image's own pixels, at the image's
+    resolution (a marching-cubes mesh with one colour per vertex would be a blur).
+``MIRRORED`` (1)
+    not seen, but its mirror image across the car's length-height plane (``z -> -z`` in the
+    object frame) passes the same test (with ``mirror_tol_m`` more depth slack, the decoded
+    shape being only nearly symmetric). UVs are the projections of the mirrored corners.
+``FILLED`` (2)
+    neither: it takes the colour of the nearest (in hops over the surface) seen or mirrored
+    triangle, as one texel (its UV is that triangle's centre pixel); when the car has no
+    textured triangle at all, a neutral car colour. Never black, always counted.
+
+The texture is the image crop holding every UV, plus a strip of the neutral colour. UVs follow
+trimesh's convention (origin at the texture's bottom-left, ``v`` up), which trimesh writes
+to glTF's top-left convention.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from augkit.geometry import project, yaw_to_matrix
+from augkit.texture.raster import Raster, rasterize, window_of
+
+SEEN, MIRRORED, FILLED = 0, 1, 2
+
+#: Rows of the neutral-colour strip appended under the image crop.
+_NEUTRAL_ROWS = 4
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    """Thresholds of the visibility tests (defaults in code; all lengths metres)."""
+
+    min_cos: float = 0.15
+    """A triangle is seen only if the cosine between its outward normal and the ray to the camera
+    exceeds this (about 81 deg): grazing triangles would smear a pixel over a long strip."""
+    self_tol_m: float = 0.03
+    """Depth slack of the self-occlusion test, plus ``self_tol_rel`` times the depth."""
+    self_tol_rel: float = 0.01
+    """Relative part of the self-occlusion slack (the z-buffer is sampled at the nearest pixel)."""
+    mirror_tol_m: float = 0.08
+    """Extra depth slack for the mirrored point (the decoded shape is only nearly symmetric)."""
+    occluder_margin_m: float = 0.2
+    """A triangle is occluded when an occluder lies more than this in front of it."""
+    neutral_rgb: tuple[int, int, int] = (110, 110, 115)
+    """Colour of triangles that no seen or mirrored triangle can reach (a mid-grey car paint)."""
+    use_lidar: bool = True
+    """Test against the scene's LIDAR (besides the other labelled objects)."""
+    lidar_spread_px: tuple[int, int] = (3, 5)
+    """Minimum-filter size (width, height) that closes the gaps between LIDAR points."""
+
+    def __post_init__(self):
+        if not -1.0 <= self.min_cos < 1.0:
+            raise ValueError(f"min_cos must be in [-1, 1), got {self.min_cos}")
+        for k in ("self_tol_m", "self_tol_rel", "mirror_tol_m", "occluder_margin_m"):
+            if not getattr(self, k) >= 0:
+                raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
+        if len(self.neutral_rgb) != 3 or not all(0 <= c <= 255 for c in self.neutral_rgb):
+            raise ValueError(f"neutral_rgb must be 3 values in [0, 255], got {self.neutral_rgb}")
+
+
+@dataclass(frozen=True, eq=False)
+class TexturedMesh:
+    """A textured car mesh in the canonical object frame (x forward, y down, z left, metres).
+
+    ``vertices`` (V, 3) float64; ``faces`` (F, 3) int64; ``uv`` (V, 2) float64 in [0, 1],
+    origin at the texture's bottom-left (trimesh's convention); ``texture`` (Ht, Wt, 3) uint8
+    RGB; ``face_source`` (F,) int8 of :data:`SEEN` / :data:`MIRRORED` / :data:`FILLED`;
+    ``coverage`` the area fractions of the three (sum 1); ``crop`` (x0, y0, x1, y1) the image
+    window the texture's upper part was cut from.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    texture: np.ndarray
+    face_source: np.ndarray
+    coverage: dict = field(default_factory=dict)
+    crop: tuple[int, int, int, int] = (0, 0, 0, 0)
+
+    def to_trimesh(self):
+        """A ``trimesh.Trimesh`` with a ``TextureVisuals`` (base-colour texture, no lighting terms)."""
+        import trimesh
+        from PIL import Image
+
+        mat = trimesh.visual.material.PBRMaterial(
+            name="car", baseColorTexture=Image.fromarray(self.texture, "RGB"), metallicFactor=0.0,
+            roughnessFactor=1.0)
+        vis = trimesh.visual.TextureVisuals(uv=self.uv, material=mat)
+        return trimesh.Trimesh(self.vertices, self.faces, visual=vis, process=False)
+
+    def texel_xy(self) -> np.ndarray:
+        """(V, 2) float — each vertex's UV as pixel coordinates of :attr:`texture` (centres at integers)."""
+        Ht, Wt = self.texture.shape[:2]
+        return np.stack([self.uv[:, 0] * Wt - 0.5, (1.0 - self.uv[:, 1]) * Ht - 0.5], 1)
+
+
+def object_to_camera(verts_obj: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """(V, 3) object frame -> rectified camera frame for the label box ``(x, y, z, h, w, l, ry)``."""
+    b = np.asarray(box, dtype=np.float64)
+    return np.asarray(verts_obj, dtype=np.float64) @ yaw_to_matrix(b[6]).T + b[:3]
+
+
+def face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) unit normals (right-hand rule over the corners; outward for marching-cubes meshes)."""
+    t = verts[faces]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(ln > 0, ln, 1.0)
+
+
+def camera_centre(P: np.ndarray) -> np.ndarray:
+    """(3,) centre of the camera of a 3 x 4 projection ``P = M [I | -C]`` (rectified frame)."""
+    P = np.asarray(P, dtype=np.float64)
+    return -np.linalg.solve(P[:, :3], P[:, 3])
+
+
+def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster, occ: np.ndarray | None,
+             cfg: TextureConfig, extra_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which surface points a camera pixel shows (see the module docstring); also their pixels (N, 2)."""
+    W, H = image_size
+    ray = cam_c - points_cam
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    front = (normals_cam * ray).sum(1) > cfg.min_cos
+    uv, d = project(points_cam, P2)
+    inside = (d > 0.05) & np.isfinite(uv).all(1)
+    inside &= (uv[:, 0] >= -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < H - 0.5)
+    z_self = self_raster.sample(uv)
+    tol = cfg.self_tol_m + cfg.self_tol_rel * d + extra_tol
+    ok = front & inside & np.isfinite(z_self) & (np.abs(d - z_self) <= tol)
+    if occ is not None and ok.any():
+        c = np.clip(np.floor(uv[ok, 0] + 0.5).astype(np.int64), 0, W - 1)
+        r = np.clip(np.floor(uv[ok, 1] + 0.5).astype(np.int64), 0, H - 1)
+        ok[np.flatnonzero(ok)] = occ[r, c] > d[ok] - cfg.occluder_margin_m
+    return ok, uv
+
+
+def _corners_in_image(uv_vert: np.ndarray, faces: np.ndarray, image_size) -> np.ndarray:
+    W, H = image_size
+    inside = np.isfinite(uv_vert).all(1)
+    inside &= (uv_vert[:, 0] >= -0.5) & (uv_vert[:, 0] <= W - 0.5) & (uv_vert[:, 1] >= -0.5) & (uv_vert[:, 1] <= H - 0.5)
+    return inside[faces].all(1)
+
+
+def _nearest_source(faces: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """(F,) index of the nearest face in ``sources`` (hops over shared edges), -1 when none is reachable."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    F = len(faces)
+    out = np.full(F, -1, dtype=np.int64)
+    if len(sources) == 0 or F == 0:
+        return out
+    # Shared edges: sort each face's 3 edges and group equal ones.
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    fid = np.tile(np.arange(F), 3)
+    key = e[:, 0] * (faces.max() + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    k, f = key[order], fid[order]
+    same = np.flatnonzero(k[1:] == k[:-1])
+    a, b = f[same], f[same + 1]
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(F, F)).tocsr()
+    _, _, src = dijkstra(g, directed=False, indices=sources, unweighted=True, min_only=True, return_predecessors=True)
+    src = np.asarray(src, dtype=np.int64)
+    out[src >= 0] = src[src >= 0]
+    return out
+
+
+def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, image: np.ndarray, P2: np.ndarray, *,
+                 occluder_depth: np.ndarray | None = None, cfg: TextureConfig = TextureConfig()) -> TexturedMesh:
+    """Texture a car mesh from the image it was seen in.
+
+    Parameters
+    ----------
+    verts_obj : (V, 3) float — mesh vertices in the canonical object frame, metres (already
+        scaled to the label's ``l, h, w``).
+    faces : (F, 3) int — triangles, wound so that normals point outwards.
+    box : (7,) float — the label box ``x, y, z, h, w, l, ry`` placing the mesh in the camera frame.
+    image : (H, W, 3) uint8 RGB — the frame's ``image_2``.
+    P2 : (3, 4) float — projection into ``image_2``.
+    occluder_depth : (H, W) float, optional — nearest depth (metres) of anything in front of the
+        car (other objects, LIDAR); ``inf`` or 0 where nothing is known. See
+        :mod:`augkit.texture.visibility`.
+    cfg : thresholds.
+
+    Returns
+    -------
+    :class:`TexturedMesh` in the object frame. Its vertices are the input's, duplicated where a
+    vertex needs more than one UV (a seen and a mirrored triangle meeting there).
+    """
+    verts_obj = np.asarray(verts_obj, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    image = np.asarray(image)
+    if verts_obj.ndim != 2 or verts_obj.shape[1] != 3 or not np.isfinite(verts_obj).all():
+        raise ValueError(f"verts_obj must be finite (V, 3), got {verts_obj.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0 or faces.min() < 0 or faces.max() >= len(verts_obj):
+        raise ValueError(f"faces must be a non-empty (F, 3) index array into {len(verts_obj)} vertices")
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    H, W = image.shape[:2]
+    image_size = (W, H)
+    occ = None
+    if occluder_depth is not None:
+        occ = np.asarray(occluder_depth, dtype=np.float64)
+        if occ.shape != (H, W):
+            raise ValueError(f"occluder_depth must be the image's size {(H, W)}, got {occ.shape}")
+        occ = np.where(occ > 0, occ, np.inf)
+
+    R = yaw_to_matrix(float(box[6]))
+    mirror = np.array([1.0, 1.0, -1.0])
+    v_cam = object_to_camera(verts_obj, box)
+    v_cam_m = object_to_camera(verts_obj * mirror, box)
+    uv_v, d_v = project(v_cam, P2)
+    uv_vm, _ = project(v_cam_m, P2)
+    front = d_v > 0.05
+    win = window_of(uv_v[front], image_size, margin=1) if front.any() else (0, 0, 0, 0)
+    self_raster = rasterize(uv_v, d_v, faces, win)
+
+    cam_c = camera_centre(P2)
+    n_obj = face_normals(verts_obj, faces)
+    c_obj = verts_obj[faces].mean(1)
+    seen, uv_c = _visible(object_to_camera(c_obj, box), n_obj @ R.T, cam_c, P2, image_size, self_raster, occ, cfg, 0.0)
+    seen &= _corners_in_image(uv_v, faces, image_size)
+    mir, uv_cm = _visible(object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cam_c, P2, image_size,
+                          self_raster, occ, cfg, cfg.mirror_tol_m)
+    mir &= ~seen & _corners_in_image(uv_vm, faces, image_size)
+    source = np.full(len(faces), FILLED, dtype=np.int8)
+    source[seen] = SEEN
+    source[mir] = MIRRORED
+
+    # Filled faces: one texel, the centre pixel of the nearest textured face.
+    textured = np.flatnonzero(source != FILLED)
+    nearest = _nearest_source(faces, textured)
+    centre_px = np.where((source == SEEN)[:, None], uv_c, uv_cm)
+    filled = source == FILLED
+    fill_px = np.full((len(faces), 2), np.nan)
+    reach = filled & (nearest >= 0)
+    fill_px[reach] = np.rint(centre_px[nearest[reach]])
+    neutral = filled & (nearest < 0)
+
+    # The texture: the image crop holding every UV used, then the neutral strip.
+    used = np.concatenate([uv_v[faces[seen]].reshape(-1, 2), uv_vm[faces[mir]].reshape(-1, 2), fill_px[reach]])
+    x0, y0, x1, y1 = window_of(used, image_size, margin=1) if len(used) else (0, 0, 1, 1)
+    crop = image[y0:y1, x0:x1]
+    strip = np.broadcast_to(np.asarray(cfg.neutral_rgb, np.uint8), (_NEUTRAL_ROWS, crop.shape[1], 3))
+    texture = np.ascontiguousarray(np.concatenate([crop, strip], 0))
+    Ht, Wt = texture.shape[:2]
+
+    # Per corner: (original vertex, UV). Seen corners take their vertex's projection, mirrored
+    # ones the mirrored vertex's, filled ones their face's texel; equal pairs share a vertex.
+    corner_px = np.where(seen[:, None, None], uv_v[faces], np.where(mir[:, None, None], uv_vm[faces], 0.0))
+    corner_px[reach] = fill_px[reach][:, None, :]
+    corner_px[neutral] = np.array([x0 + Wt // 2, y1 + _NEUTRAL_ROWS // 2], dtype=np.float64)
+    corner_px = corner_px.reshape(-1, 2)
+    # A corner's UV is a function of (vertex, source) for seen and mirrored corners, and of its
+    # texel for filled ones: key on (vertex, code) so that equal pairs share one vertex.
+    code = np.repeat(source.astype(np.int64), 3)
+    fc = np.repeat(filled, 3)
+    tex = np.rint(corner_px[fc]).astype(np.int64)
+    code[fc] = 2 + (tex[:, 1] - y0 + 1) * (Wt + 2) + (tex[:, 0] - x0 + 1)
+    key = faces.reshape(-1) * (int(code.max()) + 1) + code
+    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    new_faces = inv.reshape(-1, 3)
+    new_verts = verts_obj[faces.reshape(-1)[first]]
+    px = corner_px[first]
+    uv = np.stack([(px[:, 0] - x0 + 0.5) / Wt, 1.0 - (px[:, 1] - y0 + 0.5) / Ht], 1)
+
+    area = 0.5 * np.linalg.norm(np.cross(verts_obj[faces[:, 1]] - verts_obj[faces[:, 0]],
+                                         verts_obj[faces[:, 2]] - verts_obj[faces[:, 0]]), axis=1)
+    tot = area.sum()
+    cov = {name: float(area[source == s].sum() / tot) if tot > 0 else 0.0
+           for name, s in (("seen", SEEN), ("mirrored", MIRRORED), ("filled", FILLED))}
+    return TexturedMesh(new_verts, new_faces, uv, texture, source, cov, (x0, y0, x1, y1))

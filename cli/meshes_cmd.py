@@ -1,0 +1,47 @@
+"""``augkit extract-meshes``: a library of textured, metric car meshes from annotated KITTI cars."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("extract-meshes")
+@click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
+              help="KITTI object root (holds training/, or is training/).")
+@click.option("--shapes", "shapes_path", required=True, type=click.Path(dir_okay=False),
+              help="SHAPES.jsonl written by `augkit annotate-shapes`.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Library folder: index.jsonl + meshes/NNNNNN_K.glb (an earlier run's meshes are reused).")
+@click.option("--space", "space_path", type=click.Path(dir_okay=False), default=None,
+              help="Shape space the latents live in (default: the bundled one).")
+@click.option("--min-quality", type=click.Choice(["ok", "all"]), default="ok", show_default=True,
+              help="ok: only records annotate-shapes marked ok; all: every record.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes (frames in parallel).")
+@click.option("--contact-sheet", "sheet_png", type=click.Path(dir_okay=False), default=None,
+              help="PNG: every mesh re-rendered at its source viewpoint beside its image crop.")
+def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, workers, sheet_png) -> None:
+    """Texture every selected car of SHAPES.jsonl from its image and write the mesh library."""
+    from augkit.texture import extract_library
+
+    def report(e):
+        click.echo(f"augkit: skipped {e}", err=True)
+
+    res = extract_library(kitti_root, shapes_path, out_dir, space_path=space_path, min_quality=min_quality,
+                          workers=workers, on_error=report)
+    cov = {k: sum(e["coverage"][k] for e in res.entries) / len(res.entries) for k in ("seen", "mirrored", "filled")}
+    wrote = ""
+    if sheet_png:
+        from augkit.texture import contact_sheet
+
+        contact_sheet(out_dir, kitti_root, sheet_png)
+        wrote = f"; wrote {sheet_png}"
+    click.echo(
+        f"{len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused, {len(res.errors)} records skipped) "
+        f"in {res.seconds:.1f} s; mean coverage seen {cov['seen']:.2f} / mirrored {cov['mirrored']:.2f} / "
+        f"filled {cov['filled']:.2f}{wrote}"
+    )
+
+
+def register(group: click.Group) -> None:
+    """Add ``extract-meshes`` to the ``augkit`` group."""
+    group.add_command(extract_meshes)
