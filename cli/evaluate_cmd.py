@@ -12,11 +12,13 @@ import click
 @click.option("--split", "split_file", type=click.Path(dir_okay=False), default=None,
               help="Frame ids to evaluate, one per line (default: every file in --gt).")
 @click.option("--classes", default="Car", show_default=True, help="Comma-separated: Car, Pedestrian, Cyclist.")
+@click.option("--allow-no-predictions", is_flag=True,
+              help="Accept a --pred folder with no file for any frame (all AP 0); refused by default.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the AP table as JSON.")
 @click.option("--plot", "plot_png", type=click.Path(dir_okay=False), default=None,
               help="PNG of recall (BEV IoU > 0.5) per depth / orientation bin over the GT distribution, first class.")
-def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, json_out: str | None,
-             plot_png: str | None) -> None:
+def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, allow_no_predictions: bool,
+             json_out: str | None, plot_png: str | None) -> None:
     """Evaluate KITTI-format predictions: 2D bbox, AOS, BEV and 3D AP in percent."""
     import json
     import re
@@ -31,7 +33,7 @@ def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, j
         raise EvaluationError(f"--classes names no class, got {classes!r}")
     t0 = time.perf_counter()
     ids = read_split(split_file) if split_file else None
-    gt, pred, missing = read_eval_labels(gt_dir, pred_dir, ids)
+    gt, pred, missing = read_eval_labels(gt_dir, pred_dir, ids, allow_no_predictions=allow_no_predictions)
     results = evaluate_labels(gt, pred, names)
     bins = recall_by_bins(gt, pred, cls=names[0]) if plot_png else None
     elapsed = time.perf_counter() - t0

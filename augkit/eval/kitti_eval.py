@@ -10,9 +10,12 @@ number, with two deliberate differences in *how*, none in *what*:
 
 Protocol, as the devkit defines it
 ----------------------------------
-Difficulties ``easy / moderate / hard``: ground truth with 2D height ``< 40 / 25 / 25`` px,
+Difficulties ``easy / moderate / hard``: ground truth with 2D height ``<= 40 / 25 / 25`` px,
 occlusion ``> 0 / 1 / 2`` or truncation ``> 0.15 / 0.3 / 0.5`` is *ignored* (neither TP nor
-FN; a detection matched to it is neither TP nor FP). The neighbouring class (Van for Car,
+FN; a detection matched to it is neither TP nor FP). The height test is ``<=`` as in the
+devkit's current (R40) C++ code and the common Python port; the older 11-point copy
+(``evaluate_object_3d_offline.cpp`` of prclibo/kitti_eval) uses ``<``, which differs only for
+a box of exactly 40 or 25 px. The neighbouring class (Van for Car,
 Person_sitting for Pedestrian) is ignored the same way. Detections whose integer 2D height
 is below the difficulty's minimum height are ignored detections -- whatever their class, as
 in the devkit. Unmatched detections covering a DontCare region (intersection over the
@@ -110,7 +113,7 @@ def _flatten(labels: Sequence) -> _Objects:
     )
 
 
-def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None):
+def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None, *, allow_no_predictions: bool = False):
     """Read the ground truth and predictions of the frames to evaluate.
 
     Parameters
@@ -119,6 +122,8 @@ def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None):
     pred_dir : directory of prediction files (16 columns: a score last). A missing file
         means no detections for that frame.
     ids : frame ids (``"000123"``); None evaluates every ``*.txt`` in ``gt_dir``.
+    allow_no_predictions : accept a prediction directory with no file for any frame (all AP
+        0). False by default: that is almost always a wrong path or wrong frame ids.
 
     Returns
     -------
@@ -127,7 +132,8 @@ def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None):
 
     Raises
     ------
-    EvaluationError : a directory does not exist, or there is no frame.
+    EvaluationError : a directory does not exist, there is no frame, or (unless
+        ``allow_no_predictions``) no frame has a prediction file.
     KittiFormatError : a bad line (``path:line: ...``), e.g. a prediction without a score, or
         a ground-truth file missing for an id of the split.
     """
@@ -152,6 +158,11 @@ def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None):
         else:
             pred.append(Labels.empty(with_score=True))
             missing.append(i)
+    if len(missing) == len(ids) and not allow_no_predictions:
+        raise EvaluationError(
+            f"{pred_dir}: no prediction file for any of the {len(ids)} frames (expected e.g. "
+            f"{pred_dir / (ids[0] + '.txt')}); check the path and frame ids, or allow it explicitly "
+            f"(--allow-no-predictions) to score them all as no detections")
     return gt, pred, missing
 
 
@@ -408,7 +419,7 @@ def _evaluate_class(gt: _Objects, det: _Objects, cls: str) -> dict:
         ignore = (
             (gt.occluded[g_sel] > MAX_OCCLUSION[k])
             | (gt.truncated[g_sel] > MAX_TRUNCATION[k])
-            | (g_height < MIN_HEIGHT[k])
+            | (g_height <= MIN_HEIGHT[k])
         )
         ign_gt = np.where(g_cls[g_sel] & ~ignore, 0, 1)
         n_gt = int((ign_gt == 0).sum())
@@ -455,12 +466,13 @@ def evaluate_labels(gt: Sequence, pred: Sequence, classes: Sequence[str] = ("Car
     return {c: _evaluate_class(g, d, c) for c in classes}
 
 
-def evaluate(gt_dir, pred_dir, ids: Sequence[str] | None = None, classes: Sequence[str] = ("Car",)) -> dict:
+def evaluate(gt_dir, pred_dir, ids: Sequence[str] | None = None, classes: Sequence[str] = ("Car",), *,
+             allow_no_predictions: bool = False) -> dict:
     """Evaluate a prediction directory against a KITTI label directory.
 
     See :func:`read_eval_labels` for the inputs and :func:`evaluate_labels` for the result.
     """
-    gt, pred, _ = read_eval_labels(gt_dir, pred_dir, ids)
+    gt, pred, _ = read_eval_labels(gt_dir, pred_dir, ids, allow_no_predictions=allow_no_predictions)
     return evaluate_labels(gt, pred, classes)
 
 

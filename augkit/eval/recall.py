@@ -104,7 +104,7 @@ def recall_by_bins(
     if difficulty is not None:
         k = DIFFICULTIES.index(difficulty)
         height = g.bbox[:, 3] - g.bbox[:, 1]
-        gsel &= (g.occluded <= MAX_OCCLUSION[k]) & (g.truncated <= MAX_TRUNCATION[k]) & (height >= MIN_HEIGHT[k])
+        gsel &= (g.occluded <= MAX_OCCLUSION[k]) & (g.truncated <= MAX_TRUNCATION[k]) & (height > MIN_HEIGHT[k])
     gi = np.flatnonzero(gsel)
     dsel = d.type == cls.lower()
     if min_score is not None:

@@ -3,6 +3,9 @@
 threshold by threshold, as the reference the vectorised :mod:`augkit.eval.kitti_eval` is
 tested against. Overlaps come from :mod:`augkit.geometry` (exact), DontCare acts in the image
 plane only (see the module docstring of ``kitti_eval``).
+
+The protocol's limits are written here from the devkit's source, **not imported** from the code
+under test, so that a wrong limit there fails the comparison.
 """
 
 from __future__ import annotations
@@ -11,8 +14,20 @@ import math
 
 import numpy as np
 
-from augkit.eval.kitti_eval import MAX_OCCLUSION, MAX_TRUNCATION, MIN_HEIGHT, MIN_OVERLAP, NEIGHBOUR
 from augkit.geometry import bev_iou, box3d_iou
+
+# evaluate_object.cpp (asharakeh/kitti_native_evaluation, the R40 copy), cleanData():
+MIN_HEIGHT = (40, 25, 25)  # ground truth ignored when height <= MIN_HEIGHT (the R40 copy's test)
+MAX_OCCLUSION = (0, 1, 2)
+MAX_TRUNCATION = (0.15, 0.3, 0.5)
+# MIN_OVERLAP[metric][class] in the devkit, here per class and set as (bbox, bev, 3d). "loose"
+# is the alternative line left commented out in prclibo/kitti_eval.
+MIN_OVERLAP = {
+    "Car": {"strict": (0.7, 0.7, 0.7), "loose": (0.7, 0.5, 0.5)},
+    "Pedestrian": {"strict": (0.5, 0.5, 0.5), "loose": (0.5, 0.25, 0.25)},
+    "Cyclist": {"strict": (0.5, 0.5, 0.5), "loose": (0.5, 0.25, 0.25)},
+}
+NEIGHBOUR = {"Car": "Van", "Pedestrian": "Person_sitting"}
 
 NO_DETECTION = -10000000
 
@@ -58,7 +73,7 @@ def clean_data(cls, gt, det, k):
             valid = 0
         else:
             valid = -1
-        ignore = gt.occluded[i] > MAX_OCCLUSION[k] or gt.truncated[i] > MAX_TRUNCATION[k] or height < MIN_HEIGHT[k]
+        ignore = gt.occluded[i] > MAX_OCCLUSION[k] or gt.truncated[i] > MAX_TRUNCATION[k] or height <= MIN_HEIGHT[k]
         if valid == 1 and not ignore:
             ignored_gt.append(0)
             n_gt += 1

@@ -59,3 +59,12 @@ def test_existing_json_is_untouched_on_error(tmp_path):
 def test_help_lists_evaluate():
     r = run("evaluate", "--help")
     assert r.returncode == 0 and "--plot" in r.stdout and "--split" in r.stdout
+
+
+def test_prediction_folder_without_any_file_is_refused_unless_allowed(tmp_path):
+    (tmp_path / "pred").mkdir()
+    r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", tmp_path / "pred")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1
+    assert "no prediction file for any of the 60 frames" in r.stderr and "--allow-no-predictions" in r.stderr
+    r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", tmp_path / "pred", "--allow-no-predictions")
+    assert r.returncode == 0 and r.stdout.splitlines()[-1].startswith("60 frames (60 without predictions)")

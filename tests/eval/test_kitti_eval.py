@@ -47,7 +47,8 @@ def test_golden_every_number_matches_devkit(golden):
         for r in ("R11", "R40"):
             for m, want in exp[key][r].items():
                 got = res[s][r][m]
-                assert np.allclose(got, want, atol=0.01, rtol=0), (s, r, m, got, want)
+                # achieved 2e-5 (the devkit prints 6 decimals after float32 sums)
+                assert np.allclose(got, want, atol=1e-3, rtol=0), (s, r, m, got, want)
                 n += 3
     assert n == 2 * (4 + 6) * 3  # per IoU set: R11 4 metrics, R40 4 + bev_ahs + 3d_ahs
 
@@ -64,7 +65,7 @@ def test_reference_port_matches_golden(golden):
     exp = json.loads((GOLDEN / "expected.json").read_text())["results"]["Car"]
     for s, key in SETS.items():
         for m in ("bbox", "aos", "bev", "3d"):
-            assert np.allclose(ref[s]["R40"][m], exp[key]["R40"][m], atol=0.01)
+            assert np.allclose(ref[s]["R40"][m], exp[key]["R40"][m], atol=1e-3, rtol=0)
 
 
 @pytest.mark.parametrize("cls", ["Car", "Pedestrian", "Cyclist"])
@@ -233,6 +234,29 @@ def test_prediction_without_score_is_an_error(golden_copy):
 def test_ground_truth_with_scores_is_an_error(golden_copy):
     with pytest.raises(KittiFormatError, match=r"pred/000000\.txt:1: expected 15 columns, got 16"):
         evaluate(golden_copy / "pred", golden_copy / "pred")
+
+
+def test_no_prediction_file_for_any_frame_is_refused_unless_allowed(golden_copy, tmp_path):
+    empty = tmp_path / "empty_pred"
+    empty.mkdir()
+    with pytest.raises(EvaluationError, match=r"empty_pred: no prediction file for any of the 60 frames "
+                                              r"\(expected e\.g\. .*empty_pred/000000\.txt\)"):
+        evaluate(golden_copy / "gt", empty)
+    res = evaluate(golden_copy / "gt", empty, allow_no_predictions=True)["Car"]
+    assert res["strict"]["R40"]["3d"] == [0.0, 0.0, 0.0]
+    # one file is enough to be a real prediction folder
+    shutil.copy(golden_copy / "pred" / "000000.txt", empty / "000000.txt")
+    assert len(read_eval_labels(golden_copy / "gt", empty)[2]) == 59
+
+
+def test_unknown_object_type_in_a_prediction_is_a_line_error(golden_copy):
+    p = golden_copy / "pred" / "000004.txt"
+    lines = p.read_text().splitlines()
+    lines[2] = "Cars " + lines[2].split(" ", 1)[1]
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(KittiFormatError, match=r"pred/000004\.txt:3: column 'type': expected an object type "
+                                               r"\(Car, Van, .*DontCare\), got 'Cars'"):
+        evaluate(golden_copy / "gt", golden_copy / "pred")
 
 
 def test_bad_inputs_name_the_problem(golden_copy):
