@@ -56,3 +56,7 @@ class AnnotateError(AugkitError, ValueError):
 
 class MeshLibraryError(AugkitError, ValueError):
     """extract-meshes cannot build a mesh library (bad SHAPES file, or no mesh could be written)."""
+
+
+class RenderError(AugkitError, ValueError):
+    """render / build-dataset cannot run on this input (OUT inside ROOT, bad shard, settings that disagree with OUT)."""
