@@ -1,0 +1,1 @@
+"""Simulated sensors for known-answer benchmarks (CPU ray casting; no GL)."""
