@@ -1,0 +1,287 @@
+"""Training and test samples: KITTI-layout roots (+ ``depth_2``), flips, scale jitter, batches.
+
+A sample is built in numpy from one frame of one root:
+
+1. read the image, ``calib``, ``label_2`` (cross-checked by :func:`augkit.kitti.load_frame`)
+   and the depth supervision (``depth_2/NNNNNN.png`` when present, else the LIDAR completed by
+   :func:`augkit.depth.complete_depth`, or a folder of precomputed maps);
+2. optionally flip horizontally (:func:`flip_frame`: the image, the depth, ``P2`` and every
+   3D label mirrored exactly);
+3. resize so that the shorter side is ``short_side x jitter`` (``P2`` and 2D boxes follow;
+   3D labels are unchanged, the camera changed);
+4. pad right / bottom to a multiple of 32.
+
+The lifting targets (:func:`augkit.train.lifting.box_to_allo_targets`) are computed from the
+augmented labels and ``P2``, so the allocentric quaternion of a flipped car is the mirrored
+one. Randomness comes from a ``np.random.Generator`` given by the caller.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from augkit.errors import KittiFormatError
+from augkit.kitti import Calib, Labels
+from augkit.train.lifting import box_to_allo_targets
+
+PAD = 32
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """One frame of one dataset root (``root`` holds ``image_2/`` etc.)."""
+
+    root: Path
+    frame_id: str
+
+
+def resolve_image_root(root: str | os.PathLike, *, need_labels: bool) -> Path:
+    """The folder holding ``image_2/`` and ``calib/`` (and ``label_2/`` when ``need_labels``)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise KittiFormatError(root, "dataset root is not a directory")
+    subs = ("image_2", "calib") + (("label_2",) if need_labels else ())
+    for cand in (root / "training", root):
+        if all((cand / s).is_dir() for s in subs):
+            return cand
+    for cand in (root / "training", root):
+        if (cand / "image_2").is_dir():
+            missing = [s for s in subs if not (cand / s).is_dir()]
+            raise KittiFormatError(cand, f"no {', '.join(s + '/' for s in missing)} folder: a training root needs image_2/, calib/, label_2/")
+    raise KittiFormatError(root, f"not a KITTI root: expected training/ or {', '.join(s + '/' for s in subs)} in it")
+
+
+def list_frame_refs(roots, *, need_labels: bool = True, frames=None) -> list[FrameRef]:
+    """Frames of the roots, in root order then id order (ids with an image and a calib, + a label)."""
+    refs = []
+    for root in roots:
+        r = resolve_image_root(root, need_labels=need_labels)
+        ids = {p.stem for p in (r / "image_2").glob("*.png")} & {p.stem for p in (r / "calib").glob("*.txt")}
+        if need_labels:
+            ids &= {p.stem for p in (r / "label_2").glob("*.txt")}
+        if frames is not None:
+            want = [f"{int(f):06d}" if str(f).isdigit() else str(f) for f in frames]
+            missing = [f for f in want if f not in ids]
+            if missing:
+                raise KittiFormatError(r, f"frame(s) {', '.join(missing[:5])} not found (need image_2/ and calib/ files)")
+            ids = want
+        if not ids:
+            raise KittiFormatError(r, "no frames (image_2/NNNNNN.png with calib/NNNNNN.txt" + (" and label_2/NNNNNN.txt)" if need_labels else ")"))
+        refs += [FrameRef(r, f) for f in sorted(ids)]
+    return refs
+
+
+def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
+    """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (unknown keys ignored)."""
+    out = {}
+    path = Path(path)
+    with open(path, encoding="utf-8") as fh:
+        for n, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                key = (str(rec["frame"]), int(rec["label_index"]))
+                lat = np.asarray(rec["latent"], dtype=np.float32)
+            except (ValueError, KeyError, TypeError) as e:
+                raise KittiFormatError(path, f"not a SHAPES.jsonl record ({e.__class__.__name__}: {e})", n) from None
+            if lat.ndim != 1 or not np.isfinite(lat).all() or np.linalg.norm(lat) == 0:
+                raise KittiFormatError(path, f"latent must be a finite non-zero vector, got {rec['latent']!r}", n)
+            out[key] = lat / np.linalg.norm(lat)
+    return out
+
+
+def flip_calib_P2(P2: np.ndarray, width: int) -> np.ndarray:
+    """``P2`` of the horizontally flipped image (``u' = W - 1 - u``), same frame.
+
+    With ``P2 = K [I | t]``, mirroring the camera-2 frame (``X' + t_x = -(X + t_x)``) and
+    ``c_x' = W - 1 - c_x`` project every mirrored point to the flipped pixel.
+    """
+    K = P2[:, :3].copy()
+    t = np.linalg.solve(K, P2[:, 3])
+    K[0, 2] = width - 1 - K[0, 2]
+    return np.concatenate([K, (K @ t)[:, None]], 1)
+
+
+def mirror_points(points_rect: np.ndarray, P2: np.ndarray) -> np.ndarray:
+    """(N, 3) points mirrored with the image flip: ``x' = -x - 2 t_x`` (``t = K^-1 P2[:, 3]``)."""
+    t = np.linalg.solve(P2[:, :3], P2[:, 3])
+    out = np.array(points_rect, dtype=np.float64, copy=True)
+    out[:, 0] = -out[:, 0] - 2 * t[0]
+    return out
+
+
+def flip_labels(labels: Labels, P2: np.ndarray, width: int) -> Labels:
+    """Labels of the horizontally flipped image (3D boxes mirrored as :func:`mirror_points`).
+
+    ``x' = -x - 2 t_x``; ``rotation_y' = pi - rotation_y`` (the heading's x flips);
+    ``alpha' = rotation_y' - atan2(x', z)`` (``augkit.geometry.yaw_ego_to_allo``);
+    2D boxes ``x1' = W - 1 - x2``, ``x2' = W - 1 - x1``. DontCare rows keep their
+    placeholder 3D values.
+    """
+    from augkit.geometry import wrap_angle, yaw_ego_to_allo
+
+    loc = mirror_points(labels.location, P2) if len(labels) else labels.location.copy()
+    ry = wrap_angle(np.pi - labels.rotation_y)
+    alpha = yaw_ego_to_allo(ry, loc[:, 0], loc[:, 2])
+    dc = labels.type == "DontCare"
+    loc[dc] = labels.location[dc]
+    ry = np.where(dc, labels.rotation_y, ry)
+    alpha = np.where(dc, labels.alpha, alpha)
+    b = labels.bbox
+    bbox = np.stack([width - 1 - b[:, 2], b[:, 1], width - 1 - b[:, 0], b[:, 3]], 1)
+    return Labels(labels.type, labels.truncated, labels.occluded, alpha, bbox, labels.dims_hwl, loc, ry, labels.score, labels.source)
+
+
+def scale_P2(P2: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """``P2`` after resizing the image by (sx, sy) with pixel centres at integers (``u' = (u + .5) s - .5``)."""
+    P = P2.copy()
+    P[0] = sx * P2[0] + (0.5 * sx - 0.5) * P2[2]
+    P[1] = sy * P2[1] + (0.5 * sy - 0.5) * P2[2]
+    return P
+
+
+@dataclass
+class Sample:
+    """One augmented frame. ``image`` (H, W, 3) uint8 padded; ``size`` (w, h) before padding;
+    ``P2`` (3, 4) of the resized image; ``scale`` (sx, sy) from the original image; ``flipped``;
+    ``boxes2d`` (N, 4) cars in resized pixels; ``ignore2d`` (M, 4) DontCare / other vehicle
+    regions; ``targets`` dict of (N, ...) lifting targets (:func:`box_to_allo_targets`) +
+    ``shape`` (N, d) and ``has_shape`` (N,); ``depth`` (H, W) float32 metres, 0 = unknown."""
+
+    ref: FrameRef
+    image: np.ndarray
+    size: tuple[int, int]
+    P2: np.ndarray
+    scale: tuple[float, float]
+    flipped: bool
+    boxes2d: np.ndarray
+    ignore2d: np.ndarray
+    targets: dict
+    depth: np.ndarray | None
+    original_size: tuple[int, int]
+
+
+def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, source: str, folder: str) -> np.ndarray | None:
+    """Depth supervision of a frame ((H, W) float32 metres, 0 = unknown), or None."""
+    from augkit.kitti import read_depth
+
+    W, H = image_size
+    path = None
+    if source in ("auto", "depth_2"):
+        cand = ref.root / "depth_2" / f"{ref.frame_id}.png"
+        if cand.is_file():
+            path = cand
+        elif source == "depth_2":
+            raise KittiFormatError(cand, "depth_source is depth_2 but the frame has no depth map")
+    elif source == "folder":
+        path = Path(folder) / f"{ref.frame_id}.png"
+    if path is not None:
+        d = read_depth(path)
+        if d.shape != (H, W):
+            raise KittiFormatError(path, f"depth map is {d.shape[1]}x{d.shape[0]} but the image is {W}x{H}")
+        return d
+    if points_velo is None:
+        return None
+    from augkit.depth import complete_depth
+
+    return complete_depth(calib.velo_to_rect(points_velo), calib.P2, image_size)
+
+
+def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: bool,
+                shapes: dict | None = None, need_labels: bool = True) -> Sample:
+    """Load, augment (when ``rng`` is given), resize and pad one frame; see the module docstring."""
+    import cv2
+
+    from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label, read_velodyne
+
+    calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
+    image_path = ref.root / "image_2" / f"{ref.frame_id}.png"
+    image = read_image(image_path)
+    H0, W0 = image.shape[:2]
+    if need_labels:
+        labels = read_label(ref.root / "label_2" / f"{ref.frame_id}.txt", with_score=False)
+    else:
+        lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
+        labels = read_label(lp, with_score=False) if lp.is_file() else None
+    from augkit.kitti.labels import parse_labels
+
+    check_frame_consistency((W0, H0), calib, labels if labels is not None else parse_labels("", None, with_score=False), image_path)
+    P2 = calib.P2.copy()
+    depth = None
+    if train:
+        vpath = ref.root / "velodyne" / f"{ref.frame_id}.bin"
+        need_velo = not (ref.root / "depth_2" / f"{ref.frame_id}.png").is_file() and cfg.depth_source in ("auto", "lidar")
+        points = read_velodyne(vpath) if need_velo and vpath.is_file() else None
+        depth = read_depth_target(ref, calib, (W0, H0), points, cfg.depth_source, cfg.depth_folder)
+    flipped = bool(train and rng is not None and rng.random() < cfg.flip_prob)
+    if flipped:
+        image = np.ascontiguousarray(image[:, ::-1])
+        depth = None if depth is None else np.ascontiguousarray(depth[:, ::-1])
+        labels = flip_labels(labels, P2, W0)
+        P2 = flip_calib_P2(P2, W0)
+    short = cfg.train_short_side if train else cfg.test_short_side
+    jitter = rng.uniform(*cfg.scale_jitter) if (train and rng is not None) else 1.0
+    s = short * jitter / min(H0, W0)
+    W1, H1 = max(1, int(round(W0 * s))), max(1, int(round(H0 * s)))
+    sx, sy = W1 / W0, H1 / H0
+    image = cv2.resize(image, (W1, H1), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    if depth is not None:
+        depth = cv2.resize(depth, (W1, H1), interpolation=cv2.INTER_NEAREST)
+    P2 = scale_P2(P2, sx, sy)
+    Hp, Wp = -(-H1 // PAD) * PAD, -(-W1 // PAD) * PAD
+    img = np.zeros((Hp, Wp, 3), np.uint8)
+    img[:H1, :W1] = image
+    if depth is not None:
+        dp = np.zeros((Hp, Wp), np.float32)
+        dp[:H1, :W1] = depth
+        depth = dp
+    boxes2d = np.zeros((0, 4))
+    ignore2d = np.zeros((0, 4))
+    targets = {}
+    if labels is not None:
+        to_px = lambda b: np.stack([(b[:, 0] + 0.5) * sx - 0.5, (b[:, 1] + 0.5) * sy - 0.5, (b[:, 2] + 0.5) * sx - 0.5, (b[:, 3] + 0.5) * sy - 0.5], 1)
+        is_cls = np.isin(labels.type, cfg.classes)
+        b = to_px(labels.bbox)
+        tall = (b[:, 3] - b[:, 1]) >= cfg.min_box_height
+        keep = is_cls & tall
+        boxes2d = b[keep]
+        # DontCare, the confusable vehicle classes and too-small cars: neither positive nor negative.
+        ign = (labels.type == "DontCare") | np.isin(labels.type, ("Van", "Truck", "Tram", "Misc")) | (is_cls & ~tall)
+        ignore2d = b[ign]
+        idx = np.nonzero(keep)[0]
+        targets = {k: v.astype(np.float32) for k, v in box_to_allo_targets(labels.boxes[keep], P2).items()}
+        d = cfg.shape_dim
+        shp = np.zeros((len(idx), d), np.float32)
+        has = np.zeros(len(idx), bool)
+        for j, li in enumerate(idx):
+            lat = (shapes or {}).get((ref.frame_id, int(li)))
+            if lat is not None and lat.shape == (d,):
+                shp[j] = lat
+                has[j] = True
+        targets["shape"] = shp
+        targets["has_shape"] = has
+        targets["label_index"] = idx
+    return Sample(ref, img, (W1, H1), P2, (sx, sy), flipped, boxes2d, ignore2d, targets, depth, (W0, H0))
+
+
+def collate(samples: list[Sample]):
+    """Batch tensors: images (B, 3, H, W) in [0, 1] (zero padding to the largest), P2 (B, 3, 4), depth (B, 1, H, W) or None."""
+    import torch
+
+    H = max(s.image.shape[0] for s in samples)
+    W = max(s.image.shape[1] for s in samples)
+    img = np.zeros((len(samples), H, W, 3), np.uint8)
+    dep = np.zeros((len(samples), 1, H, W), np.float32)
+    for i, s in enumerate(samples):
+        img[i, : s.image.shape[0], : s.image.shape[1]] = s.image
+        if s.depth is not None:
+            dep[i, 0, : s.depth.shape[0], : s.depth.shape[1]] = s.depth
+    images = torch.from_numpy(img).permute(0, 3, 1, 2).float().div_(255.0)
+    P2 = torch.from_numpy(np.stack([s.P2 for s in samples])).float()
+    return images, P2, torch.from_numpy(dep)
