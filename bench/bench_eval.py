@@ -1,5 +1,8 @@
 """KITTI evaluation speed: ``augkit.eval.evaluate`` on a val-sized split (3769 frames, about
-19k cars), parsing included, beside the figure of the numba-based Python port.
+19k cars), parsing included. Its rotated-overlap phase (every ground-truth / detection pair of a
+frame: circumcircle prefilter, exact BEV IoU, 3D IoU where BEV overlaps) runs side by side with
+shapely 2's vectorised calls on the same pairs with the same prefilter. The numba-based Python
+port's 21-28 s is a reference figure measured elsewhere (not run here).
 
 The split is synthetic and deterministic (seed 0): KITTI-like ground truth (Car, Van,
 Pedestrian, DontCare; all difficulties populated) and noisy monocular-style detections with
@@ -21,8 +24,49 @@ from augkit.eval import evaluate_labels, format_table, read_eval_labels
 from augkit.eval.synthetic import make_detections, make_ground_truth, write_dirs
 
 N_FRAMES = 3769
-REFERENCE = "numba python port: 21–28 s on 2 cores (reference figure from the brief)"
+REFERENCE = "numba python port: 21–28 s on 2 cores (reference measured elsewhere, not run by this script)"
 REFERENCE_S = (21.0, 28.0)
+
+
+def overlap_phase(g, p, cls="Car"):
+    """The pairs :func:`augkit.eval.kitti_eval._evaluate_class` builds, and their overlaps two ways."""
+    import shapely
+
+    from augkit.eval import kitti_eval as ke
+    from augkit.geometry.iou import bev_polygons
+
+    G, D = ke._flatten(g), ke._flatten(p)
+    gs = np.flatnonzero((G.type == cls.lower()) | (G.type == ke.NEIGHBOUR[cls].lower()))
+    ds = np.flatnonzero(D.type == cls.lower())
+    pi, pj = ke._frame_pairs(G.frame[gs], D.frame[ds])
+    gb, db = G.boxes[gs][pi], D.boxes[ds][pj]
+
+    def with_shapely():
+        bev, iou3d = np.zeros(len(gb)), np.zeros(len(gb))
+        rg, rd = 0.5 * np.hypot(gb[:, 4], gb[:, 5]), 0.5 * np.hypot(db[:, 4], db[:, 5])
+        near = np.flatnonzero(np.hypot(gb[:, 0] - db[:, 0], gb[:, 2] - db[:, 2]) <= rg + rd)
+        a, b = gb[near], db[near]
+        pa, pb = shapely.polygons(bev_polygons(a)), shapely.polygons(bev_polygons(b))
+        inter = shapely.area(shapely.intersection(pa, pb))
+        aa, ab = shapely.area(pa), shapely.area(pb)
+        bev[near] = inter / (aa + ab - inter)
+        dh = np.clip(np.minimum(a[:, 1], b[:, 1]) - np.maximum(a[:, 1] - a[:, 3], b[:, 1] - b[:, 3]), 0.0, None)
+        i3 = inter * dh
+        iou3d[near] = i3 / (aa * a[:, 3] + ab * b[:, 3] - i3)
+        return bev, iou3d
+
+    def best(fn, reps=3):
+        out = []
+        for _ in range(reps):
+            t = time.perf_counter()
+            r = fn()
+            out.append(time.perf_counter() - t)
+        return min(out), r
+
+    t_ak, (bev_ak, d3_ak) = best(lambda: ke._rotated_overlap_pairs(gb, db))
+    t_sh, (bev_sh, d3_sh) = best(with_shapely)
+    dev = max(np.abs(bev_ak - bev_sh).max(), np.abs(d3_ak - d3_sh).max())
+    return len(gb), t_ak, t_sh, dev
 
 
 def main() -> None:
@@ -50,16 +94,30 @@ def main() -> None:
         if r.returncode != 0:
             raise SystemExit(r.stderr)
     total, parse, ev = min(runs)
+    try:
+        n_pairs, t_ak, t_sh, dev = overlap_phase(g, p)
+    except ImportError:
+        n_pairs = None
     print(f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}")
     print(format_table(res))
     print(f"augkit evaluate: {total:.2f} s (parse {parse:.2f} s + evaluate {ev:.2f} s; best of {len(runs)}, "
           f"first run {runs[0][0]:.2f} s)")
     print(f"augkit evaluate (CLI, fresh interpreter, JSON written): {t_cli:.2f} s")
+    if n_pairs is not None:
+        print(f"overlap phase ({n_pairs} same-frame Car pairs, circumcircle prefilter, BEV + 3D IoU): augkit "
+              f"{t_ak * 1e3:.0f} ms, shapely 2 vectorised with the same prefilter {t_sh * 1e3:.0f} ms "
+              f"-> augkit {t_sh / t_ak:.1f}x faster; max |diff| {dev:.1e}")
     print(REFERENCE)
     lo, hi = REFERENCE_S
     worst = max(total, t_cli)  # conservative: the slower of library and CLI
-    print(f"ratio (on {worst:.2f} s): {lo / worst:.1f}x - {hi / worst:.1f}x faster "
-          f"(goal: under a third of the reference, i.e. < {lo / 3:.1f} s)")
+    print(f"ratio to the reference (on {worst:.2f} s): {lo / worst:.1f}x - {hi / worst:.1f}x")
+    print("README rows:")
+    print(f"| `augkit evaluate`, {N_FRAMES} frames / {n_cars:,} cars / {n_det:,} detections (bench_eval) | "
+          f"{total:.2f} s in-process, {t_cli:.2f} s CLI (fresh interpreter, JSON) |")
+    if n_pairs is not None:
+        print(f"| its BEV + 3D overlaps, {n_pairs:,} pairs (bench_eval) | {t_ak * 1e3:.0f} ms; shapely 2 vectorised, "
+              f"same prefilter: {t_sh * 1e3:.0f} ms ({t_sh / t_ak:.1f}×); max deviation {dev:.0e} |")
+    print(f"| numba Python port on the same size (reference measured elsewhere, not by `make bench`) | 21–28 s |")
 
 
 if __name__ == "__main__":
