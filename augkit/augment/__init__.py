@@ -1,0 +1,8 @@
+"""Synthetic augmentation of KITTI frames (section 3.4 of ROI-10D): compositing with an exact
+depth test, labels (new cars and updated real ones), masks, depth, the resumable dataset run
+(:func:`render_dataset`) and the one-command pipeline (:func:`build_dataset`)."""
+
+from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
+from augkit.augment.dataset import RenderSummary, parse_shard, render_dataset
+
+__all__ = ["AugmentConfig", "AugmentedFrame", "augment_frame", "RenderSummary", "parse_shard", "render_dataset"]

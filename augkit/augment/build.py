@@ -1,0 +1,46 @@
+"""``augkit build-dataset``: annotate-shapes -> extract-meshes -> render, in one go.
+
+Layout::
+
+    OUT/SHAPES.jsonl        annotate-shapes output (its resume journal beside it)
+    OUT/MESHLIB/            extract-meshes output (index.jsonl + meshes/)
+    OUT/training/, OUT/ImageSets/, OUT/manifest.jsonl, ...   the augmented set (augkit render)
+
+Each stage resumes from what OUT already holds (each stage's own rules), so running the
+command again after an interruption, or with more frames, redoes only the missing work.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from augkit.augment.dataset import RenderSummary, check_out_dir, render_dataset
+from augkit.augment.frame import AugmentConfig
+
+
+def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0, workers: int = 1,
+                  frames: list[str] | None = None, space_path=None, preview: bool = False, progress: bool = True,
+                  echo: Callable[[str], None] = print) -> RenderSummary:
+    """Run the three stages on ``frames`` of ``kitti_root`` into ``out`` (see the module docstring).
+
+    The mesh library is built from the same frames that are augmented (the paper textures its
+    140 meshes from the training split it augments).
+    """
+    from augkit.annotate.pipeline import annotate_frames
+    from augkit.kitti import list_frames, resolve_root
+    from augkit.texture import extract_library
+
+    root = resolve_root(kitti_root)
+    out = Path(out)
+    check_out_dir(root, out)
+    ids = sorted(frames if frames is not None else list_frames(root))
+    shapes = out / "SHAPES.jsonl"
+    meshlib = out / "MESHLIB"
+    recs = annotate_frames(root, ids, shapes, space_path=space_path, seed=seed, workers=workers, progress=progress)
+    echo(f"build-dataset: annotate-shapes: {len(recs)} records in {shapes}")
+    res = extract_library(root, shapes, meshlib, space_path=space_path, workers=workers, progress=progress,
+                          on_error=lambda e: echo(f"build-dataset: extract-meshes skipped {e}"))
+    echo(f"build-dataset: extract-meshes: {len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused)")
+    return render_dataset(root, meshlib, out, cfg=cfg, seed=seed, workers=workers, frames=ids, preview=preview,
+                          progress=progress)

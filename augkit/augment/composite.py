@@ -1,0 +1,142 @@
+"""Compositing rendered cars into a KITTI frame: exact depth test, 1-pixel soft edge, masks.
+
+All functions are numpy (+ OpenCV) and work in the image's pixel grid (pixel centres at
+integer coordinates). A new car's pixel is **visible** when the car's rendered surface is
+nearer than the scene's at that pixel. The scene's depth counts only where the scene point
+stands more than ``clearance_m`` above the road plane: the road never hides a car standing
+on it (dense depth completed from sparse LIDAR rows can be off by a metre on the road at
+20 m, which would otherwise eat the bottom rows of every car).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from augkit.placement import GroundPlane
+
+
+def occluder_depth(scene_depth, ground: GroundPlane | None, P2, where, *, clearance_m: float = 0.25) -> np.ndarray:
+    """Depth of what can hide a new car, at the pixels ``where``.
+
+    Parameters
+    ----------
+    scene_depth : (H, W) float32 metres (0 = unknown) or None (nothing known: nothing hides).
+    ground : the road plane, or None (every known scene point may hide).
+    P2 : (3, 4).
+    where : (H, W) bool — pixels to evaluate (the rendered cars' pixels).
+
+    Returns
+    -------
+    (H, W) float32 — the scene depth at occluding pixels, ``inf`` elsewhere.
+    """
+    from augkit.geometry import backproject
+
+    H, W = where.shape
+    occ = np.full((H, W), np.inf, np.float32)
+    if scene_depth is None:
+        return occ
+    vs, us = np.nonzero(where & (scene_depth > 0))
+    if not len(vs):
+        return occ
+    d = scene_depth[vs, us].astype(np.float64)
+    if ground is not None:
+        X = backproject(np.stack([us, vs], 1).astype(np.float64), d, P2)
+        hides = ground.height_of(X) > clearance_m
+        vs, us, d = vs[hides], us[hides], d[hides]
+    occ[vs, us] = d
+    return occ
+
+
+def visible_instances(instance, depth, occ_depth) -> np.ndarray:
+    """(H, W) int32 — ``instance`` where the rendered surface is in front of the occluders, else 0."""
+    return np.where((instance > 0) & (depth < occ_depth), instance, 0).astype(np.int32)
+
+
+def soft_alpha(mask) -> np.ndarray:
+    """(H, W) float32 alpha: 1 inside ``mask``, the 3 x 3 mean of ``mask`` on its border pixels
+    (4/9 .. 8/9), 0 outside — so no pixel outside the mask changes."""
+    import cv2
+
+    m = mask.astype(np.float32)
+    a = cv2.blur(m, (3, 3), borderType=cv2.BORDER_REPLICATE)
+    return np.where(mask, a, 0.0).astype(np.float32)
+
+
+def blend(image, color, alpha) -> np.ndarray:
+    """``round(image (1 - alpha) + color alpha)`` as uint8; pixels with alpha 0 are copied."""
+    out = image.copy()
+    sel = alpha > 0
+    a = alpha[sel][:, None]
+    out[sel] = np.clip(np.rint(image[sel] * (1.0 - a) + color[sel] * a), 0, 255).astype(np.uint8)
+    return out
+
+
+def occlusion_level(occluded_fraction: float, thresholds=(0.05, 0.5)) -> int:
+    """KITTI occlusion level from the occluded fraction of an object's (in-image) silhouette:
+    0 fully visible (``<= thresholds[0]``), 1 partly (``<= thresholds[1]``), 2 largely occluded."""
+    if occluded_fraction <= thresholds[0]:
+        return 0
+    return 1 if occluded_fraction <= thresholds[1] else 2
+
+
+def mask_box(mask, image_size) -> np.ndarray:
+    """(4,) ``x1 y1 x2 y2`` of a pixel mask: the outer edges of its pixels (``min - 0.5``,
+    ``max + 0.5``, the unbiased estimate of the continuous silhouette's extent, since a pixel is
+    drawn when its centre is covered), clipped to ``[0, W-1] x [0, H-1]`` as KITTI boxes are."""
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        return np.full(4, np.nan)
+    W, H = image_size
+    return np.array([max(0.0, xs.min() - 0.5), max(0.0, ys.min() - 0.5),
+                     min(W - 1.0, xs.max() + 0.5), min(H - 1.0, ys.max() + 0.5)])
+
+
+def rect_slices(box2d, image_size) -> tuple[slice, slice] | None:
+    """Row / column slices of the pixels whose centres lie in ``x1 y1 x2 y2`` (None if empty)."""
+    W, H = image_size
+    x1, y1 = int(max(0, np.ceil(box2d[0]))), int(max(0, np.ceil(box2d[1])))
+    x2, y2 = int(min(W - 1, np.floor(box2d[2]))), int(min(H - 1, np.floor(box2d[3])))
+    if x2 < x1 or y2 < y1:
+        return None
+    return slice(y1, y2 + 1), slice(x1, x2 + 1)
+
+
+def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margin_m=0.3, clearance_m=0.1) -> np.ndarray:
+    """Estimated visible pixels of a labelled object: pixels of its 2D box whose scene point
+    (from the depth map) lies inside its 3D box grown by ``margin_m`` and above the road; with
+    no depth there, the pixels of its 2D box inside the projected 3D box's convex hull.
+
+    Returns
+    -------
+    (H, W) bool.
+    """
+    import cv2
+
+    from augkit.geometry import backproject, box_to_corners, points_in_boxes, project
+
+    W, H = image_size
+    out = np.zeros((H, W), bool)
+    sl = rect_slices(box2d, image_size)
+    if sl is None:
+        return out
+    rs, cs = sl
+    if scene_depth is not None:
+        d = scene_depth[rs, cs]
+        vs, us = np.nonzero(d > 0)
+        if len(vs):
+            X = backproject(np.stack([us + cs.start, vs + rs.start], 1).astype(np.float64), d[vs, us], P2)
+            ok = points_in_boxes(X, box, margin=margin_m)
+            if ground is not None:
+                ok &= ground.height_of(X) > clearance_m
+            if ok.any():
+                out[vs[ok] + rs.start, us[ok] + cs.start] = True
+                return out
+    uv, z = project(box_to_corners(box), P2)
+    if (z > 0.1).all():
+        hull = cv2.convexHull(np.round(uv).astype(np.int32))
+        poly = np.zeros((H, W), np.uint8)
+        cv2.fillConvexPoly(poly, hull, 1)
+        out[rs, cs] = poly[rs, cs] > 0
+    else:
+        out[rs, cs] = True
+    return out

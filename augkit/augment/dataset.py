@@ -1,0 +1,332 @@
+"""``augkit render``: a complete augmented KITTI set, resumable, shardable, byte-reproducible.
+
+Layout written under ``OUT``::
+
+    OUT/training/image_2/NNNNNN.png   augmented image (the input's bytes when unchanged)
+    OUT/training/label_2/NNNNNN.txt   input lines (occlusion / 2D box updated where a new car
+                                      hides them, every other token as written) + new Car lines
+    OUT/training/calib/, velodyne/    copied byte for byte
+    OUT/training/depth_2/NNNNNN.png   KITTI depth PNG: scene depth with the cars' depth written in
+    OUT/training/mask_2/NNNNNN.png    visible instance masks, value = label line + 1
+    OUT/ImageSets/train.txt           every frame of the run (written when all are done)
+    OUT/manifest.jsonl                one record per frame (written when all are done)
+    OUT/render_config.json            the run's settings; a later run into OUT must match them
+    OUT/.render/NNNNNN.json           per-frame records: a frame is done when its record exists
+    OUT/preview/                      --preview: before / after PNGs and the histogram PNG
+
+Each frame's generator is ``np.random.default_rng([seed, int(frame_id)])``, so a frame's
+bytes depend on nothing but the seed, the settings and its own inputs: not on ``--workers``,
+``--shard`` or on being resumed. Every file is written atomically and the frame's record last,
+so a run killed at any moment leaves only complete frames (plus temporary files, removed on
+the next start) and resumes with the frames that have no record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
+from augkit.errors import KittiFormatError, RenderError
+from augkit.io import atomic_path, atomic_write_text
+
+_RECORDS = ".render"
+
+
+def parse_shard(spec: str | None) -> tuple[int, int]:
+    """``--shard K/N`` (1 <= K <= N) -> ``(K, N)``; None -> ``(1, 1)``."""
+    if spec is None:
+        return 1, 1
+    parts = str(spec).split("/")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise RenderError(f"--shard must be K/N with whole numbers 1 <= K <= N, got {spec!r}")
+    k, n = int(parts[0]), int(parts[1])
+    if not 1 <= k <= n:
+        raise RenderError(f"--shard {spec}: need 1 <= K <= N (shard K of N), got K = {k}, N = {n}")
+    return k, n
+
+
+def shard_frames(frames: list[str], k: int, n: int) -> list[str]:
+    """Frames of shard ``k`` of ``n``: every n-th of the sorted list, starting at the k-th."""
+    return sorted(frames)[k - 1::n]
+
+
+def check_out_dir(root: Path, out: Path) -> None:
+    """OUT may be neither ROOT nor inside it (the input must never be touched)."""
+    r, o = Path(root).resolve(), Path(out).resolve()
+    top = r.parent if r.name == "training" else r
+    for base in (r, top):
+        if o == base or o.is_relative_to(base):
+            raise RenderError(f"--out {out} lies inside the input dataset {base}; choose a folder outside it")
+    if r.is_relative_to(o):
+        raise RenderError(f"--out {out} contains the input dataset {r}; choose a folder beside it")
+
+
+def _sha256_file(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+
+
+def run_settings(cfg: AugmentConfig, seed: int, library, depth_dir, frames: list[str]) -> dict:
+    """What the bytes of the output depend on (besides the inputs): compared on every start."""
+    return {
+        "config": json.loads(json.dumps(asdict(cfg))),
+        "seed": int(seed),
+        "meshlib_index_sha256": _sha256_file(library.index_path),
+        "depth_dir": None if depth_dir is None else str(Path(depth_dir).resolve()),
+        "frames_sha256": hashlib.sha256(",".join(sorted(frames)).encode()).hexdigest()[:16],
+        "n_frames": len(frames),
+    }
+
+
+def _check_settings(out: Path, settings: dict) -> None:
+    path = out / "render_config.json"
+    text = json.dumps(settings, indent=1, sort_keys=True) + "\n"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            old = None
+        if old != settings:
+            diff = sorted(k for k in settings if old is None or old.get(k) != settings[k])
+            raise RenderError(f"{out} holds a run with other settings (differs in {', '.join(diff)}); "
+                              f"use another --out or delete it")
+        return
+    atomic_write_text(path, text)
+
+
+def _clean_temporaries(out: Path) -> int:
+    """Remove the temporary files a killed run left (``.NAME.XXXX.tmp.EXT`` of atomic_path)."""
+    n = 0
+    for d in [out / "training" / s for s in ("image_2", "label_2", "calib", "velodyne", "depth_2", "mask_2")] + \
+             [out / _RECORDS, out / "preview", out, out / "ImageSets"]:
+        if d.is_dir():
+            for p in d.glob(".*.tmp*"):
+                p.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
+def _copy(src: Path, dst: Path) -> None:
+    with atomic_path(dst) as tmp:
+        shutil.copyfile(src, tmp)
+
+
+# -- per-frame work (runs in the workers) -----------------------------------------------------
+
+_STATE: dict = {}
+
+
+def _init_worker(meshlib: str, cfg: AugmentConfig, root: str, out: str, seed: int, depth_dir, preview: bool,
+                 threads: int | None) -> None:
+    if threads:
+        # llvmpipe and OpenCV each start a thread per core; with one worker per core that is
+        # oversubscription. The user's own settings win.
+        os.environ.setdefault("LP_NUM_THREADS", str(threads))
+        import cv2
+
+        cv2.setNumThreads(threads)
+    from augkit.augment.meshlib import MeshLibrary
+
+    _STATE.update(library=MeshLibrary(meshlib), cfg=cfg, root=Path(root), out=Path(out), seed=seed,
+                  depth_dir=None if depth_dir is None else Path(depth_dir), preview=preview)
+
+
+def frame_rng(seed: int, frame_id: str) -> np.random.Generator:
+    """The generator of one frame (independent of worker, shard and order)."""
+    return np.random.default_rng([int(seed), int(frame_id)])
+
+
+def scene_depth_of(frame, depth_dir: Path | None):
+    """(depth (H, W) float32 or None, source) — ``--depth DIR`` if given, else LIDAR completion."""
+    from augkit.kitti import read_depth
+
+    W, H = frame.image_size
+    if depth_dir is not None:
+        p = depth_dir / f"{frame.frame_id}.png"
+        if not p.is_file():
+            raise KittiFormatError(p, "--depth has no depth map for this frame")
+        d = read_depth(p)
+        if d.shape != (H, W):
+            raise KittiFormatError(p, f"depth map is {d.shape[1]} x {d.shape[0]}, the image is {W} x {H}")
+        return d, "given"
+    if frame.points_velo is not None:
+        from augkit.depth import complete_depth
+
+        return complete_depth(frame.calib.velo_to_rect(frame.points_velo), frame.calib.P2, frame.image_size), "lidar"
+    return None, "none"
+
+
+def process_frame(frame_id: str, *, timings: dict | None = None) -> dict:
+    """Augment and write one frame (in a worker; state from :func:`_init_worker`); returns its record."""
+    from augkit.kitti import load_frame, read_mask, write_depth, write_image, write_mask
+    from augkit.render import get_renderer
+
+    st = _STATE
+    root, out = st["root"], st["out"]
+    t = timings if timings is not None else {}
+    t0 = time.perf_counter()
+    frame = load_frame(root, frame_id)
+    mpath = root / "mask_2" / f"{frame_id}.png"
+    input_mask = read_mask(mpath, frame.image_size, len(frame.labels)) if mpath.is_file() else None
+    t1 = time.perf_counter()
+    depth, source = scene_depth_of(frame, st["depth_dir"])
+    t2 = time.perf_counter()
+    renderer = get_renderer(*frame.image_size)
+    res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id),
+                                        renderer=renderer, scene_depth=depth, depth_source=source,
+                                        input_mask=input_mask, timings=t)
+    t3 = time.perf_counter()
+    tr = out / "training"
+    if res.changed:
+        write_image(tr / "image_2" / f"{frame_id}.png", res.image)
+    else:
+        _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
+    atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
+    write_depth(tr / "depth_2" / f"{frame_id}.png", res.depth)
+    write_mask(tr / "mask_2" / f"{frame_id}.png", res.mask)
+    _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
+    if frame.path("velodyne").is_file():
+        _copy(frame.path("velodyne"), tr / "velodyne" / f"{frame_id}.bin")
+    if st["preview"]:
+        from augkit.augment.preview import draw_before_after
+
+        draw_before_after(frame, res, out / "preview" / f"{frame_id}.png")
+    t4 = time.perf_counter()
+    rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
+    atomic_write_text(out / _RECORDS / f"{frame_id}.json", json.dumps(rec, sort_keys=True) + "\n")
+    t["load"] = t.get("load", 0.0) + t1 - t0
+    t["depth_completion"] = t.get("depth_completion", 0.0) + t2 - t1
+    t["write"] = t.get("write", 0.0) + time.perf_counter() - t3
+    t["augment_total"] = t.get("augment_total", 0.0) + t3 - t2
+    return rec
+
+
+def _job(frame_id: str) -> tuple[str, dict]:
+    return frame_id, process_frame(frame_id)
+
+
+# -- the run --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RenderSummary:
+    """What a run did."""
+
+    out: Path
+    n_frames: int
+    n_done_before: int
+    n_augmented: int
+    n_unchanged: int
+    n_cars: int
+    complete: bool
+    seconds: float
+
+
+def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
+                   workers: int = 1, shard: tuple[int, int] = (1, 1), frames: list[str] | None = None,
+                   depth_dir=None, preview: bool = False, progress: bool = True) -> RenderSummary:
+    """Render an augmented KITTI set into ``out`` (see the module docstring for the layout).
+
+    Parameters
+    ----------
+    kitti_root : KITTI object root (holds ``training/``, or is it); read only.
+    meshlib : mesh library folder (``index.jsonl`` + GLBs).
+    out : output folder, outside ``kitti_root``.
+    cfg : :class:`AugmentConfig`.
+    seed : the run's seed (frame ``f`` uses ``default_rng([seed, int(f)])``).
+    workers : processes (``spawn``; 1 = this process). Output bytes do not depend on it.
+    shard : ``(K, N)``: this run does frames ``K-1, K-1+N, ...`` of the sorted frame list.
+    frames : frame ids (default: every frame of the root).
+    depth_dir : folder of KITTI depth PNGs for the scene depth (default: completed LIDAR).
+    preview : write before / after PNGs per frame and, at the end, the histogram PNG.
+
+    Raises
+    ------
+    RenderError : OUT inside ROOT, OUT made with other settings, bad shard.
+    MeshLibraryError : a library entry that does not parse or load (before anything is written).
+    KittiFormatError : a bad input file (names it; frames done before stay valid).
+    """
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import list_frames, resolve_root, write_split
+
+    t_start = time.perf_counter()
+    root = resolve_root(kitti_root)
+    out = Path(out)
+    check_out_dir(root, out)
+    k, n = shard
+    if not 1 <= k <= n:
+        raise RenderError(f"shard must satisfy 1 <= K <= N, got {k}/{n}")
+    if workers < 1:
+        raise RenderError(f"--workers must be >= 1, got {workers}")
+    all_frames = sorted(set(frames if frames is not None else list_frames(root)))
+    if not all_frames:
+        raise RenderError(f"{root}: no frames to render")
+    have = set(list_frames(root))
+    missing = [f for f in all_frames if f not in have]
+    if missing:
+        raise KittiFormatError(root, f"frame {missing[0]} has no image / calib / label file"
+                                     + (f" ({len(missing)} frames missing)" if len(missing) > 1 else ""))
+    if depth_dir is not None and not Path(depth_dir).is_dir():
+        raise RenderError(f"--depth {depth_dir}: not a directory")
+    library = MeshLibrary(meshlib)
+    library.validate()
+    settings = run_settings(cfg, seed, library, depth_dir, all_frames)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_settings(out, settings)
+    _clean_temporaries(out)
+    mine = shard_frames(all_frames, k, n)
+    rec_dir = out / _RECORDS
+    done_before = [f for f in mine if (rec_dir / f"{f}.json").is_file()]
+    todo = [f for f in mine if f not in set(done_before)]
+
+    init = (str(library.root), cfg, str(root), str(out), int(seed), None if depth_dir is None else str(depth_dir),
+            bool(preview))
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(mine), initial=len(done_before), unit="frame", desc="render", disable=not progress,
+               dynamic_ncols=True)
+    results = []
+    try:
+        if workers == 1 or len(todo) <= 1:
+            _init_worker(*init, None)
+            for f in todo:
+                results.append(process_frame(f))
+                bar.update()
+        else:
+            import multiprocessing as mp
+
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            ctx = mp.get_context("spawn")  # forking a process that holds a GL context hangs
+            with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(*init, threads)) as pool:
+                for _, rec in pool.imap_unordered(_job, todo):
+                    results.append(rec)
+                    bar.update()
+    finally:
+        bar.close()
+
+    complete = all((rec_dir / f"{f}.json").is_file() for f in all_frames)
+    if complete:
+        _finish(out, all_frames, preview)
+    recs = [json.loads((rec_dir / f"{f}.json").read_text()) for f in mine]
+    return RenderSummary(out, len(mine), len(done_before), sum(r["status"] == "augmented" for r in recs),
+                         sum(r["status"] != "augmented" for r in recs), sum(len(r["cars"]) for r in recs),
+                         complete, time.perf_counter() - t_start)
+
+
+def _finish(out: Path, frames: list[str], preview: bool) -> None:
+    """manifest.jsonl and ImageSets/train.txt, in frame order (the same bytes for any shard)."""
+    from augkit.kitti import write_split
+
+    lines = [(out / _RECORDS / f"{f}.json").read_text() for f in frames]
+    atomic_write_text(out / "manifest.jsonl", "".join(lines))
+    write_split(out / "ImageSets" / "train.txt", frames)
+    if preview:
+        from augkit.augment.preview import draw_histograms
+
+        draw_histograms(out, frames, out / "preview" / "histogram.png")

@@ -1,0 +1,368 @@
+"""One frame of ``augkit render``: place, render, test, composite, label (a plain function).
+
+:func:`augment_frame` takes a loaded :class:`augkit.kitti.Frame` and returns an
+:class:`AugmentedFrame` (image, depth, mask, label text, manifest record); writing files is
+the caller's job (:mod:`augkit.augment.dataset`). Randomness comes only from the ``rng``
+given (the dataset seeds it per frame from ``(seed, frame id)``), so a frame's result does not
+depend on which worker runs it or in what order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from augkit.augment.composite import (
+    blend,
+    mask_box,
+    occluder_depth,
+    occlusion_level,
+    real_object_region,
+    rect_slices,
+    soft_alpha,
+    visible_instances,
+)
+from augkit.placement import (
+    GroundConfig,
+    GroundPlane,
+    GroundPlaneError,
+    Placement,
+    PlacementConfig,
+    check_placement,
+    fit_ground_plane,
+    sample_placement,
+)
+
+#: Representative occluded fraction of each KITTI occlusion level (to combine an original
+#: level with the part a new car hides): 0 fully visible, 1 partly, 2 largely occluded.
+_LEVEL_FRACTION = {0: 0.0, 1: 0.3, 2: 0.65}
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Settings of the augmentation of one frame."""
+
+    #: Cars placed per frame where they fit (the paper: up to 3).
+    num_cars: int = 3
+    placement: PlacementConfig = PlacementConfig()
+    ground: GroundConfig = GroundConfig()
+    #: Camera height above a level road (m) for frames without LIDAR or without a fit; None: skip them.
+    ground_height: float | None = None
+    #: Occluded fractions that separate KITTI occlusion levels 0 / 1 / 2.
+    occlusion_thresholds: tuple[float, float] = (0.05, 0.5)
+    #: Exact test: a new car may hide at most this fraction of a labelled object's visible pixels.
+    max_hide_labelled: float = 0.8
+    #: Fill DontCare regions with uniform noise (supplement of the paper), outside the new cars.
+    dontcare_noise: bool = False
+
+    def __post_init__(self):
+        if self.num_cars < 0:
+            raise ValueError(f"num_cars must be >= 0, got {self.num_cars}")
+
+
+@dataclass(frozen=True, eq=False)
+class AugmentedFrame:
+    """The outputs of one frame.
+
+    ``image`` (H, W, 3) uint8 RGB; ``depth`` (H, W) float32 m (0 = unknown); ``mask`` (H, W)
+    int32 (``k + 1`` on the visible pixels of label line ``k``); ``label_text`` the new
+    ``label_2`` file; ``record`` the manifest line (JSON-ready); ``changed`` False when the
+    image is the input's (its bytes can be copied).
+    """
+
+    image: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    label_text: str
+    record: dict
+    changed: bool
+    placements: list = field(default_factory=list)
+
+
+def _label_lines(frame) -> list[str]:
+    text = frame.path("label_2").read_text(encoding="ascii")
+    return [ln.rstrip("\r") for ln in text.split("\n") if ln.strip()]
+
+
+def _edit_line(line: str, occluded: int, bbox) -> str:
+    """The label line with its occlusion and 2D box replaced; every other token kept as written."""
+    t = line.split()
+    t[2] = str(int(occluded))
+    t[4:8] = [f"{v:.2f}" for v in bbox]
+    return " ".join(t)
+
+
+def _box_after_hiding(box2d, hidden_by_new, image_size) -> np.ndarray:
+    """2D box of a labelled object once new cars cover ``hidden_by_new`` (H, W) bool: sides whose
+    edge pixels are all covered move inwards to the first uncovered pixel's outer edge."""
+    sl = rect_slices(box2d, image_size)
+    if sl is None:
+        return np.asarray(box2d, dtype=np.float64)
+    rs, cs = sl
+    free = ~hidden_by_new[rs, cs]
+    if not free.any():
+        return np.asarray(box2d, dtype=np.float64)
+    cols, rows = np.nonzero(free.any(0))[0], np.nonzero(free.any(1))[0]
+    b = np.asarray(box2d, dtype=np.float64).copy()
+    if cols[0] > 0:
+        b[0] = cs.start + cols[0] - 0.5
+    if cols[-1] < free.shape[1] - 1:
+        b[2] = cs.start + cols[-1] + 0.5
+    if rows[0] > 0:
+        b[1] = rs.start + rows[0] - 0.5
+    if rows[-1] < free.shape[0] - 1:
+        b[3] = rs.start + rows[-1] + 0.5
+    return b
+
+
+def unchanged_frame(frame, scene_depth, record: dict, input_mask=None) -> AugmentedFrame:
+    """A frame written as it came (no car fits, or no ground plane); the record says why."""
+    W, H = frame.image_size
+    depth = np.zeros((H, W), np.float32) if scene_depth is None else scene_depth.astype(np.float32)
+    lines = _label_lines(frame)
+    return AugmentedFrame(frame.image, depth, _real_masks(frame, scene_depth, None, np.zeros((H, W), bool), input_mask),
+                          "".join(ln + "\n" for ln in lines), record, False)
+
+
+def _real_masks(frame, scene_depth, ground, covered, input_mask, regions=None):
+    """mask_2 of the labelled objects: their (estimated) visible pixels minus ``covered``."""
+    W, H = frame.image_size
+    mask = np.zeros((H, W), np.int32)
+    lab = frame.labels
+    order = [k for k in np.argsort(-lab.location[:, 2], kind="stable") if lab.type[k] != "DontCare"]
+    for k in order:  # far first, so nearer objects win where estimates overlap
+        if input_mask is not None:
+            reg = input_mask == k + 1
+        elif regions is not None and k in regions:
+            reg = regions[k]
+        else:
+            reg = real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, frame.calib.P2, (W, H))
+        mask[reg & ~covered] = k + 1
+    return mask
+
+
+def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, renderer,
+                  scene_depth=None, depth_source: str = "none", input_mask=None,
+                  timings: dict | None = None, placements: list[Placement] | None = None) -> AugmentedFrame:
+    """Augment one frame with up to ``cfg.num_cars`` library cars.
+
+    Parameters
+    ----------
+    frame : augkit.kitti.Frame (with ``points_velo`` when the scan exists).
+    library : :class:`augkit.augment.meshlib.MeshLibrary`.
+    rng : this frame's generator (split into ground / placement / noise streams).
+    renderer : :class:`augkit.render.Renderer` of the frame's size.
+    scene_depth : (H, W) float32 metres (0 = unknown) or None.
+    depth_source : ``"lidar"``, ``"given"`` or ``"none"``, for the record.
+    input_mask : (H, W) int mask_2 of the input frame, or None (visible pixels of labelled
+        objects are then estimated from the depth map and their boxes).
+    timings : dict to which seconds spent are added (``placement``, ``render``, ``composite``).
+    placements : use these cars instead of sampling (no rejection tests; for tests and for
+        re-creating a recorded frame).
+    """
+    import time
+
+    clock = {} if timings is None else timings
+
+    def tick(key, t0):
+        t1 = time.perf_counter()
+        clock[key] = clock.get(key, 0.0) + t1 - t0
+        return t1
+
+    t0 = time.perf_counter()
+    W, H = frame.image_size
+    P2 = frame.calib.P2
+    pcfg = cfg.placement
+    g_ground, g_place, g_noise = rng.spawn(3)
+    lab = frame.labels
+    real = np.nonzero(lab.type != "DontCare")[0]
+    lab_boxes, lab_2d = lab.boxes[real], lab.bbox[real]
+    record = {"frame": frame.frame_id, "depth_source": depth_source, "cars": [], "rejected": [],
+              "updated_labels": [], "ground": None}
+    points_rect = None if frame.points_velo is None else frame.calib.velo_to_rect(frame.points_velo)
+
+    ground = None
+    if points_rect is not None:
+        try:
+            ground = fit_ground_plane(points_rect, rng=g_ground, exclude_boxes=lab_boxes, cfg=cfg.ground)
+        except GroundPlaneError as e:
+            record["ground_error"] = str(e)
+    if ground is None and cfg.ground_height is not None:
+        ground = GroundPlane.from_height(cfg.ground_height)
+    if ground is None:
+        why = record.get("ground_error") or "no velodyne scan"
+        record.update(status="unchanged", reason=f"no ground plane ({why}; use --ground-height)", tries=0)
+        return unchanged_frame(frame, scene_depth, record, input_mask)
+    record["ground"] = ground.to_json()
+
+    # -- cheap geometric tries, then exact tests on the render; a car failing those is dropped
+    # and its slot tried again while tries remain.
+    if input_mask is not None:
+        regions = {int(k): input_mask == k + 1 for k in real}
+    else:
+        regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
+                   for k in real}
+    t0 = tick("composite", t0)
+    accepted: list[Placement] = []
+    accepted_try: list[int] = []
+    used: set[int] = set()
+    tries = 0
+    layers = vis = full = None
+    if placements is not None:
+        accepted, accepted_try = list(placements), [0] * len(placements)
+    while placements is None:
+        while len(accepted) < cfg.num_cars and tries < pcfg.max_tries:
+            tries += 1
+            avail = [i for i in range(len(library)) if i not in used] or list(range(len(library)))
+            idx = avail[int(g_place.integers(len(avail)))]
+            p = sample_placement(library.choice(idx), ground, P2, (W, H), pcfg, rng=g_place)
+            reason = check_placement(p, labelled_boxes=lab_boxes, labelled_box2d=lab_2d, placed=accepted,
+                                     points_rect=points_rect, ground=ground, scene_depth=scene_depth, P2=P2,
+                                     image_size=(W, H), cfg=pcfg)
+            if reason:
+                record["rejected"].append({"try": tries, **p.to_json(), "reason": reason})
+                continue
+            accepted.append(p)
+            accepted_try.append(tries)
+            used.add(idx)
+        if not accepted:
+            break
+        t0 = tick("placement", t0)
+        while accepted:
+            items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
+            t0 = tick("placement", t0)
+            layers = renderer.render(items, P2)
+            t0 = tick("render", t0)
+            occ = occluder_depth(scene_depth, ground, P2, layers.instance > 0, clearance_m=pcfg.ground_clearance_m)
+            vis = visible_instances(layers.instance, layers.depth, occ)
+            t0 = tick("composite", t0)
+            full = _full_counts(accepted, items, layers, renderer, P2)
+            t0 = tick("render", t0)
+            why, bad = _exact_failure(accepted, vis, full, regions, cfg, (W, H))
+            t0 = tick("composite", t0)
+            if bad < 0:
+                break
+            record["rejected"].append({"try": accepted_try[bad], **accepted[bad].to_json(), "reason": why})
+            used.discard(accepted[bad].mesh.index)
+            accepted.pop(bad)
+            accepted_try.pop(bad)
+        if len(accepted) >= cfg.num_cars or tries >= pcfg.max_tries:
+            break
+    if placements is not None and accepted:
+        items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
+        layers = renderer.render(items, P2)
+        occ = occluder_depth(scene_depth, ground, P2, layers.instance > 0, clearance_m=pcfg.ground_clearance_m)
+        vis = visible_instances(layers.instance, layers.depth, occ)
+        full = _full_counts(accepted, items, layers, renderer, P2)
+    record["tries"] = tries
+    t0 = tick("placement", t0)
+    if not accepted:
+        record.update(status="unchanged", reason=f"no car fits after {tries} tries")
+        return unchanged_frame(frame, scene_depth, record, input_mask)
+
+    # -- composite -----------------------------------------------------------------------------
+    image = frame.image
+    if cfg.dontcare_noise:
+        image = image.copy()
+        for k in np.nonzero(lab.type == "DontCare")[0]:
+            sl = rect_slices(lab.bbox[k], (W, H))
+            if sl is not None:
+                shape = image[sl].shape
+                image[sl] = g_noise.integers(0, 256, size=shape, dtype=np.uint8)
+    covered = vis > 0
+    out = blend(image, layers.color, soft_alpha(covered))
+    depth = np.zeros((H, W), np.float32) if scene_depth is None else scene_depth.astype(np.float32).copy()
+    depth[covered] = layers.depth[covered]
+
+    # -- labels --------------------------------------------------------------------------------
+    lines = _label_lines(frame)
+    if len(lines) != len(lab):
+        raise AssertionError(f"{frame.path('label_2')}: {len(lines)} lines but {len(lab)} labels")
+    for j, reg in regions.items():
+        hid = reg & covered
+        if not hid.any():
+            continue
+        before_occ, before_box = int(lab.occluded[j]), lab.bbox[j].copy()
+        frac = float(hid.sum()) / float(reg.sum())
+        after_occ = before_occ
+        if before_occ in _LEVEL_FRACTION:
+            combined = 1.0 - (1.0 - _LEVEL_FRACTION[before_occ]) * (1.0 - frac)
+            after_occ = max(before_occ, occlusion_level(combined, cfg.occlusion_thresholds))
+        after_box = _box_after_hiding(before_box, covered, (W, H))
+        lines[j] = _edit_line(lines[j], after_occ, after_box)
+        record["updated_labels"].append({
+            "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": int(reg.sum()),
+            "occluded": [before_occ, after_occ],
+            "bbox": [[round(float(v), 2) for v in before_box], [float(f"{v:.2f}") for v in after_box]]})
+
+    from augkit.kitti import Labels, format_labels
+
+    n = len(accepted)
+    boxes2d, occl, trunc = np.zeros((n, 4)), np.zeros(n, np.int64), np.zeros(n)
+    for k, p in enumerate(accepted):
+        n_vis = int((vis == k + 1).sum())
+        occ_frac = 1.0 - n_vis / max(full[k], 1)
+        boxes2d[k] = mask_box(vis == k + 1, (W, H))
+        occl[k] = occlusion_level(occ_frac, cfg.occlusion_thresholds)
+        trunc[k] = min(max(p.truncation, 0.0), 1.0)
+        record["cars"].append({**p.to_json(), "try": accepted_try[k], "label_index": len(lines) + k,
+                               "visible_px": n_vis, "full_px": int(full[k]),
+                               "occluded_fraction": round(occ_frac, 6), "occluded": int(occl[k]),
+                               "truncated": round(float(trunc[k]), 2),
+                               "bbox": [float(f"{v:.2f}") for v in boxes2d[k]]})
+    boxes = np.stack([p.box for p in accepted])
+    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in accepted]), boxes2d,
+                 boxes[:, 3:6], boxes[:, 0:3], boxes[:, 6])
+    text = "".join(ln + "\n" for ln in lines) + format_labels(new)
+
+    mask = _real_masks(frame, scene_depth, ground, covered, input_mask, regions)
+    for k in range(n):
+        mask[vis == k + 1] = len(lines) + k + 1
+    record.update(status="augmented", reason="")
+    tick("composite", t0)
+    return AugmentedFrame(out, depth, mask, text, record, True, accepted)
+
+
+def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size) -> tuple[str, int]:
+    """The first car that fails an exact test on the render, as ``(reason, index)``; ``("", -1)`` if none."""
+    pcfg = cfg.placement
+    for k in range(len(accepted)):
+        n_vis = int((vis == k + 1).sum())
+        b = mask_box(vis == k + 1, image_size)
+        occ_frac = 1.0 - n_vis / max(full[k], 1)
+        if n_vis < pcfg.min_visible_px:
+            return f"exact: {n_vis} visible px < {pcfg.min_visible_px}", k
+        if b[3] - b[1] < pcfg.min_height_px:
+            return f"exact: visible height {b[3] - b[1]:.1f} px < {pcfg.min_height_px:g}", k
+        if pcfg.occlusion == "avoid" and occ_frac > pcfg.avoid_max_occluded:
+            return f"exact avoid: {occ_frac:.1%} occluded", k
+    covered = vis > 0
+    for j, reg in regions.items():
+        n = int(reg.sum())
+        hid = reg & covered
+        if n == 0 or not hid.any():
+            continue
+        who = int(np.bincount(vis[hid], minlength=len(accepted) + 1)[1:].argmax())
+        if pcfg.occlusion == "avoid":
+            return f"exact avoid: hides {int(hid.sum())} px of labelled object {j}", who
+        if hid.sum() > cfg.max_hide_labelled * n:
+            return f"exact: hides {hid.sum() / n:.0%} of labelled object {j}", who
+    return "", -1
+
+
+def _full_counts(accepted, items, layers, renderer, P2) -> list[int]:
+    """In-image silhouette size of each new car, ignoring the other new cars: the joint
+    render's count where no other car's 2D box comes near, a render of the car alone otherwise."""
+    out = []
+    boxes = [p.box2d for p in accepted]
+    for k in range(len(accepted)):
+        bk = boxes[k]
+        alone = all(not (np.isfinite(b).all() and b[0] - 3 <= bk[2] + 3 and bk[0] - 3 <= b[2] + 3
+                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3)
+                    for j, b in enumerate(boxes) if j != k)
+        if alone:
+            out.append(int((layers.instance == k + 1).sum()))
+        else:
+            out.append(int(renderer.render([items[k]], P2).instance.astype(bool).sum()))
+    return out

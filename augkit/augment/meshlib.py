@@ -1,0 +1,136 @@
+"""Reading a mesh library (``MESHLIB/index.jsonl`` + GLBs, ``docs/pipeline_formats.md``) for render.
+
+Every record is checked when the library is opened and every GLB is loaded once by
+:meth:`MeshLibrary.validate` before anything is written, so a bad entry fails the run at the
+start with one line naming ``index.jsonl:LINE`` and the file, never half-way through.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from augkit.errors import MeshLibraryError
+from augkit.placement import MeshChoice
+
+
+@dataclass(frozen=True, eq=False)
+class MeshRecord:
+    """One usable line of ``index.jsonl``; ``raw`` is the parsed JSON object."""
+
+    line: int
+    file: str
+    dims_lhw: np.ndarray
+    alpha: float
+    raw: dict
+
+    def choice(self, index: int) -> MeshChoice:
+        return MeshChoice(index, self.file, self.dims_lhw, self.alpha)
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+class MeshLibrary:
+    """The records of a mesh library and, per process, its loaded meshes (cached).
+
+    Parameters
+    ----------
+    root : the MESHLIB folder (holding ``index.jsonl``).
+
+    Raises
+    ------
+    MeshLibraryError : no index, a line that is not a usable record (``path:line: reason``),
+        a GLB that is missing, or an empty library.
+    """
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.index_path = self.root / "index.jsonl"
+        if not self.index_path.is_file():
+            raise MeshLibraryError(f"{self.index_path}: no mesh library index (run `augkit extract-meshes` first)")
+        try:
+            text = self.index_path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise MeshLibraryError(f"{self.index_path}: cannot read ({e})") from e
+        self.records: list[MeshRecord] = []
+        for i, line in enumerate(text.splitlines(), 1):
+            if line.strip():
+                self.records.append(self._parse(line, i))
+        if not self.records:
+            raise MeshLibraryError(f"{self.index_path}: the library has no meshes")
+        self._cache: dict[int, object] = {}
+
+    def _parse(self, line: str, i: int) -> MeshRecord:
+        where = f"{self.index_path}:{i}"
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise MeshLibraryError(f"{where}: not JSON ({e.msg} at column {e.colno})") from None
+        if not isinstance(obj, dict):
+            raise MeshLibraryError(f"{where}: a record must be a JSON object")
+        missing = [k for k in ("file", "dims_lhw", "alpha") if k not in obj]
+        if missing:
+            raise MeshLibraryError(f"{where}: missing {', '.join(missing)}")
+        f = obj["file"]
+        if not isinstance(f, str) or not f or os.path.isabs(f) or ".." in Path(f).parts:
+            raise MeshLibraryError(f"{where}: 'file' must be a path relative to the library, got {json.dumps(f)}")
+        dims = obj["dims_lhw"]
+        if not (isinstance(dims, list) and len(dims) == 3 and all(_num(v) and v > 0 for v in dims)):
+            raise MeshLibraryError(f"{where}: 'dims_lhw' must be 3 positive numbers, got {json.dumps(dims)}")
+        if not _num(obj["alpha"]):
+            raise MeshLibraryError(f"{where}: 'alpha' must be a finite number, got {json.dumps(obj['alpha'])}")
+        if not (self.root / f).is_file():
+            raise MeshLibraryError(f"{where}: mesh file {self.root / f} does not exist")
+        return MeshRecord(i, f, np.asarray(dims, dtype=np.float64), float(obj["alpha"]), obj)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def choice(self, index: int) -> MeshChoice:
+        return self.records[index].choice(index)
+
+    def mesh(self, index: int):
+        """The trimesh of record ``index`` (loaded once per process).
+
+        Raises
+        ------
+        MeshLibraryError : the GLB does not load, has no faces, or its extents disagree with
+            ``dims_lhw`` by more than 5 % (the record would scale it wrongly).
+        """
+        m = self._cache.get(index)
+        if m is None:
+            m = self._load(self.records[index])
+            self._cache[index] = m
+        return m
+
+    def _load(self, rec: MeshRecord):
+        import trimesh
+
+        path = self.root / rec.file
+        where = f"{self.index_path}:{rec.line} ({path})"
+        try:
+            m = trimesh.load(path, force="mesh")
+        except Exception as e:  # trimesh raises many types on a broken file
+            raise MeshLibraryError(f"{where}: mesh does not load ({type(e).__name__}: {e})") from None
+        if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+            raise MeshLibraryError(f"{where}: mesh does not load (no triangles)")
+        ext = m.bounds[1] - m.bounds[0]
+        lhw = np.array([ext[0], ext[1], ext[2]])
+        # z may carry mirrors beyond the body width; length and height must match.
+        if np.abs(lhw[:2] / rec.dims_lhw[:2] - 1).max() > 0.05:
+            raise MeshLibraryError(f"{where}: mesh extents l, h = {lhw[0]:.3f}, {lhw[1]:.3f} m disagree with "
+                                   f"dims_lhw {rec.dims_lhw.tolist()}")
+        return m
+
+    def validate(self, progress=None) -> None:
+        """Load every mesh once (raises on the first bad one); ``progress`` wraps the iteration."""
+        it = range(len(self))
+        for i in progress(it) if progress else it:
+            self.mesh(i)

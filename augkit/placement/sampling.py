@@ -1,0 +1,262 @@
+"""Where a synthetic car goes: a ray from the camera, the road, the source viewpoint kept.
+
+Section 3.4 / implementation details of ROI-10D: "we augmented each input sample with up to 3
+different cars by shooting rays in random directions and sampling a 3D translation along the
+ray. Additionally, we employed the original allocentric rotation to avoid textural artifacts,
+however, perturbed the rotations up to 10 degrees".
+
+One try (:func:`sample_placement`):
+
+1. A ray from camera 2 in a random direction: a column ``u`` drawn uniformly over the image
+   (the ray's azimuth) and a depth ``z`` drawn uniformly in ``depth_range``; the ray through
+   column ``u`` that meets the road plane at depth ``z`` gives the car's bottom centre
+   ``(x, y_road(x, z), z)`` (the translation along the ray is where it meets the road).
+2. Rotation: the mesh's allocentric yaw ``alpha`` (its viewpoint when it was textured) plus a
+   perturbation drawn uniformly in ``[-max_perturb_deg, max_perturb_deg]``; the egocentric
+   ``rotation_y = alpha' + atan2(x, z)`` follows from the new ray (KITTI's yaw form, so the
+   label box and the rendered car are the same rigid pose; the car stands upright, as KITTI
+   labels do).
+3. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad, dimensions to
+   cm) **before** rendering, and the mesh is scaled by ``rounded / true`` dimensions (< 0.3 %)
+   so that the written label describes the rendered pixels exactly.
+
+Rejection tests (:func:`check_placement`, cheap, before rendering; the exact visibility tests
+run after rendering in :mod:`augkit.augment`): depth range, outside the image / truncated,
+projected box too small, overlap in bird's-eye view with labelled boxes or cars placed
+before, scene LIDAR points inside the box, and for ``occlusion="avoid"`` any overlap of the
+projected box with a labelled object's or another new car's 2D box or with nearer scene
+depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from augkit.placement.ground import GroundPlane
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """Sampling ranges and rejection thresholds of synthetic cars."""
+
+    #: Depth range of the car's bottom centre, m (``z`` in the rectified frame).
+    depth_range: tuple[float, float] = (5.0, 45.0)
+    #: Largest perturbation of the source allocentric yaw, degrees (the paper: 10).
+    max_perturb_deg: float = 10.0
+    #: Largest truncation (part of the projected 3D box outside the image).
+    max_truncation: float = 0.3
+    #: Smallest height of the projected 2D box, px (KITTI's "hard" minimum is 25).
+    min_height_px: float = 25.0
+    #: Boxes (labelled and new) are grown by this on every side in the BEV overlap test, m.
+    bev_margin_m: float = 0.3
+    #: Scene LIDAR points allowed inside the car's box (lifted ``ground_clearance_m`` off the road).
+    max_points_inside: int = 5
+    #: Points this close above the road are road, not an obstacle, m.
+    ground_clearance_m: float = 0.25
+    #: ``allow``: occlusion is rendered exactly; ``avoid``: the paper's occlusion-free placement.
+    occlusion: Literal["allow", "avoid"] = "allow"
+    #: ``allow``: reject a car whose projected box covers more than this of a nearer-or-farther
+    #: labelled object's 2D box while being in front of it (it would hide it almost entirely).
+    max_cover_labelled: float = 0.7
+    #: ``allow``: reject when more than this of the projected box has nearer scene depth
+    #: (standing above the road) — the car would be mostly hidden (exact test after rendering).
+    max_scene_occluded: float = 0.6
+    #: Exact test after rendering: fewest visible pixels of a new car.
+    min_visible_px: int = 300
+    #: Exact test after rendering (``avoid``): largest occluded fraction of a new car.
+    avoid_max_occluded: float = 0.02
+    #: Tries per frame before giving up on the remaining cars.
+    max_tries: int = 60
+
+    def __post_init__(self):
+        lo, hi = self.depth_range
+        if not 0 < lo < hi:
+            raise ValueError(f"depth_range must be 0 < near < far, got {self.depth_range}")
+        if not 0 <= self.max_perturb_deg <= 180:
+            raise ValueError(f"max_perturb_deg must lie in [0, 180], got {self.max_perturb_deg}")
+        if self.occlusion not in ("allow", "avoid"):
+            raise ValueError(f"occlusion must be 'allow' or 'avoid', got {self.occlusion!r}")
+        if self.max_tries < 1:
+            raise ValueError(f"max_tries must be >= 1, got {self.max_tries}")
+
+
+@dataclass(frozen=True, eq=False)
+class MeshChoice:
+    """What placement needs to know of a library mesh."""
+
+    index: int
+    file: str
+    #: (3,) metric extents l, h, w (m), from the library record.
+    dims_lhw: np.ndarray
+    #: Allocentric yaw of the source view (KITTI alpha), rad.
+    alpha: float
+
+
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """One synthetic car in the frame.
+
+    ``box`` (7,) ``x, y, z, h, w, l, ry`` as the label will store it (2 decimals);
+    ``alpha`` the label's allocentric yaw; ``T_cam_from_obj`` (4, 4) object frame -> rectified
+    frame including the per-axis scale ``scale`` (3,) that maps the mesh's extents onto the
+    rounded label dimensions.
+    """
+
+    mesh: MeshChoice
+    box: np.ndarray
+    alpha: float
+    perturb_deg: float
+    column_px: float
+    T_cam_from_obj: np.ndarray
+    scale: np.ndarray
+    box2d: np.ndarray = field(repr=False)
+    truncation: float = 0.0
+
+    def to_json(self) -> dict:
+        return {
+            "mesh": self.mesh.file, "mesh_index": self.mesh.index,
+            "box": [round(float(v), 2) for v in self.box],
+            "alpha": round(float(self.alpha), 2), "alpha_source": round(float(self.mesh.alpha), 6),
+            "perturb_deg": round(float(self.perturb_deg), 4), "column_px": round(float(self.column_px), 3),
+            "scale_lhw": [round(float(v), 6) for v in self.scale],
+        }
+
+
+def _r2(v) -> np.ndarray:
+    # Round half away from zero at 2 decimals exactly as '%.2f' prints (values are re-parsed
+    # from their text so that the label file and the render agree to the last bit).
+    return np.array([float(f"{x:.2f}") for x in np.atleast_1d(v)])
+
+
+def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: GroundPlane, P2, image_size,
+                   *, perturb_deg: float = 0.0, column_px: float = float("nan")) -> Placement:
+    """The placement of ``mesh`` with its bottom centre on the road at ``(x, z)`` and allocentric yaw ``alpha``.
+
+    Everything is rounded to label precision first (see the module docstring).
+    """
+    from augkit.geometry import box_to_corners, corners_to_box2d, wrap_angle, yaw_allo_to_ego, yaw_ego_to_allo, yaw_to_matrix
+
+    y = float(ground.y_at(x, z))
+    ry = float(yaw_allo_to_ego(alpha, x, z))
+    l, h, w = (float(v) for v in mesh.dims_lhw)
+    x_r, y_r, z_r, h_r, w_r, l_r, ry_r = _r2([x, y, z, h, w, l, ry])
+    if ry_r >= np.pi:  # '%.2f' of a yaw just below pi prints 3.14 (< pi); keep [-pi, pi)
+        ry_r -= 0.01
+    box = np.array([x_r, y_r, z_r, max(h_r, 0.01), max(w_r, 0.01), max(l_r, 0.01), ry_r])
+    alpha_r = float(_r2(wrap_angle(yaw_ego_to_allo(ry_r, x_r, z_r)))[0])
+    scale = np.array([box[5] / l, box[3] / h, box[4] / w])
+    T = np.eye(4)
+    T[:3, :3] = yaw_to_matrix(ry_r) @ np.diag(scale)
+    T[:3, 3] = box[:3]
+    b2d, trunc = corners_to_box2d(box_to_corners(box), P2, image_size)
+    return Placement(mesh, box, alpha_r, float(perturb_deg), float(column_px), T, scale, b2d, float(trunc))
+
+
+def sample_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg: PlacementConfig,
+                     *, rng: np.random.Generator) -> Placement:
+    """One random try (see the module docstring). Draws exactly three numbers from ``rng``."""
+    from augkit.geometry import backproject
+
+    W, _ = image_size
+    u, z, d = rng.uniform(0.0, W - 1.0), rng.uniform(*cfg.depth_range), rng.uniform(-1.0, 1.0)
+    # The ray through column u: every pixel (u, v) at depth z back-projects to the same x
+    # (P2 = K [I | t2] has no skew), so the row does not matter for x.
+    x = float(backproject([[u, 0.0]], [z + float(np.linalg.solve(P2[:, :3], P2[:, 3])[2])], P2)[0, 0])
+    perturb = d * cfg.max_perturb_deg
+    return make_placement(mesh, x, z, mesh.alpha + np.radians(perturb), ground, P2, image_size,
+                          perturb_deg=perturb, column_px=u)
+
+
+def _grow(boxes, m):
+    b = np.atleast_2d(np.asarray(boxes, dtype=np.float64)).copy()
+    b[:, 4:6] += 2 * m
+    return b
+
+
+def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: list[Placement], points_rect,
+                    ground: GroundPlane, scene_depth, P2, image_size, cfg: PlacementConfig) -> str:
+    """Why ``p`` is rejected (a short reason for the manifest), or ``""`` when it passes.
+
+    Parameters
+    ----------
+    labelled_boxes : (B, 7) boxes of the frame's labelled objects (DontCare excluded).
+    labelled_box2d : (B, 4) their 2D boxes ``x1 y1 x2 y2``.
+    placed : cars accepted before in this frame.
+    points_rect : (N, 3) scene LIDAR points (rectified frame) or None.
+    scene_depth : (H, W) float32 metres (0 = unknown) or None.
+    """
+    from augkit.geometry import bev_iou, box_to_corners, iou_2d, points_in_boxes, project
+
+    lo, hi = cfg.depth_range
+    if not lo <= p.box[2] <= hi:
+        return f"depth {p.box[2]:.2f} m outside [{lo:g}, {hi:g}]"
+    if np.isnan(p.box2d).any() or p.truncation > cfg.max_truncation:
+        return f"truncated {p.truncation:.2f} > {cfg.max_truncation:g}"
+    if p.box2d[3] - p.box2d[1] < cfg.min_height_px:
+        return f"projected height {p.box2d[3] - p.box2d[1]:.1f} px < {cfg.min_height_px:g}"
+    mine = _grow(p.box, cfg.bev_margin_m)
+    if len(labelled_boxes):
+        ov = bev_iou(mine, _grow(labelled_boxes, cfg.bev_margin_m))[0]
+        if (ov > 0).any():
+            return f"overlaps labelled object {int(np.argmax(ov))} in BEV"
+    if placed:
+        ov = bev_iou(mine, _grow(np.stack([q.box for q in placed]), cfg.bev_margin_m))[0]
+        if (ov > 0).any():
+            return f"overlaps new car {int(np.argmax(ov))} in BEV"
+    if points_rect is not None and len(points_rect):
+        lifted = p.box.copy()
+        lifted[1] -= cfg.ground_clearance_m
+        lifted[3] = max(lifted[3] - cfg.ground_clearance_m, 0.01)
+        n = int(points_in_boxes(points_rect, lifted, margin=0.1).sum())
+        if n > cfg.max_points_inside:
+            return f"{n} scene LIDAR points inside the box"
+    _, corner_depth = project(box_to_corners(p.box), P2)
+    near = float(corner_depth.min())
+    if cfg.occlusion == "avoid":
+        others = [(f"labelled object {k}", b) for k, b in enumerate(np.atleast_2d(labelled_box2d))] + \
+                 [(f"new car {k}", q.box2d) for k, q in enumerate(placed)]
+        for name, b in others:
+            if len(b) == 4 and np.isfinite(b).all() and iou_2d(p.box2d[None], np.asarray(b)[None])[0, 0] > 0:
+                return f"avoid: 2D box meets {name}"
+        if scene_depth is not None:
+            occ = _scene_occluded_fraction(p, near, scene_depth, ground, P2, cfg)
+            if occ > cfg.avoid_max_occluded:
+                return f"avoid: {occ:.0%} of the 2D box has nearer scene depth"
+    else:
+        if scene_depth is not None:
+            occ = _scene_occluded_fraction(p, near, scene_depth, ground, P2, cfg)
+            if occ > cfg.max_scene_occluded:
+                return f"{occ:.0%} of the 2D box has nearer scene depth"
+        for k, b in enumerate(np.atleast_2d(labelled_box2d)):
+            if len(b) != 4 or not np.isfinite(b).all():
+                continue
+            ix = max(0.0, min(p.box2d[2], b[2]) - max(p.box2d[0], b[0]))
+            iy = max(0.0, min(p.box2d[3], b[3]) - max(p.box2d[1], b[1]))
+            area = max((b[2] - b[0]) * (b[3] - b[1]), 1e-9)
+            if ix * iy / area > cfg.max_cover_labelled and near < float(labelled_boxes[k][2]):
+                return f"would hide {ix * iy / area:.0%} of labelled object {k}'s 2D box"
+    return ""
+
+
+def _scene_occluded_fraction(p: Placement, near: float, scene_depth, ground: GroundPlane, P2, cfg) -> float:
+    """Fraction of known-depth pixels of the projected 2D box whose scene surface is nearer
+    than the car's nearest corner and stands above the road (the road itself never hides a
+    car that stands on it)."""
+    from augkit.geometry import backproject
+
+    H, W = scene_depth.shape
+    x1, y1 = int(max(0, np.ceil(p.box2d[0]))), int(max(0, np.ceil(p.box2d[1])))
+    x2, y2 = int(min(W - 1, np.floor(p.box2d[2]))), int(min(H - 1, np.floor(p.box2d[3])))
+    if x2 < x1 or y2 < y1:
+        return 0.0
+    d = scene_depth[y1:y2 + 1, x1:x2 + 1]
+    known = d > 0
+    if not known.any():
+        return 0.0
+    vs, us = np.nonzero(known)
+    X = backproject(np.stack([us + x1, vs + y1], 1), d[known], P2)
+    nearer = (d[known] < near - 0.3) & (ground.height_of(X) > cfg.ground_clearance_m)
+    return float(nearer.mean())

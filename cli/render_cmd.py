@@ -1,0 +1,109 @@
+"""``augkit render`` and ``augkit build-dataset``: synthetic-augmented KITTI sets (ROI-10D section 3.4)."""
+
+from __future__ import annotations
+
+import click
+
+
+def _depth_range(s: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in s.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected NEAR,FAR in metres, got {s!r}") from None
+    return lo, hi
+
+
+def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range):
+    from augkit.augment import AugmentConfig
+    from augkit.errors import RenderError
+    from augkit.placement import PlacementConfig
+
+    try:
+        return AugmentConfig(num_cars=num_cars, ground_height=ground_height, dontcare_noise=dontcare_noise,
+                             placement=PlacementConfig(occlusion=occlusion, max_tries=max_tries,
+                                                       depth_range=_depth_range(depth_range)))
+    except (ValueError, click.BadParameter) as e:
+        raise RenderError(str(e)) from None
+
+
+def _summary(s, what: str) -> str:
+    rate = (s.n_frames - s.n_done_before) / max(s.seconds, 1e-9)
+    tail = "" if s.complete else "; manifest.jsonl and ImageSets/train.txt follow when every shard is done"
+    return (f"{what}: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_unchanged} unchanged, {s.n_cars} new cars; "
+            f"{s.n_done_before} done before) in {s.seconds:.1f} s ({rate:.2f} frames/s); wrote {s.out}{tail}")
+
+
+_common = [
+    click.option("--num-cars", type=click.IntRange(min=0), default=3, show_default=True, help="Cars per frame (where they fit)."),
+    click.option("--seed", type=int, default=0, show_default=True, help="Seed (frame f uses default_rng([seed, f]))."),
+    click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+                 help="Spawned processes, one GL context each; output bytes do not depend on it."),
+    click.option("--frames", default=None, help="Comma-separated frame ids or a split file (default: every frame)."),
+    click.option("--occlusion", type=click.Choice(["allow", "avoid"]), default="allow", show_default=True,
+                 help="allow: render occlusion exactly; avoid: reject occluded / occluding placements (the paper)."),
+    click.option("--preview", is_flag=True, help="Write OUT/preview/: before / after PNGs and a histogram PNG."),
+    click.option("--ground-height", type=float, default=None,
+                 help="Camera height over a level road (m) for frames without velodyne (default: leave them unchanged)."),
+    click.option("--dontcare-noise", is_flag=True, help="Fill DontCare regions with noise (the paper's supplement)."),
+    click.option("--max-tries", type=click.IntRange(min=1), default=60, show_default=True, help="Placement tries per frame."),
+    click.option("--depth-range", default="5,45", show_default=True, help="NEAR,FAR depth of placed cars, m."),
+]
+
+
+def _with_common(f):
+    for opt in reversed(_common):
+        f = opt(f)
+    return f
+
+
+@click.command("render")
+@click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
+              help="KITTI object root (holds training/, or is it); never modified.")
+@click.option("--meshes", "meshlib", required=True, type=click.Path(file_okay=False),
+              help="Mesh library (index.jsonl + GLBs) written by `augkit extract-meshes`.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output root (outside --kitti).")
+@click.option("--shard", default=None, help="K/N: do shard K of N (1 <= K <= N) of the sorted frames.")
+@click.option("--depth", "depth_dir", type=click.Path(file_okay=False), default=None,
+              help="Scene depth maps (KITTI depth PNGs NNNNNN.png) instead of LIDAR completion.")
+@_with_common
+def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, workers, frames, occlusion, preview,
+           ground_height, dontcare_noise, max_tries, depth_range) -> None:
+    """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
+    from augkit.annotate.pipeline import parse_frame_ids
+    from augkit.augment import parse_shard, render_dataset
+    from augkit.kitti import resolve_root
+
+    k, n = parse_shard(shard)
+    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range)
+    ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
+    s = render_dataset(kitti_root, meshlib, out_dir, cfg=cfg, seed=seed, workers=workers, shard=(k, n), frames=ids,
+                       depth_dir=depth_dir, preview=preview)
+    click.echo(_summary(s, "render"))
+
+
+@click.command("build-dataset")
+@click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
+              help="KITTI object root (holds training/, or is it); never modified.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Output: OUT/SHAPES.jsonl, OUT/MESHLIB/, and the augmented set OUT/training, OUT/ImageSets.")
+@click.option("--shape-space", "space_path", type=click.Path(dir_okay=False), default=None,
+              help="Shape space (default: the bundled one).")
+@_with_common
+def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, frames, occlusion, preview,
+                      ground_height, dontcare_noise, max_tries, depth_range) -> None:
+    """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
+    from augkit.annotate.pipeline import parse_frame_ids
+    from augkit.augment.build import build_dataset
+    from augkit.kitti import resolve_root
+
+    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range)
+    ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
+    s = build_dataset(kitti_root, out_dir, cfg=cfg, seed=seed, workers=workers, frames=ids, space_path=space_path,
+                      preview=preview, echo=lambda m: click.echo(m, err=True))
+    click.echo(_summary(s, "build-dataset"))
+
+
+def register(group: click.Group) -> None:
+    """Add ``render`` and ``build-dataset`` to the ``augkit`` group."""
+    group.add_command(render)
+    group.add_command(build_dataset_cmd)
