@@ -150,8 +150,8 @@ def _mesh_frame(job: dict) -> list:
     from augkit.errors import EmptyIsosurfaceError, KittiFormatError
     from augkit.kitti import load_frame
     from augkit.texture.glb import glb_bytes
-    from augkit.texture.texturing import object_to_camera, texture_mesh
-    from augkit.texture.visibility import box_depth, lidar_occluder_depth, mesh_depth, paste_min
+    from augkit.texture.texturing import texture_mesh
+    from augkit.texture.visibility import object_rasters, occluder_map
     from augkit.io import atomic_write_bytes
 
     targets: list[tuple[int, ShapeRecord, str]] = job["targets"]
@@ -180,7 +180,6 @@ def _mesh_frame(job: dict) -> list:
     space = _space(job["space_path"])
     label_path = frame.path("label_2")
     P2 = frame.calib.P2
-    W, H = frame.image_size
 
     # Meshes of every usable record of the frame (targets and occluders alike).
     meshes, bad = {}, {}
@@ -194,14 +193,7 @@ def _mesh_frame(job: dict) -> list:
 
     # Each labelled object's depth, once per frame: its mesh, or its box.
     boxes = frame.labels.boxes
-    rasters = {}
-    for j in range(len(frame.labels)):
-        if frame.labels.type[j] == "DontCare":
-            continue
-        if j in meshes:
-            rasters[j] = mesh_depth(object_to_camera(meshes[j][0], boxes[j]), meshes[j][1], P2, frame.image_size)
-        else:
-            rasters[j] = box_depth(boxes[j], P2, frame.image_size)
+    rasters = object_rasters(frame.labels, meshes, P2, frame.image_size)
     points = None
     if cfg.use_lidar and frame.points_velo is not None and len(frame.points_velo):
         points = frame.calib.velo_to_rect(frame.points_velo[:, :3])
@@ -212,13 +204,7 @@ def _mesh_frame(job: dict) -> list:
         if k in bad:
             fail(pos, rec, bad[k])
             continue
-        occ = np.full((H, W), np.inf)
-        for j, r in rasters.items():
-            if j != k:
-                paste_min(occ, r)
-        if points is not None:
-            np.minimum(occ, lidar_occluder_depth(points, boxes[k], P2, frame.image_size,
-                                                 spread_px=cfg.lidar_spread_px), out=occ)
+        occ = occluder_map(k, rasters, boxes[k], points, P2, frame.image_size, cfg.lidar_spread_px)
         tm = texture_mesh(*meshes[k], boxes[k], frame.image, P2, occluder_depth=occ, cfg=cfg)
         data = glb_bytes(tm)
         entry = index_entry(rec, tm.coverage, len(tm.faces), occluders, (tm.texture.shape[1], tm.texture.shape[0]))
@@ -338,7 +324,8 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         for pos, out in res:
             if isinstance(out, RecordError):
                 fails[pos] = out
-                report(out)
+                with tqdm.external_write_mode():
+                    report(out)
             else:
                 entries[pos] = out
         bar.update(len(res))

@@ -38,8 +38,6 @@ from augkit.texture.raster import Raster, rasterize, window_of
 
 SEEN, MIRRORED, FILLED = 0, 1, 2
 
-#: Rows of the neutral-colour strip appended under the image crop.
-_NEUTRAL_ROWS = 4
 
 
 @dataclass(frozen=True)
@@ -131,12 +129,12 @@ def camera_centre(P: np.ndarray) -> np.ndarray:
 
 
 def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster, occ: np.ndarray | None,
-             cfg: TextureConfig, extra_tol: float) -> tuple[np.ndarray, np.ndarray]:
+             cfg: TextureConfig, extra_tol: float, min_cos: float) -> tuple[np.ndarray, np.ndarray]:
     """Which surface points a camera pixel shows (see the module docstring); also their pixels (N, 2)."""
     W, H = image_size
     ray = cam_c - points_cam
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    front = (normals_cam * ray).sum(1) > cfg.min_cos
+    front = (normals_cam * ray).sum(1) > min_cos
     uv, d = project(points_cam, P2)
     inside = (d > 0.05) & np.isfinite(uv).all(1)
     inside &= (uv[:, 0] >= -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < H - 0.5)
@@ -150,35 +148,54 @@ def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster
     return ok, uv
 
 
-def _corners_in_image(uv_vert: np.ndarray, faces: np.ndarray, image_size) -> np.ndarray:
-    W, H = image_size
-    inside = np.isfinite(uv_vert).all(1)
-    inside &= (uv_vert[:, 0] >= -0.5) & (uv_vert[:, 0] <= W - 0.5) & (uv_vert[:, 1] >= -0.5) & (uv_vert[:, 1] <= H - 0.5)
-    return inside[faces].all(1)
-
-
-def _nearest_source(faces: np.ndarray, sources: np.ndarray) -> np.ndarray:
-    """(F,) index of the nearest face in ``sources`` (hops over shared edges), -1 when none is reachable."""
+def face_adjacency(faces: np.ndarray) -> "scipy.sparse.csr_matrix":  # noqa: F821
+    """(F, F) symmetric 0/1 sparse matrix: faces that share an edge."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
 
     F = len(faces)
-    out = np.full(F, -1, dtype=np.int64)
-    if len(sources) == 0 or F == 0:
-        return out
-    # Shared edges: sort each face's 3 edges and group equal ones.
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     fid = np.tile(np.arange(F), 3)
-    key = e[:, 0] * (faces.max() + 1) + e[:, 1]
+    key = e[:, 0] * (int(faces.max()) + 1) + e[:, 1]
     order = np.argsort(key, kind="stable")
     k, f = key[order], fid[order]
     same = np.flatnonzero(k[1:] == k[:-1])
     a, b = f[same], f[same + 1]
-    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(F, F)).tocsr()
-    _, _, src = dijkstra(g, directed=False, indices=sources, unweighted=True, min_only=True, return_predecessors=True)
-    src = np.asarray(src, dtype=np.int64)
-    out[src >= 0] = src[src >= 0]
-    return out
+    m = coo_matrix((np.ones(2 * len(a)), (np.r_[a, b], np.r_[b, a])), shape=(F, F)).tocsr()
+    m.data[:] = 1.0
+    return m
+
+
+def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, centre_px: np.ndarray,
+                   neutral_rgb) -> np.ndarray:
+    """(F, 3) float colours: textured faces keep their (3 x 3 blurred) centre colour, the others solve
+    the graph Laplace equation over shared edges with those as boundary values."""
+    import cv2
+    from scipy.sparse import diags
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse.linalg import spsolve
+
+    from augkit.texture.raster import sample_bilinear
+
+    F = len(faces)
+    col = np.zeros((F, 3))
+    col[:] = np.asarray(neutral_rgb, dtype=np.float64)
+    if known.any():
+        col[known] = sample_bilinear(cv2.blur(image, (3, 3)), centre_px[known])
+    unknown = ~known
+    if not unknown.any() or not known.any():
+        return col
+    adj = face_adjacency(faces)
+    n_comp, lab = connected_components(adj, directed=False)
+    reach = np.bincount(lab, weights=known.astype(np.float64), minlength=n_comp) > 0
+    u = np.flatnonzero(unknown & reach[lab])
+    if len(u) == 0:
+        return col
+    k = np.flatnonzero(known)
+    deg = np.asarray(adj.sum(1)).ravel()
+    A_uu = (diags(deg[u]) - adj[u][:, u]).tocsc()
+    rhs = adj[u][:, k] @ col[k]
+    col[u] = np.column_stack([spsolve(A_uu, rhs[:, c]) for c in range(3)])
+    return np.clip(col, 0, 255)
 
 
 def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, image: np.ndarray, P2: np.ndarray, *,
@@ -234,47 +251,62 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     cam_c = camera_centre(P2)
     n_obj = face_normals(verts_obj, faces)
     c_obj = verts_obj[faces].mean(1)
-    seen, uv_c = _visible(object_to_camera(c_obj, box), n_obj @ R.T, cam_c, P2, image_size, self_raster, occ, cfg, 0.0)
-    seen &= _corners_in_image(uv_v, faces, image_size)
-    mir, uv_cm = _visible(object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cam_c, P2, image_size,
-                          self_raster, occ, cfg, cfg.mirror_tol_m)
-    mir &= ~seen & _corners_in_image(uv_vm, faces, image_size)
+    tests = ((object_to_camera(c_obj, box), n_obj @ R.T, 0.0, SEEN),
+             (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED))
     source = np.full(len(faces), FILLED, dtype=np.int8)
-    source[seen] = SEEN
-    source[mir] = MIRRORED
+    centre_px = np.zeros((len(faces), 2))
+    # Frontal views first (own side, then the mirror side), then what is left at grazing angles.
+    for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
+        for points, normals, tol, label in tests:
+            ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos)
+            ok &= source == FILLED
+            source[ok] = label
+            centre_px[ok] = uv_c[ok]
+    seen, mir, filled = source == SEEN, source == MIRRORED, source == FILLED
+    known = ~filled
 
-    # Filled faces: one texel, the centre pixel of the nearest textured face.
-    textured = np.flatnonzero(source != FILLED)
-    nearest = _nearest_source(faces, textured)
-    centre_px = np.where((source == SEEN)[:, None], uv_c, uv_cm)
-    filled = source == FILLED
-    fill_px = np.full((len(faces), 2), np.nan)
-    reach = filled & (nearest >= 0)
-    fill_px[reach] = np.rint(centre_px[nearest[reach]])
-    neutral = filled & (nearest < 0)
+    # Filled faces: a harmonic (smooth) interpolation over the surface of the colours of the
+    # textured faces; faces of a piece with no textured face take the neutral colour.
+    fill_rgb = _harmonic_fill(faces, known, image, centre_px, cfg.neutral_rgb)
 
-    # The texture: the image crop holding every UV used, then the neutral strip.
-    used = np.concatenate([uv_v[faces[seen]].reshape(-1, 2), uv_vm[faces[mir]].reshape(-1, 2), fill_px[reach]])
-    x0, y0, x1, y1 = window_of(used, image_size, margin=1) if len(used) else (0, 0, 1, 1)
+    # The texture: the image crop holding every UV used, then a palette of the fill colours
+    # (2 x 2 texels each, so that the first mipmap level keeps them).
+    used = np.concatenate([uv_v[faces[seen]].reshape(-1, 2), uv_vm[faces[mir]].reshape(-1, 2)])
+    x0, y0, x1, y1 = window_of(used, image_size, margin=1) if len(used) else (0, 0, 0, 0)
     crop = image[y0:y1, x0:x1]
-    strip = np.broadcast_to(np.asarray(cfg.neutral_rgb, np.uint8), (_NEUTRAL_ROWS, crop.shape[1], 3))
-    texture = np.ascontiguousarray(np.concatenate([crop, strip], 0))
-    Ht, Wt = texture.shape[:2]
+    Hc, Wc = crop.shape[:2]
+    q = np.clip(np.rint(fill_rgb[filled]), 0, 255).astype(np.uint8)
+    palette, pal_idx = np.unique(q, axis=0, return_inverse=True) if len(q) else (np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
+    pal_idx = pal_idx.reshape(-1)
+    Wt = max(Wc + Wc % 2, 64)
+    per_row = Wt // 2
+    pal_rows = 2 * (-(-len(palette) // per_row))
+    texture = np.empty((Hc + pal_rows, Wt, 3), np.uint8)
+    texture[:] = np.asarray(cfg.neutral_rgb, np.uint8)
+    texture[:Hc, :Wc] = crop
+    if len(palette):
+        bi = np.arange(len(palette))
+        rows, cols = Hc + 2 * (bi // per_row), 2 * (bi % per_row)
+        for dy in (0, 1):
+            for dx in (0, 1):
+                texture[rows + dy, cols + dx] = palette
+    Ht = texture.shape[0]
 
     # Per corner: (original vertex, UV). Seen corners take their vertex's projection, mirrored
-    # ones the mirrored vertex's, filled ones their face's texel; equal pairs share a vertex.
+    # ones the mirrored vertex's (clamped to the image: a face straddling its border), filled
+    # ones their palette block's centre; equal (vertex, UV) pairs share one output vertex.
+    lim = np.array([W - 0.5, H - 0.5])
     corner_px = np.where(seen[:, None, None], uv_v[faces], np.where(mir[:, None, None], uv_vm[faces], 0.0))
-    corner_px[reach] = fill_px[reach][:, None, :]
-    corner_px[neutral] = np.array([x0 + Wt // 2, y1 + _NEUTRAL_ROWS // 2], dtype=np.float64)
+    corner_px = np.clip(np.nan_to_num(corner_px), -0.5, lim)
+    if filled.any():
+        fi = np.flatnonzero(filled)
+        corner_px[fi] = np.stack([x0 + 2 * (pal_idx % per_row) + 0.5, y0 + Hc + 2 * (pal_idx // per_row) + 0.5], 1)[:, None, :]
     corner_px = corner_px.reshape(-1, 2)
-    # A corner's UV is a function of (vertex, source) for seen and mirrored corners, and of its
-    # texel for filled ones: key on (vertex, code) so that equal pairs share one vertex.
     code = np.repeat(source.astype(np.int64), 3)
-    fc = np.repeat(filled, 3)
-    tex = np.rint(corner_px[fc]).astype(np.int64)
-    code[fc] = 2 + (tex[:, 1] - y0 + 1) * (Wt + 2) + (tex[:, 0] - x0 + 1)
+    if filled.any():
+        code[np.repeat(filled, 3)] = 2 + np.repeat(pal_idx, 3)
     key = faces.reshape(-1) * (int(code.max()) + 1) + code
-    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
     new_faces = inv.reshape(-1, 3)
     new_verts = verts_obj[faces.reshape(-1)[first]]
     px = corner_px[first]

@@ -89,3 +89,41 @@ def lidar_occluder_depth(points_rect: np.ndarray, box: np.ndarray, P2: np.ndarra
     out = d.astype(np.float64)
     out[out >= 1e8] = np.inf
     return out
+
+
+def object_rasters(labels, meshes_obj: dict, P2: np.ndarray, image_size) -> dict[int, Raster]:
+    """Z-buffer of every labelled object of a frame (DontCare lines left out), keyed by label line.
+
+    Parameters
+    ----------
+    labels : :class:`augkit.kitti.Labels` of the frame.
+    meshes_obj : {label line: (vertices (V, 3) object frame, faces (F, 3))} — the objects that
+        have a mesh; every other object is drawn as its label box.
+    """
+    from augkit.texture.texturing import object_to_camera
+
+    boxes = labels.boxes
+    out = {}
+    for j in range(len(labels)):
+        if labels.type[j] == "DontCare":
+            continue
+        if j in meshes_obj:
+            v, f = meshes_obj[j]
+            out[j] = mesh_depth(object_to_camera(v, boxes[j]), f, P2, image_size)
+        else:
+            out[j] = box_depth(boxes[j], P2, image_size)
+    return out
+
+
+def occluder_map(k: int, rasters: dict, box: np.ndarray, points_rect: np.ndarray | None, P2: np.ndarray, image_size,
+                 spread_px: tuple[int, int] = (3, 5)) -> np.ndarray:
+    """(H, W) float64 nearest depth of everything but object ``k``: the other objects' rasters and
+    the LIDAR (:func:`lidar_occluder_depth` around ``box``; skipped when ``points_rect`` is None)."""
+    W, H = (int(s) for s in image_size)
+    occ = np.full((H, W), np.inf)
+    for j, r in rasters.items():
+        if j != k:
+            paste_min(occ, r)
+    if points_rect is not None:
+        np.minimum(occ, lidar_occluder_depth(points_rect, box, P2, image_size, spread_px=spread_px), out=occ)
+    return occ

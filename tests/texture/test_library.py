@@ -1,0 +1,182 @@
+"""extract-meshes on the bundled KITTI frames: the library format, resume, bytes, bad input, the CLI."""
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import augkit
+from tests.conftest import KITTI_ROOT
+from tests.texture.fixtures import shape_records, write_shapes
+
+INDEX_KEYS = {"file", "frame", "label_index", "class", "dims_lhw", "box", "alpha", "allo_quat_wxyz", "distance_m",
+              "latent", "space_sha256", "coverage", "n_faces"}
+
+
+@pytest.fixture(scope="module")
+def records():
+    return shape_records(KITTI_ROOT, ["000002", "000004"])
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory, records):
+    from augkit.texture import extract_library
+
+    d = tmp_path_factory.mktemp("lib")
+    shapes = write_shapes(d / "SHAPES.jsonl", records)
+    res = extract_library(KITTI_ROOT, shapes, d / "MESHLIB", progress=False)
+    return d, shapes, res
+
+
+def test_index_follows_the_contract(library, records):
+    from augkit.geometry import box_center, ego_to_allo, quat_to_matrix, yaw_to_matrix
+    from augkit.texture import read_index
+
+    d, _, res = library
+    idx = read_index(d / "MESHLIB" / "index.jsonl")
+    assert len(idx) == len(records) == 3 and not res.errors
+    assert [(e["frame"], e["label_index"]) for e in idx] == [(r["frame"], r["label_index"]) for r in records]
+    lines = (d / "MESHLIB" / "index.jsonl").read_text().splitlines()
+    for line, e, r in zip(lines, idx, records):
+        assert INDEX_KEYS <= set(e)
+        assert line == json.dumps(e, sort_keys=True, ensure_ascii=False)  # keys sorted
+        assert e["file"] == f"meshes/{r['frame']}_{r['label_index']}.glb"
+        assert e["box"] == r["box"] and e["dims_lhw"] == r["dims_lhw"] and e["latent"] == r["latent"]
+        assert e["space_sha256"] == r["space_sha256"] and e["class"] == "Car"
+        x, y, z, h, w, l, ry = e["box"]
+        assert e["alpha"] == pytest.approx(np.arctan2(np.sin(ry - np.arctan2(x, z)), np.cos(ry - np.arctan2(x, z))))
+        c = box_center(np.array(e["box"]))
+        assert e["distance_m"] == pytest.approx(np.linalg.norm(c))
+        R_allo = quat_to_matrix(np.array(e["allo_quat_wxyz"]))
+        assert np.allclose(R_allo, ego_to_allo(yaw_to_matrix(ry), c), atol=1e-9)
+        cov = e["coverage"]
+        assert set(cov) == {"seen", "mirrored", "filled"} and sum(cov.values()) == pytest.approx(1.0, abs=1e-5)
+        assert cov["seen"] > 0.1
+
+
+def test_glb_opens_with_texture_in_the_object_frame(library):
+    import trimesh
+
+    from augkit.texture import read_index
+
+    d, _, _ = library
+    for e in read_index(d / "MESHLIB"):
+        m = trimesh.load(d / "MESHLIB" / e["file"], force="mesh")
+        assert m.visual.kind == "texture" and m.visual.uv is not None
+        tex = np.asarray(m.visual.material.baseColorTexture)
+        assert tex.ndim == 3 and tex.shape[0] > 4 and tex.dtype == np.uint8
+        assert len(m.faces) == e["n_faces"]
+        l, h, w = e["dims_lhw"]
+        lo, hi = m.bounds
+        # The object frame: x forward (length), y down (height, bottom at 0), z left (width).
+        assert np.all(lo >= np.array([-l / 2, -h, -w / 2]) - 0.05) and np.all(hi <= np.array([l / 2, 0.0, w / 2]) + 0.05)
+        assert hi[0] - lo[0] > 0.9 * l and hi[2] - lo[2] > 0.85 * w
+
+
+def test_rerender_reproduces_the_car(library):
+    from augkit.kitti import load_frame
+    from augkit.texture import read_index
+    from augkit.texture.quality import reproduce_frame
+
+    d, _, _ = library
+    idx = read_index(d / "MESHLIB")
+    f = load_frame(KITTI_ROOT, "000004")
+    res = reproduce_frame([e for e in idx if e["frame"] == "000004"], d / "MESHLIB", f)
+    for r in res:
+        assert r["n_px"] > 300 and r["psnr_db"] > 25.0 and r["iou"] == pytest.approx(1.0)
+
+
+def test_resume_and_same_bytes(library, tmp_path):
+    from augkit.texture import extract_library
+
+    d, shapes, first = library
+    again = extract_library(KITTI_ROOT, shapes, d / "MESHLIB", progress=False)
+    assert again.n_reused == 3 and again.entries == first.entries
+    fresh = extract_library(KITTI_ROOT, shapes, tmp_path / "other", progress=False)
+    assert fresh.n_reused == 0
+    a, b = d / "MESHLIB", tmp_path / "other"
+    assert (a / "index.jsonl").read_bytes() == (b / "index.jsonl").read_bytes()
+    for e in first.entries:
+        assert (a / e["file"]).read_bytes() == (b / e["file"]).read_bytes()
+    # A changed record (another latent) is recomputed, the others are reused.
+    recs = [json.loads(s) for s in shapes.read_text().splitlines()]
+    from augkit.shape.space import ShapeSpace
+
+    recs[0]["latent"] = [float(v) for v in ShapeSpace.load().median("car")]
+    write_shapes(tmp_path / "S2.jsonl", recs)
+    third = extract_library(KITTI_ROOT, tmp_path / "S2.jsonl", b, progress=False)
+    # 000002 has one car: its record changed; 000004's two records are untouched.
+    assert third.n_reused == 2
+
+
+def _bad_root(tmp_path):
+    root = tmp_path / "kitti" / "training"
+    for sub, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt"), ("velodyne", "bin")):
+        (root / sub).mkdir(parents=True)
+        for fid in ("000001", "000002"):
+            shutil.copy(KITTI_ROOT / "training" / sub / f"{fid}.{ext}", root / sub / f"{fid}.{ext}")
+    (root / "image_2" / "000001.png").unlink()  # a frame without an image
+    return tmp_path / "kitti"
+
+
+def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
+    root = _bad_root(tmp_path)
+    good = dict(records[0])  # 000002, label 1
+    missing_frame = dict(good, frame="000123")
+    short_latent = dict(good, latent=good["latent"][:5], label_index=0, box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47],
+                        dims_lhw=[2.37, 1.63, 1.48])
+    out_of_range = dict(good, label_index=9)
+    no_image = shape_records(KITTI_ROOT, ["000001"])[0]
+    lines = [json.dumps(r, sort_keys=True) for r in (good, missing_frame, short_latent, out_of_range, no_image)]
+    lines.append("{not json")
+    shapes = tmp_path / "SHAPES.jsonl"
+    shapes.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "LIB"
+    r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(shapes), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    # (the progress bar shares stderr: take each message from its start)
+    err = re.findall(r"augkit: skipped [^\n\r]*", r.stderr)
+    assert len(err) == 5, r.stderr
+    text = "\n".join(err)
+    assert f"{shapes}:2 (frame 000123, label 1): frame 000123 is not in" in text
+    assert f"{shapes}:3 (frame 000002, label 0): latent has 5 values, the shape space" in text
+    assert f"{shapes}:4 (frame 000002, label 9): label_index 9 is out of range:" in text and "has 2 lines" in text
+    assert f"{shapes}:5 (frame 000001, label 1): frame 000001 cannot be loaded:" in text and "image_2/000001.png" in text
+    assert f"{shapes}:6: not JSON" in text
+    idx = [json.loads(s) for s in (out / "index.jsonl").read_text().splitlines()]
+    assert [(e["frame"], e["label_index"]) for e in idx] == [("000002", 1)]
+    assert (out / "meshes" / "000002_1.glb").is_file()
+    assert "1 meshes" in r.stdout and "5 records skipped" in r.stdout
+
+
+def test_cli_exit_2_when_nothing_could_be_written(tmp_path, records):
+    root = _bad_root(tmp_path)
+    bad = dict(records[0], label_index=7)
+    shapes = write_shapes(tmp_path / "SHAPES.jsonl", [bad, dict(bad, space_sha256="0123456789abcdef", label_index=1)])
+    out = tmp_path / "LIB"
+    r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(shapes), "--out", str(out)])
+    assert r.exit_code == 2
+    assert "label_index 7 is out of range" in r.stderr
+    assert "the latent lives in shape space '0123456789abcdef'" in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert re.search(r"augkit: error: \S+LIB: no mesh could be written: 2 record\(s\) failed; first: ", last), last
+    assert not (out / "index.jsonl").exists()
+    # A missing SHAPES file, and one without any usable line: one line, exit 2.
+    for path, msg in ((tmp_path / "nope.jsonl", "no such SHAPES file"), (write_shapes(tmp_path / "e.jsonl", []), "nothing to mesh")):
+        r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(path), "--out", str(out)])
+        assert r.exit_code == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_min_quality_selects(tmp_path, records):
+    from augkit.errors import MeshLibraryError
+    from augkit.texture import extract_library
+
+    recs = [dict(r, quality={"ok": False, "reason": "few points"}) for r in records[:1]]
+    shapes = write_shapes(tmp_path / "S.jsonl", recs)
+    with pytest.raises(MeshLibraryError, match="no record with quality ok"):
+        extract_library(KITTI_ROOT, shapes, tmp_path / "L", progress=False)
+    res = extract_library(KITTI_ROOT, shapes, tmp_path / "L", min_quality="all", progress=False)
+    assert len(res.entries) == 1
