@@ -123,7 +123,7 @@ def _copy(src: Path, dst: Path) -> None:
 _STATE: dict = {}
 
 
-def _init_worker(meshlib: str, cfg: AugmentConfig, root: str, out: str, seed: int, depth_dir, preview: bool,
+def _init_worker(meshlib, cfg: AugmentConfig, root: str, out: str, seed: int, depth_dir, preview: bool,
                  threads: int | None) -> None:
     if threads:
         # llvmpipe and OpenCV each start a thread per core; with one worker per core that is
@@ -134,7 +134,9 @@ def _init_worker(meshlib: str, cfg: AugmentConfig, root: str, out: str, seed: in
         cv2.setNumThreads(threads)
     from augkit.augment.meshlib import MeshLibrary
 
-    _STATE.update(library=MeshLibrary(meshlib), cfg=cfg, root=Path(root), out=Path(out), seed=seed,
+    # In-process runs hand over the library they validated (its meshes are loaded already).
+    lib = meshlib if isinstance(meshlib, MeshLibrary) else MeshLibrary(meshlib)
+    _STATE.update(library=lib, cfg=cfg, root=Path(root), out=Path(out), seed=seed,
                   depth_dir=None if depth_dir is None else Path(depth_dir), preview=preview)
 
 
@@ -143,7 +145,7 @@ def frame_rng(seed: int, frame_id: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(frame_id)])
 
 
-def scene_depth_of(frame, depth_dir: Path | None):
+def scene_depth_of(frame, depth_dir: Path | None, points_rect=None):
     """(depth (H, W) float32 or None, source) — ``--depth DIR`` if given, else LIDAR completion."""
     from augkit.kitti import read_depth
 
@@ -159,7 +161,9 @@ def scene_depth_of(frame, depth_dir: Path | None):
     if frame.points_velo is not None:
         from augkit.depth import complete_depth
 
-        return complete_depth(frame.calib.velo_to_rect(frame.points_velo), frame.calib.P2, frame.image_size), "lidar"
+        if points_rect is None:
+            points_rect = frame.calib.velo_to_rect(frame.points_velo)
+        return complete_depth(points_rect, frame.calib.P2, frame.image_size), "lidar"
     return None, "none"
 
 
@@ -175,13 +179,14 @@ def process_frame(frame_id: str, *, timings: dict | None = None) -> dict:
     frame = load_frame(root, frame_id)
     mpath = root / "mask_2" / f"{frame_id}.png"
     input_mask = read_mask(mpath, frame.image_size, len(frame.labels)) if mpath.is_file() else None
+    points_rect = None if frame.points_velo is None else frame.calib.velo_to_rect(frame.points_velo)
     t1 = time.perf_counter()
-    depth, source = scene_depth_of(frame, st["depth_dir"])
+    depth, source = scene_depth_of(frame, st["depth_dir"], points_rect)
     t2 = time.perf_counter()
     renderer = get_renderer(*frame.image_size)
     res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id),
                                         renderer=renderer, scene_depth=depth, depth_source=source,
-                                        input_mask=input_mask, timings=t)
+                                        input_mask=input_mask, timings=t, points_rect=points_rect)
     t3 = time.perf_counter()
     tr = out / "training"
     if res.changed:
@@ -294,7 +299,7 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     results = []
     try:
         if workers == 1 or len(todo) <= 1:
-            _init_worker(*init, None)
+            _init_worker(library, *init[1:], None)
             for f in todo:
                 results.append(process_frame(f))
                 bar.update()

@@ -144,7 +144,8 @@ def _real_masks(frame, scene_depth, ground, covered, input_mask, regions=None):
 
 def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, renderer,
                   scene_depth=None, depth_source: str = "none", input_mask=None,
-                  timings: dict | None = None, placements: list[Placement] | None = None) -> AugmentedFrame:
+                  timings: dict | None = None, placements: list[Placement] | None = None,
+                  points_rect=None) -> AugmentedFrame:
     """Augment one frame with up to ``cfg.num_cars`` library cars.
 
     Parameters
@@ -160,6 +161,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     timings : dict to which seconds spent are added (``placement``, ``render``, ``composite``).
     placements : use these cars instead of sampling (no rejection tests; for tests and for
         re-creating a recorded frame).
+    points_rect : (N, 3) the scan in the rectified frame if the caller has it already.
     """
     import time
 
@@ -180,7 +182,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     lab_boxes, lab_2d = lab.boxes[real], lab.bbox[real]
     record = {"frame": frame.frame_id, "depth_source": depth_source, "cars": [], "rejected": [],
               "updated_labels": [], "ground": None}
-    points_rect = None if frame.points_velo is None else frame.calib.velo_to_rect(frame.points_velo)
+    if points_rect is None and frame.points_velo is not None:
+        points_rect = frame.calib.velo_to_rect(frame.points_velo)
 
     ground = None
     if points_rect is not None:

@@ -210,7 +210,10 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         lifted = p.box.copy()
         lifted[1] -= cfg.ground_clearance_m
         lifted[3] = max(lifted[3] - cfg.ground_clearance_m, 0.01)
-        n = int(points_in_boxes(points_rect, lifted, margin=0.1).sum())
+        # Only points within the box's BEV circumcircle can be inside (a cheap pre-filter).
+        r = 0.5 * np.hypot(lifted[4], lifted[5]) + 0.2
+        near_pts = points_rect[(np.abs(points_rect[:, 0] - lifted[0]) < r) & (np.abs(points_rect[:, 2] - lifted[2]) < r)]
+        n = int(points_in_boxes(near_pts, lifted, margin=0.1).sum()) if len(near_pts) else 0
         if n > cfg.max_points_inside:
             return f"{n} scene LIDAR points inside the box"
     _, corner_depth = project(box_to_corners(p.box), P2)

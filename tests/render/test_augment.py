@@ -1,0 +1,313 @@
+"""augkit render end to end on the bundled frames: exact labels, depth, masks, occlusion,
+byte-reproducibility (workers, shards, kill + resume) and bad input."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import KITTI_PARTIAL, KITTI_ROOT, REPO
+
+pytestmark = pytest.mark.render
+
+
+@pytest.fixture(scope="session")
+def meshlib(tmp_path_factory):
+    from tests.render._meshlib import make_test_library
+
+    return make_test_library(tmp_path_factory.mktemp("meshlib"), 4)
+
+
+@pytest.fixture(scope="session")
+def reference(tmp_path_factory, meshlib, renderer):
+    from augkit.augment import render_dataset
+
+    out = tmp_path_factory.mktemp("ref") / "out"
+    s = render_dataset(KITTI_ROOT, meshlib, out, seed=3, preview=True, progress=False)
+    assert s.complete and s.n_cars >= 6
+    return out
+
+
+def _records(out):
+    return [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()]
+
+
+def _tree(out) -> dict:
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(Path(out).rglob("*")) if p.is_file()}
+
+
+def _new_cars(out):
+    from augkit.kitti import load_frame, read_depth, read_label, read_mask
+
+    for rec in _records(out):
+        if not rec["cars"]:
+            continue
+        f = load_frame(out, rec["frame"])
+        lab = read_label(out / "training" / "label_2" / f"{rec['frame']}.txt")
+        mask = read_mask(out / "training" / "mask_2" / f"{rec['frame']}.png", f.image_size, len(lab))
+        depth = read_depth(out / "training" / "depth_2" / f"{rec['frame']}.png")
+        yield rec, f, lab, mask, depth
+
+
+def test_layout_and_manifest(reference):
+    tr = reference / "training"
+    ids = (reference / "ImageSets" / "train.txt").read_text().split()
+    assert ids == ["000000", "000001", "000002", "000004", "000008"]
+    for sub, ext in (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin"),
+                     ("depth_2", "png"), ("mask_2", "png")):
+        assert sorted(p.stem for p in (tr / sub).glob(f"*.{ext}")) == ids, sub
+    for sub, ext in (("calib", "txt"), ("velodyne", "bin")):
+        for i in ids:
+            assert (tr / sub / f"{i}.{ext}").read_bytes() == (KITTI_ROOT / "training" / sub / f"{i}.{ext}").read_bytes()
+    recs = _records(reference)
+    assert [r["frame"] for r in recs] == ids
+    for r in recs:
+        assert r["seed"] == 3 and r["ground"]["source"] == "lidar"
+        for c in r["cars"]:
+            assert abs(c["perturb_deg"]) <= 10.0 and {"mesh", "box", "alpha", "alpha_source"} <= set(c)
+        assert all(c["reason"] for c in r["rejected"])
+    assert (reference / "preview" / "histogram.png").stat().st_size < 300_000
+    assert all((reference / "preview" / f"{i}.png").is_file() for i in ids)
+
+
+def test_mask_box_matches_projected_box(reference):
+    from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
+
+    n = 0
+    for rec, f, lab, mask, _ in _new_cars(reference):
+        for c in rec["cars"]:
+            k = c["label_index"]
+            m = mask == k + 1
+            assert m.sum() == c["visible_px"] > 0
+            # the label's 2D box is the visible mask's box
+            ys, xs = np.nonzero(m)
+            np.testing.assert_allclose(lab.bbox[k], [max(0, xs.min() - 0.5), max(0, ys.min() - 0.5),
+                                                     min(f.image_size[0] - 1, xs.max() + 0.5),
+                                                     min(f.image_size[1] - 1, ys.max() + 0.5)], atol=0.006)
+            if c["truncated"] == 0 and c["occluded_fraction"] == 0:
+                proj, _ = corners_to_box2d(box_to_corners(lab.boxes[k]), f.calib.P2, f.image_size)
+                iou = iou_2d(proj[None], lab.bbox[k][None])[0, 0]
+                assert iou > 0.9, (rec["frame"], k, iou, proj, lab.bbox[k])
+                n += 1
+    assert n >= 3
+
+
+def test_depth_and_pixels(reference, meshlib, renderer):
+    """depth_2 holds the car's rendered depth on its visible pixels; no pixel outside the new
+    cars' masks changes."""
+    import trimesh
+
+    from augkit.geometry import yaw_to_matrix
+    from augkit.kitti import load_frame
+
+    n = 0
+    for rec, f, lab, mask, depth in _new_cars(reference):
+        src = load_frame(KITTI_ROOT, rec["frame"])
+        n_in = len(lab) - len(rec["cars"])
+        new_px = mask > n_in
+        assert (f.image[~new_px] == src.image[~new_px]).all()
+        renderer.resize(*f.image_size)
+        for c in rec["cars"]:
+            mesh = trimesh.load(meshlib / c["mesh"], force="mesh")
+            T = np.eye(4)
+            T[:3, :3] = yaw_to_matrix(c["box"][6]) @ np.diag(c["scale_lhw"])
+            T[:3, 3] = c["box"][:3]
+            L = renderer.render([(mesh, T)], f.calib.P2)
+            m = mask == c["label_index"] + 1
+            assert (L.instance[m] == 1).all()  # visible pixels lie on the car's own silhouette
+            err = np.abs(depth[m] - L.depth[m])
+            # PNG rounding (1/512 m) + the 24-bit depth buffer of another crop window (< 0.5 mm)
+            assert err.max() <= 0.5 / 256 + 5e-4, (rec["frame"], err.max())
+            n += 1
+    assert n >= 6
+
+
+def test_labels_read_back_and_score_100_ap(reference, tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import augkit
+    from augkit.kitti import format_labels, read_label
+
+    gt, pred = tmp_path / "gt", tmp_path / "pred"
+    gt.mkdir()
+    pred.mkdir()
+    # The devkit samples one score threshold per detection and moves 1/40 of recall per
+    # threshold, so R40 reaches 100 only with >= 40 boxes: the new cars' lines are used under
+    # 6 frame ids each (the same lines, scored against themselves).
+    score, n = 1.0, 0
+    for copy in range(6):
+        for rec in _records(reference):
+            if not rec["cars"]:
+                continue
+            lab = read_label(reference / "training" / "label_2" / f"{rec['frame']}.txt", with_score=False)
+            new = lab.select(np.arange(len(lab) - len(rec["cars"]), len(lab)))
+            fid = f"{copy}{rec['frame'][1:]}"
+            (gt / f"{fid}.txt").write_text(format_labels(new))
+            scores = score - 0.001 * np.arange(len(new))  # distinct: ties collapse thresholds
+            score -= 0.001 * len(new)
+            scored = type(new)(new.type, new.truncated, new.occluded, new.alpha, new.bbox, new.dims_hwl,
+                               new.location, new.rotation_y, scores)
+            (pred / f"{fid}.txt").write_text(format_labels(scored))
+            n += len(new)
+    assert n >= 40
+    r = CliRunner().invoke(augkit, ["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(tmp_path / "ap.json")])
+    assert r.exit_code == 0, r.output
+    ap = json.loads((tmp_path / "ap.json").read_text())["Car"]["strict"]["R40"]
+    assert ap["3d"][2] == pytest.approx(100.0) and ap["bbox"][2] == pytest.approx(100.0)
+    assert ap["aos"][2] == pytest.approx(100.0)
+
+
+def _placement_behind(f, lib, k, dz, ground):
+    """A library car on the ray of labelled object k, dz metres farther (allocentric yaw 0.3)."""
+    from augkit.placement import make_placement
+
+    x, _, z = f.labels.location[k]
+    s = (z + dz) / z
+    return make_placement(lib.choice(0), x * s, z + dz, 0.3, ground, f.calib.P2, f.image_size)
+
+
+def test_car_behind_real_object_is_hidden_by_it(meshlib, renderer):
+    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment.dataset import frame_rng, scene_depth_of
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import load_frame, parse_labels
+    from augkit.placement import fit_ground_plane
+
+    f = load_frame(KITTI_ROOT, "000008")
+    lib = MeshLibrary(meshlib)
+    depth, src = scene_depth_of(f, None)
+    pts = f.calib.velo_to_rect(f.points_velo)
+    g = fit_ground_plane(pts, rng=np.random.default_rng(0))
+    k = 3  # a car 14 m ahead, in the middle of the image
+    assert f.labels.type[k] == "Car"
+    p = _placement_behind(f, lib, k, 6.0, g)
+    renderer.resize(*f.image_size)
+    res = augment_frame(f, lib, AugmentConfig(), rng=frame_rng(0, "000008"), renderer=renderer, scene_depth=depth,
+                        depth_source=src, placements=[p])
+    full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
+    car = res.record["cars"][0]
+    new_id = car["label_index"] + 1
+    vis = res.mask == new_id
+    assert vis.sum() < full.sum() and car["occluded"] >= 1 and car["full_px"] == full.sum()
+    # where the real car (its mask) covers the new car's silhouette, the real car stays in front
+    front = full & (res.mask == k + 1)
+    assert front.sum() > 200
+    assert not vis[front].any()
+    assert (res.image[front] == f.image[front]).all()
+    # the hidden car's label box is the box of what is left of it
+    lab = parse_labels(res.label_text)
+    ys, xs = np.nonzero(vis)
+    assert lab.bbox[-1][0] == pytest.approx(max(0, xs.min() - 0.5), abs=0.006)
+    assert lab.bbox[-1][3] == pytest.approx(min(f.image_size[1] - 1, ys.max() + 0.5), abs=0.006)
+    assert k not in [u["label_index"] for u in res.record["updated_labels"]]  # the car in front keeps its label
+
+
+def test_real_object_hidden_by_new_car_gets_new_occlusion_same_3d(meshlib, renderer):
+    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment.dataset import frame_rng, scene_depth_of
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import load_frame, parse_labels
+    from augkit.placement import fit_ground_plane
+
+    f = load_frame(KITTI_ROOT, "000008")
+    lib = MeshLibrary(meshlib)
+    depth, src = scene_depth_of(f, None)
+    g = fit_ground_plane(f.calib.velo_to_rect(f.points_velo), rng=np.random.default_rng(0))
+    k = 3
+    p = _placement_behind(f, lib, k, -6.0, g)  # in front of it
+    renderer.resize(*f.image_size)
+    res = augment_frame(f, lib, AugmentConfig(), rng=frame_rng(0, "000008"), renderer=renderer, scene_depth=depth,
+                        depth_source=src, placements=[p])
+    upd = {u["label_index"]: u for u in res.record["updated_labels"]}
+    assert k in upd and upd[k]["occluded"][1] > upd[k]["occluded"][0]
+    before = f.path("label_2").read_text().split("\n")[k].split()
+    after = res.label_text.split("\n")[k].split()
+    assert after[8:] == before[8:] and after[0] == before[0] and after[3] == before[3]  # 3D tokens as written
+    assert int(after[2]) == upd[k]["occluded"][1]
+    assert parse_labels(res.label_text).occluded[k] == upd[k]["occluded"][1]
+    # nothing of the real car is left under the new car in mask_2
+    assert not ((res.mask == k + 1) & (res.mask == res.record["cars"][0]["label_index"] + 1)).any()
+
+
+def test_same_bytes_for_workers_and_shards(reference, meshlib, tmp_path):
+    from augkit.augment import render_dataset
+
+    ref = _tree(reference)
+    a = tmp_path / "w2"
+    render_dataset(KITTI_ROOT, meshlib, a, seed=3, preview=True, workers=2, progress=False)
+    assert _tree(a) == ref
+    b = tmp_path / "shards"
+    s2 = render_dataset(KITTI_ROOT, meshlib, b, seed=3, preview=True, shard=(2, 2), progress=False)
+    assert not s2.complete and not (b / "manifest.jsonl").exists()
+    s1 = render_dataset(KITTI_ROOT, meshlib, b, seed=3, preview=True, shard=(1, 2), progress=False)
+    assert s1.complete
+    assert _tree(b) == ref
+
+
+def test_kill_and_resume_same_bytes(reference, meshlib, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli.main", "render", "--kitti", str(KITTI_ROOT), "--meshes", str(meshlib),
+           "--out", str(out), "--seed", "3", "--preview"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    while time.time() - t0 < 120 and len(list((out / ".render").glob("*.json"))) < 2 and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_done = len(list((out / ".render").glob("*.json")))
+    assert 0 < n_done < 5, n_done
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert f"{n_done} done before" in r.stdout
+    assert _tree(out) == _tree(reference)
+
+
+def _cli(args):
+    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=REPO, capture_output=True, text=True)
+
+
+def test_bad_mesh_entry_fails_before_writing(meshlib, tmp_path):
+    bad = tmp_path / "lib"
+    shutil.copytree(meshlib, bad)
+    (bad / "meshes" / "000000_2.glb").write_bytes(b"glTF not really")
+    out = tmp_path / "out"
+    r = _cli(["render", "--kitti", str(KITTI_ROOT), "--meshes", str(bad), "--out", str(out)])
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "index.jsonl:3" in r.stderr and "does not load" in r.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--out", str(KITTI_ROOT / "training" / "aug")], "inside the input dataset"),
+    (["--out", "{tmp}/o", "--shard", "3/2"], "1 <= K <= N"),
+    (["--out", "{tmp}/o", "--shard", "x"], "K/N"),
+])
+def test_bad_arguments_one_line(meshlib, tmp_path, args, msg):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    r = _cli(["render", "--kitti", str(KITTI_ROOT), "--meshes", str(meshlib), *args])
+    assert r.returncode == 2 and msg in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    assert not (KITTI_ROOT / "training" / "aug").exists() and not (tmp_path / "o").exists()
+
+
+def test_frame_without_velodyne_skipped_or_ground_height(meshlib, tmp_path):
+    from augkit.augment import AugmentConfig, render_dataset
+
+    out = tmp_path / "skip"
+    s = render_dataset(KITTI_PARTIAL, meshlib, out, progress=False)
+    rec = _records(out)[0]
+    assert s.n_unchanged == 1 and rec["status"] == "unchanged" and "--ground-height" in rec["reason"]
+    src = KITTI_PARTIAL / "training"
+    assert (out / "training" / "image_2" / "000007.png").read_bytes() == (src / "image_2" / "000007.png").read_bytes()
+    assert (out / "training" / "label_2" / "000007.txt").read_text().split() == (src / "label_2" / "000007.txt").read_text().split()
+    assert not (out / "training" / "velodyne").exists()
+    out2 = tmp_path / "height"
+    s = render_dataset(KITTI_PARTIAL, meshlib, out2, cfg=AugmentConfig(ground_height=1.65), progress=False)
+    rec = _records(out2)[0]
+    assert s.n_augmented == 1 and rec["ground"]["source"] == "height" and rec["depth_source"] == "none"
