@@ -6,21 +6,66 @@ Heavy modules (numpy, cv2, torch, OpenGL) are imported inside command bodies so 
 
 from __future__ import annotations
 
+import errno
+import os
+import re
 import sys
+from pathlib import Path
 
 import click
 
 from augkit.errors import AugkitError
 
 
+#: OS errors that a user's input causes (a path that does not exist, is not writable, is a
+#: folder, a full disk). Anything else (and every other exception) is a bug and keeps its traceback.
+_USER_ERRNOS = frozenset(
+    getattr(errno, n) for n in ("ENOENT", "EACCES", "EPERM", "EROFS", "ENOSPC", "EDQUOT", "EISDIR", "ENOTDIR",
+                                "EEXIST", "ENAMETOOLONG", "ELOOP", "EFBIG", "ENOTEMPTY", "EXDEV")
+    if hasattr(errno, n)
+)
+# augkit.io.atomic_path writes ``.<stem>.<random>.tmp<suffix>`` beside the target first.
+_ATOMIC_TMP = re.compile(r"^\.(?P<stem>.+)\.[A-Za-z0-9_]{8}\.tmp(?P<suffix>(\.[^.]*)?)$")
+
+
+def _user_os_error(e: OSError) -> str | None:
+    """The one line for an OSError a user caused, or None when it looks like a bug."""
+    if e.errno not in _USER_ERRNOS or (e.filename is None and e.errno not in (errno.ENOSPC, getattr(errno, "EDQUOT", -1))):
+        return None
+    name = e.filename
+    if name is not None:
+        p = Path(os.fsdecode(name))
+        m = _ATOMIC_TMP.match(p.name)
+        if m:  # name the file the user asked for, not the temporary beside it
+            name = p.with_name(m["stem"] + m["suffix"])
+            return f"cannot write {name}: {e.strerror}"
+    what = e.strerror or str(e)
+    if e.filename2 is not None:
+        return f"{os.fsdecode(e.filename)} -> {os.fsdecode(e.filename2)}: {what}"
+    return f"{os.fsdecode(name)}: {what}" if name is not None else what
+
+
 class _Group(click.Group):
-    """Turns every :class:`AugkitError` into one line on stderr and exit status 2."""
+    """Turns every user-caused failure into one line on stderr and exit status 2.
+
+    :class:`AugkitError` (bad input, named by the library) and user-caused ``OSError``
+    (missing or unwritable paths, a full disk) become ``augkit: error: ...``; click's usage
+    errors are shortened to one line by :func:`main`. Every other exception is a bug and keeps
+    its traceback.
+    """
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except AugkitError as e:
-            click.echo(f"augkit: error: {e}", err=True)
+            # One line even when the message quotes a multi-line library message.
+            click.echo("augkit: error: " + "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip()), err=True)
+            sys.exit(2)
+        except OSError as e:
+            line = _user_os_error(e)
+            if line is None:
+                raise
+            click.echo(f"augkit: error: {line}", err=True)
             sys.exit(2)
 
 
@@ -49,8 +94,20 @@ def _register() -> None:
 _register()
 
 
-def main() -> None:
-    augkit(prog_name="augkit")
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: click's usage errors (bad option, value, missing argument) as one line, exit 2."""
+    try:
+        rv = augkit.main(args=argv, prog_name="augkit", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("augkit: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        where = e.ctx.command_path if getattr(e, "ctx", None) is not None else "augkit"
+        msg = " ".join(e.format_message().split())
+        hint = f" (see '{where} --help')" if isinstance(e, click.UsageError) else ""
+        click.echo(f"augkit: error: {where}: {msg}{hint}", err=True)
+        sys.exit(2)
+    sys.exit(rv if isinstance(rv, int) else 0)
 
 
 if __name__ == "__main__":

@@ -71,3 +71,178 @@ def test_inspect_bad_input_one_line(tmp_path, mutate, msg):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("augkit: error: ") and msg in lines[0], r.stderr
     assert not out.exists() and not list(tmp_path.glob(".o.*"))
+
+
+# ---- no traceback for a user's mistake, for every command `augkit --help` lists -------------
+
+import re  # noqa: E402
+
+import click  # noqa: E402
+
+#: Commands checked strictly. A command listed by `augkit --help` but not here (one still being
+#: written) is run the same way and reported as an expected failure instead of failing the suite;
+#: add it here once it passes.
+STRICT = {"inspect", "evaluate", "shape-space build", "shape-space show"}
+MISSING = "/nonexistent/augkit-missing"
+UNWRITABLE = "/proc/augkit-unwritable"
+_OUT_NAME = re.compile(r"(^|_)(out|output|json|plot|png|preview|contact_sheet|export|save|dest|report)")
+
+
+def _tiny_manifest(tmp: Path) -> list[str]:
+    from augkit.shape.assets import write_manifest
+    from augkit.shape.parametric import sample_family
+
+    write_manifest([r for r, _ in sample_family(1, seed=0)], tmp.parent / "tiny_manifest.csv")
+    return ["--models", str(tmp.parent / "tiny_manifest.csv"), "--steps", "1", "--grid", "16x16x16"]
+
+
+#: Faster, valid settings for commands that would otherwise work for minutes before writing.
+FAST = {"shape-space build": _tiny_manifest}
+
+
+def _leaf_commands():
+    from cli.main import augkit
+
+    out = []
+
+    def walk(cmd, path):
+        if isinstance(cmd, click.Group):
+            for name in sorted(cmd.commands):
+                walk(cmd.commands[name], path + [name])
+        else:
+            out.append((" ".join(path), cmd))
+
+    walk(augkit, [])
+    return out
+
+
+def _is_output(p: click.Parameter) -> bool:
+    return isinstance(p.type, click.Path) and bool(_OUT_NAME.search(p.name or ""))
+
+
+def _is_input(p: click.Parameter) -> bool:
+    return isinstance(p.type, click.Path) and not _is_output(p)
+
+
+def _sample(p: click.Parameter) -> str:
+    t = p.type
+    if isinstance(t, click.Choice):
+        return str(t.choices[0])
+    if isinstance(t, (click.IntRange, click.FloatRange)) and t.min is not None:
+        return str(t.min if not t.min_open else t.min + 1)
+    if isinstance(t, (click.types.IntParamType, click.types.FloatParamType)):
+        return "1"
+    return "000008"
+
+
+def _args(cmd: click.Command, inputs: str, outputs: str, tmp: Path) -> list[str]:
+    """Arguments filling every required parameter; inputs / outputs: 'missing', 'good', 'unwritable'."""
+    args: list[str] = []
+    for p in cmd.params:
+        if isinstance(p, click.Option) and (p.is_flag or p.hidden or p.name == "help"):
+            continue
+        if _is_output(p):
+            if not p.required and outputs != "unwritable":
+                continue
+            ext = ".png" if re.search("png|plot|preview|sheet", p.name) else ".json" if "json" in p.name else ""
+            if getattr(p.type, "file_okay", True) and not getattr(p.type, "dir_okay", True):
+                ext = ext or ".out"
+            value = str(Path(UNWRITABLE if outputs == "unwritable" else tmp / "out") / f"x{ext}")
+        elif _is_input(p):
+            if inputs == "good" and not p.required:
+                continue  # the default (bundled data) is a good input
+            value = MISSING if inputs == "missing" else str(KITTI_ROOT)
+        elif p.required:
+            value = _sample(p)
+        else:
+            continue
+        args += [value] if isinstance(p, click.Argument) else [p.opts[0], value]
+    return args
+
+
+def _check(name: str, r: subprocess.CompletedProcess | None, tmp: Path, what: str):
+    if r is None:
+        problem = "still running after 120 s (does it check its output before working?)"
+    elif "Traceback" in r.stderr or r.returncode != 2:
+        problem = f"exit {r.returncode}: " + " | ".join(r.stderr.strip().splitlines()[-3:])
+    elif not r.stderr.strip().splitlines()[-1].startswith("augkit: error: "):
+        problem = "last line is not 'augkit: error: ...': " + r.stderr.strip().splitlines()[-1]
+    else:
+        problem = None
+    leftovers = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+    if problem is None and leftovers:
+        problem = f"left files behind: {leftovers}"
+    if problem is None:
+        return
+    msg = f"augkit {name} with {what}: {problem}"
+    if name in STRICT:
+        pytest.fail(msg)
+    pytest.xfail(msg)
+
+
+def _run_cmd(name, args, tmp):
+    try:
+        return subprocess.run([*AUGKIT, *name.split(), *args], capture_output=True, text=True, cwd=tmp, timeout=120,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+    except subprocess.TimeoutExpired:
+        return None
+
+
+LEAVES = _leaf_commands()
+
+
+def test_strict_commands_are_listed():
+    assert STRICT <= {n for n, _ in LEAVES}
+
+
+@pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
+def test_missing_input_is_one_line_exit_2(tmp_path, name, cmd):
+    args = _args(cmd, "missing", "good", tmp_path)
+    if MISSING not in args:
+        pytest.skip(f"augkit {name} has no path input")
+    _check(name, _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path), tmp_path, f"a missing input ({' '.join(args)})")
+
+
+@pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
+def test_unwritable_output_is_one_line_exit_2(tmp_path, name, cmd):
+    args = _args(cmd, "good", "unwritable", tmp_path)
+    if UNWRITABLE not in " ".join(args):
+        pytest.skip(f"augkit {name} has no output path")
+    _check(name, _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path), tmp_path, f"an unwritable output ({' '.join(args)})")
+
+
+@pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
+def test_bad_option_and_bad_value_are_one_line_exit_2(tmp_path, name, cmd):
+    r = _run_cmd(name, ["--no-such-option"], tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.startswith(f"augkit: error: augkit {name}: No such option") and "--no-such-option" in r.stderr, r.stderr
+    ints = [p for p in cmd.params if isinstance(p, click.Option) and isinstance(p.type, click.types.IntParamType)]
+    if ints:
+        r = _run_cmd(name, [ints[0].opts[0], "many"], tmp_path)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and "is not a valid integer" in r.stderr, r.stderr
+
+
+def test_inspect_unwritable_output_and_missing_frame(tmp_path):
+    r = run("inspect", "--frame", "000008", "--out", "/proc/x.png")
+    assert r.returncode == 2 and r.stderr == "augkit: error: cannot write /proc/x.png: No such file or directory\n"
+    r = run("inspect", str(KITTI_ROOT), "--frame", "000003", "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "000003.txt: calib file not found" in r.stderr
+    r = run("inspect", str(KITTI_ROOT), "--frame", "000008", "--out", str(tmp_path))
+    assert r.returncode == 2 and "is a directory" in r.stderr and r.stderr.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bug_keeps_its_traceback():
+    # Only user-caused failures are shortened: an unexpected exception is a bug and must show.
+    code = ("import sys, cli.main as m\n"
+            "from cli.inspect_cmd import inspect\n"
+            "import augkit.viz.inspect as v\n"
+            "v.render_inspect = lambda f: 1 / 0\n"
+            "sys.argv = ['augkit', 'inspect', '--frame', '000008', '--out', '/tmp/never.png']\n"
+            "m.main()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 1 and "Traceback" in r.stderr and "ZeroDivisionError" in r.stderr
+    from cli.main import _user_os_error
+
+    assert _user_os_error(OSError(5, "Input/output error")) is None  # EIO, no file: not the user's
+    assert _user_os_error(PermissionError(13, "Permission denied", "/root/x")) == "/root/x: Permission denied"
