@@ -18,3 +18,87 @@ def test_geometry_and_kitti_import_without_heavy_deps():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0 and r.stdout.strip() == "10", r.stderr
+
+
+# ---- dependencies: `inspect` / `evaluate` on the base install, every import declared ----------
+
+import ast  # noqa: E402
+import re  # noqa: E402
+import pytest  # noqa: E402
+
+tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+#: Heavy packages the base install (`pip install augkit`, no extras) does not have.
+NOT_IN_BASE = ("torch", "pyrender", "OpenGL", "trimesh", "skimage", "shapely", "pyglet", "rtree")
+#: import name -> distribution name, where they differ.
+DIST = {"cv2": "opencv-python-headless", "skimage": "scikit-image", "PIL": "pillow", "OpenGL": "PyOpenGL",
+        "yaml": "PyYAML", "sklearn": "scikit-learn", "freetype": "freetype-py", "mpl_toolkits": "matplotlib"}
+#: Installed by the Makefile outside pyproject (pyrender 0.1.45 pins a PyOpenGL without OSMesa).
+OUTSIDE_PYPROJECT = {"pyrender"}
+
+
+def _pyproject():
+    return tomllib.loads((REPO / "pyproject.toml").read_text())
+
+
+def _names(reqs):
+    return {re.split(r"[<>=!~\[; ]", r, maxsplit=1)[0].strip().lower().replace("_", "-") for r in reqs}
+
+
+def test_inspect_and_evaluate_run_without_torch_or_gl(tmp_path):
+    golden = REPO / "tests" / "eval" / "golden"
+    code = (
+        "import sys\n"
+        f"for m in {NOT_IN_BASE!r}:\n"
+        "    sys.modules[m] = None  # any import of these now raises ImportError\n"
+        "import cli.main\n"
+        f"sys.argv = ['augkit', 'inspect', '--frame', '000008', '--out', {str(tmp_path / 'i.png')!r}]\n"
+        "try:\n"
+        "    cli.main.main()\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 0, e.code\n"
+        f"sys.argv = ['augkit', 'evaluate', '--gt', {str(golden / 'gt')!r}, '--pred', {str(golden / 'pred')!r}]\n"
+        "cli.main.main()\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "i.png").stat().st_size > 10_000 and "60 frames (0 without predictions)" in r.stdout
+
+
+def test_base_dependencies_are_light_and_extras_cover_the_stages():
+    proj = _pyproject()["project"]
+    base = _names(proj["dependencies"])
+    extras = {k: _names(v) for k, v in proj["optional-dependencies"].items()}
+    assert not base & {"torch", "trimesh", "scikit-image", "pyopengl", "pyrender", "shapely"}, base
+    assert {"shape", "render", "train", "all", "test"} <= set(extras)
+    assert "torch" in extras["shape"] and "torch" in extras["train"] and "pyopengl" in extras["render"]
+    assert any(r.replace(" ", "").startswith("augkit[") and {"shape", "render", "train"} <= set(
+        r[r.index("[") + 1:r.index("]")].replace(" ", "").split(",")) for r in proj["optional-dependencies"]["all"])
+    assert proj["license"] == "MIT AND CC-BY-NC-SA-3.0 AND CC0-1.0"  # SPDX expression, not a table
+    assert "numpy>=2" in [d.replace(" ", "").split(";")[0].split("#")[0] for d in proj["dependencies"]]
+
+
+def test_every_third_party_import_is_declared():
+    # Any module augkit or cli imports (at any depth) is a base or extra dependency, so that
+    # `pip install .[all]` gives a working install: a helper adding an import adds its package.
+    proj = _pyproject()["project"]
+    declared = _names(proj["dependencies"])
+    for reqs in proj["optional-dependencies"].values():
+        declared |= _names(reqs)
+    std = set(sys.stdlib_module_names)
+    missing = {}
+    for f in [*REPO.glob("augkit/**/*.py"), *REPO.glob("cli/*.py")]:
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                mods = [node.module]
+            else:
+                continue
+            for m in mods:
+                top = m.split(".")[0]
+                if top in std or top in ("augkit", "cli") or top in OUTSIDE_PYPROJECT:
+                    continue
+                if DIST.get(top, top).lower().replace("_", "-") not in declared:
+                    missing.setdefault(top, str(f.relative_to(REPO)))
+    assert not missing, f"imported but in no dependency list of pyproject.toml: {missing}"
