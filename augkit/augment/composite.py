@@ -10,6 +10,8 @@ on it (dense depth completed from sparse LIDAR rows can be off by a metre on the
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from augkit.placement import GroundPlane
@@ -101,25 +103,59 @@ def rect_slices(box2d, image_size) -> tuple[slice, slice] | None:
     return slice(y1, y2 + 1), slice(x1, x2 + 1)
 
 
-def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margin_m=0.3, clearance_m=0.1) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class Region:
+    """A pixel set stored in its bounding window: ``sub`` (h, w) bool at rows ``rs``, columns ``cs``."""
+
+    rs: slice
+    cs: slice
+    sub: np.ndarray
+
+    @staticmethod
+    def empty() -> "Region":
+        return Region(slice(0, 0), slice(0, 0), np.zeros((0, 0), bool))
+
+    @staticmethod
+    def from_mask(mask) -> "Region":
+        ys, xs = np.nonzero(mask)
+        if not len(ys):
+            return Region.empty()
+        rs, cs = slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1)
+        return Region(rs, cs, np.asarray(mask[rs, cs], bool))
+
+    @property
+    def count(self) -> int:
+        return int(self.sub.sum())
+
+    def hidden(self, covered) -> np.ndarray:
+        """(h, w) bool — the region's pixels that ``covered`` (H, W) bool covers."""
+        return self.sub & covered[self.rs, self.cs]
+
+    def full(self, shape) -> np.ndarray:
+        out = np.zeros(shape, bool)
+        out[self.rs, self.cs] = self.sub
+        return out
+
+
+def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margin_m=0.3, clearance_m=0.1) -> Region:
     """Estimated visible pixels of a labelled object: pixels of its 2D box whose scene point
     (from the depth map) lies inside its 3D box grown by ``margin_m`` and above the road; with
     no depth there, the pixels of its 2D box inside the projected 3D box's convex hull.
 
     Returns
     -------
-    (H, W) bool.
+    :class:`Region` (in the window of the 2D box).
     """
     import cv2
 
     from augkit.geometry import backproject, box_to_corners, points_in_boxes, project
 
     W, H = image_size
-    out = np.zeros((H, W), bool)
     sl = rect_slices(box2d, image_size)
     if sl is None:
-        return out
+        return Region.empty()
     rs, cs = sl
+    out = np.zeros((rs.stop - rs.start, cs.stop - cs.start), bool)
     if scene_depth is not None:
         d = scene_depth[rs, cs]
         vs, us = np.nonzero(d > 0)
@@ -129,14 +165,30 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
             if ground is not None:
                 ok &= ground.height_of(X) > clearance_m
             if ok.any():
-                out[vs[ok] + rs.start, us[ok] + cs.start] = True
-                return out
+                out[vs[ok], us[ok]] = True
+                return Region(rs, cs, out)
     uv, z = project(box_to_corners(box), P2)
     if (z > 0.1).all():
-        hull = cv2.convexHull(np.round(uv).astype(np.int32))
-        poly = np.zeros((H, W), np.uint8)
+        hull = cv2.convexHull(np.round(uv - [cs.start, rs.start]).astype(np.int32))
+        poly = np.zeros(out.shape, np.uint8)
         cv2.fillConvexPoly(poly, hull, 1)
-        out[rs, cs] = poly[rs, cs] > 0
+        out = poly > 0
     else:
-        out[rs, cs] = True
-    return out
+        out[:] = True
+    return Region(rs, cs, out)
+
+
+def instance_stats(vis, n: int, image_size) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel counts (n,) and :func:`mask_box` boxes (n, 4) of ids 1..n of ``vis`` in one sweep."""
+    ys, xs = np.nonzero(vis)
+    ids = vis[ys, xs]
+    counts = np.bincount(ids, minlength=n + 1)[1:n + 1]
+    boxes = np.full((n, 4), np.nan)
+    W, H = image_size
+    for k in range(n):
+        sel = ids == k + 1
+        if sel.any():
+            x, y = xs[sel], ys[sel]
+            boxes[k] = [max(0.0, x.min() - 0.5), max(0.0, y.min() - 0.5), min(W - 1.0, x.max() + 0.5),
+                        min(H - 1.0, y.max() + 0.5)]
+    return counts, boxes

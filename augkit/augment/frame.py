@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from augkit.augment.composite import (
+    Region,
     blend,
-    mask_box,
+    instance_stats,
     occluder_depth,
     occlusion_level,
     real_object_region,
@@ -128,17 +129,19 @@ def unchanged_frame(frame, scene_depth, record: dict, input_mask=None) -> Augmen
 def _real_masks(frame, scene_depth, ground, covered, input_mask, regions=None):
     """mask_2 of the labelled objects: their (estimated) visible pixels minus ``covered``."""
     W, H = frame.image_size
+    if input_mask is not None:
+        mask = np.where(covered, 0, input_mask).astype(np.int32)
+        return mask
     mask = np.zeros((H, W), np.int32)
     lab = frame.labels
     order = [k for k in np.argsort(-lab.location[:, 2], kind="stable") if lab.type[k] != "DontCare"]
     for k in order:  # far first, so nearer objects win where estimates overlap
-        if input_mask is not None:
-            reg = input_mask == k + 1
-        elif regions is not None and k in regions:
+        if regions is not None and k in regions:
             reg = regions[k]
         else:
             reg = real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, frame.calib.P2, (W, H))
-        mask[reg & ~covered] = k + 1
+        win = mask[reg.rs, reg.cs]
+        win[reg.sub & ~covered[reg.rs, reg.cs]] = k + 1
     return mask
 
 
@@ -202,7 +205,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     # -- cheap geometric tries, then exact tests on the render; a car failing those is dropped
     # and its slot tried again while tries remain.
     if input_mask is not None:
-        regions = {int(k): input_mask == k + 1 for k in real}
+        regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
     else:
         regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
                    for k in real}
@@ -283,11 +286,11 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     if len(lines) != len(lab):
         raise AssertionError(f"{frame.path('label_2')}: {len(lines)} lines but {len(lab)} labels")
     for j, reg in regions.items():
-        hid = reg & covered
+        hid = reg.hidden(covered)
         if not hid.any():
             continue
         before_occ, before_box = int(lab.occluded[j]), lab.bbox[j].copy()
-        frac = float(hid.sum()) / float(reg.sum())
+        frac = float(hid.sum()) / float(reg.count)
         after_occ = before_occ
         if before_occ in _LEVEL_FRACTION:
             combined = 1.0 - (1.0 - _LEVEL_FRACTION[before_occ]) * (1.0 - frac)
@@ -295,18 +298,18 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         after_box = _box_after_hiding(before_box, covered, (W, H))
         lines[j] = _edit_line(lines[j], after_occ, after_box)
         record["updated_labels"].append({
-            "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": int(reg.sum()),
+            "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": reg.count,
             "occluded": [before_occ, after_occ],
             "bbox": [[round(float(v), 2) for v in before_box], [float(f"{v:.2f}") for v in after_box]]})
 
     from augkit.kitti import Labels, format_labels
 
     n = len(accepted)
-    boxes2d, occl, trunc = np.zeros((n, 4)), np.zeros(n, np.int64), np.zeros(n)
+    counts, boxes2d = instance_stats(vis, n, (W, H))
+    occl, trunc = np.zeros(n, np.int64), np.zeros(n)
     for k, p in enumerate(accepted):
-        n_vis = int((vis == k + 1).sum())
+        n_vis = int(counts[k])
         occ_frac = 1.0 - n_vis / max(full[k], 1)
-        boxes2d[k] = mask_box(vis == k + 1, (W, H))
         occl[k] = occlusion_level(occ_frac, cfg.occlusion_thresholds)
         trunc[k] = min(max(p.truncation, 0.0), 1.0)
         record["cars"].append({**p.to_json(), "try": accepted_try[k], "label_index": len(lines) + k,
@@ -320,8 +323,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     text = "".join(ln + "\n" for ln in lines) + format_labels(new)
 
     mask = _real_masks(frame, scene_depth, ground, covered, input_mask, regions)
-    for k in range(n):
-        mask[vis == k + 1] = len(lines) + k + 1
+    mask[covered] = vis[covered] + len(lines)
     record.update(status="augmented", reason="")
     tick("composite", t0)
     return AugmentedFrame(out, depth, mask, text, record, True, accepted)
@@ -330,9 +332,9 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
 def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size) -> tuple[str, int]:
     """The first car that fails an exact test on the render, as ``(reason, index)``; ``("", -1)`` if none."""
     pcfg = cfg.placement
+    counts, boxes = instance_stats(vis, len(accepted), image_size)
     for k in range(len(accepted)):
-        n_vis = int((vis == k + 1).sum())
-        b = mask_box(vis == k + 1, image_size)
+        n_vis, b = int(counts[k]), boxes[k]
         occ_frac = 1.0 - n_vis / max(full[k], 1)
         if n_vis < pcfg.min_visible_px:
             return f"exact: {n_vis} visible px < {pcfg.min_visible_px}", k
@@ -342,11 +344,11 @@ def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size)
             return f"exact avoid: {occ_frac:.1%} occluded", k
     covered = vis > 0
     for j, reg in regions.items():
-        n = int(reg.sum())
-        hid = reg & covered
+        n = reg.count
+        hid = reg.hidden(covered)
         if n == 0 or not hid.any():
             continue
-        who = int(np.bincount(vis[hid], minlength=len(accepted) + 1)[1:].argmax())
+        who = int(np.bincount(vis[reg.rs, reg.cs][hid], minlength=len(accepted) + 1)[1:].argmax())
         if pcfg.occlusion == "avoid":
             return f"exact avoid: hides {int(hid.sum())} px of labelled object {j}", who
         if hid.sum() > cfg.max_hide_labelled * n:

@@ -12,6 +12,12 @@ them, so edge pixels would get the colour of a mix and the depth (and instance) 
 sample; at one sample per pixel colour, depth and instance describe the same surface point,
 the one under the pixel centre. The soft edge a composite needs is added afterwards, in 2D
 (:mod:`augkit.augment`), where it cannot touch the labels.
+
+Speed: only the window covering the items' projected bounding boxes is rendered (the same
+pixels as a full-frame render: same camera, shifted principal point), in **one pass**: flat
+colour and depth, with the instance id ``k + 1`` written into the alpha channel (every
+material is made OPAQUE, so alpha is written unblended). Meshes whose colours carry alpha
+< 1, or more than 255 items, take a second, flat-colour segmentation pass instead.
 """
 
 from __future__ import annotations
@@ -123,8 +129,10 @@ class Renderer:
         self.znear, self.zfar = float(znear), float(zfar)
         self._scene = pr.Scene(bg_color=np.zeros(4), ambient_light=np.ones(3))
         self._cam_node = None
-        self._meshes: OrderedDict[int, tuple[object, object]] = OrderedDict()
+        self._meshes: OrderedDict[tuple[int, int], tuple[object, object]] = OrderedDict()
+        self.last_passes = 0
         self._use_crop = True  # tests switch it off to prove the window changes no pixel
+        self._one_pass = True  # tests switch it off to compare with the two-pass (SEG) render
 
     # -- public ------------------------------------------------------------------------
 
@@ -165,25 +173,42 @@ class Renderer:
         x0, y0, cw, ch = crop
         self._set_camera(K, t2, x0, y0)
         self._offscreen.viewport_width, self._offscreen.viewport_height = cw, ch
+        slots: dict[int, int] = {}
+        meshes = []
+        for mesh, _ in items:
+            slot = slots.get(id(mesh), 0)
+            slots[id(mesh)] = slot + 1
+            meshes.append(self._pyrender_mesh(mesh, slot))
+        # One pass when every item's colours are opaque: the instance id k + 1 rides in the
+        # alpha channel (alphaMode OPAQUE writes alpha unblended; k + 1 <= 255).
+        one_pass = self._one_pass and len(items) <= 255 and all(ok for _, ok in meshes)
         nodes = []
         try:
-            for (mesh, _), T in zip(items, poses):
-                nodes.append(self._scene.add(self._pyrender_mesh(mesh), pose=T))
+            for k, ((pm, _), T) in enumerate(zip(meshes, poses)):
+                for prim in pm.primitives:
+                    f = np.array(prim.material.baseColorFactor, dtype=np.float64)
+                    f[3] = (k + 1) / 255.0 if one_pass else 1.0
+                    prim.material.baseColorFactor = f
+                nodes.append(self._scene.add(pm, pose=T))
             with _single_sample(pr):
-                c, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT)
-                # Instance ids as flat colours: id = R + 256 G + 65536 B.
-                seg = {n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
-                       for k, n in enumerate(nodes)}
-                s, _ = self._offscreen.render(self._scene, pr.RenderFlags.SEG, seg)
+                if one_pass:
+                    rgba, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT | pr.RenderFlags.RGBA)
+                    c, inst = rgba[..., :3], rgba[..., 3].astype(np.int32)
+                else:
+                    c, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT)
+                    seg = {n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
+                           for k, n in enumerate(nodes)}
+                    s, _ = self._offscreen.render(self._scene, pr.RenderFlags.SEG, seg)
+                    s = s.astype(np.int32)
+                    inst = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
         finally:
             for n in nodes:
                 self._scene.remove_node(n)
-        s = s.astype(np.int32)
-        inst = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
         c = np.where((inst > 0)[..., None], c, 0)
         color[y0:y0 + ch, x0:x0 + cw] = c
         depth[y0:y0 + ch, x0:x0 + cw] = d
         instance[y0:y0 + ch, x0:x0 + cw] = inst
+        self.last_passes = 1 if one_pass else 2
         return RenderLayers(color, depth, instance)
 
     def _crop(self, items, poses, K, t2):
@@ -240,8 +265,10 @@ class Renderer:
             self._scene.remove_node(self._cam_node)
         self._cam_node = self._scene.add(cam, pose=pose)
 
-    def _pyrender_mesh(self, mesh):
-        key = id(mesh)
+    def _pyrender_mesh(self, mesh, slot: int = 0):
+        """(pyrender mesh, opaque) of a trimesh; ``slot`` > 0 gives another copy (the same mesh
+        twice in one render needs two materials for two instance ids)."""
+        key = (id(mesh), slot)
         hit = self._meshes.get(key)
         if hit is not None and hit[0] is mesh:
             self._meshes.move_to_end(key)
@@ -249,15 +276,26 @@ class Renderer:
         if not hasattr(mesh, "faces") or not hasattr(mesh, "vertices"):
             raise TypeError(f"expected a trimesh.Trimesh, got {type(mesh).__name__}")
         pm = self._pyrender.Mesh.from_trimesh(mesh, smooth=False)
+        opaque = True
         for prim in pm.primitives:
+            mat = prim.material
             # A texture is shown as it is: its lighting is baked in. trimesh gives textured
             # OBJ materials a grey diffuse factor (0.4) that glTF would multiply in.
-            if getattr(prim.material, "baseColorTexture", None) is not None:
-                prim.material.baseColorFactor = np.ones(4)
-        self._meshes[key] = (mesh, pm)  # holding ``mesh`` keeps its id from being reused
+            if getattr(mat, "baseColorTexture", None) is not None:
+                mat.baseColorFactor = np.ones(4)
+                src = getattr(mat.baseColorTexture, "source", None)
+                if src is not None and np.asarray(src).ndim == 3 and np.asarray(src).shape[2] == 4:
+                    opaque &= bool((np.asarray(src)[..., 3] == 255).all()) if np.asarray(src).dtype == np.uint8 else False
+            if prim.color_0 is not None and prim.color_0.shape[1] == 4:
+                a = prim.color_0[:, 3]
+                opaque &= bool((a >= (1.0 if a.dtype.kind == "f" else 255)).all())
+            # Extracted meshes are open and their winding is not guaranteed: draw both sides.
+            mat.doubleSided = True
+            mat.alphaMode = "OPAQUE"
+        self._meshes[key] = (mesh, (pm, opaque))  # holding ``mesh`` keeps its id from being reused
         while len(self._meshes) > self.CACHE_SIZE:
             self._meshes.popitem(last=False)
-        return pm
+        return pm, opaque
 
 
 @contextlib.contextmanager

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 
-def toy_car(l: float, h: float, w: float):
+def toy_car(l: float, h: float, w: float, subdivisions: int = 2):
     """A car-shaped triangle mesh (body, cabin, 4 wheels) in the object frame of
     docs/pipeline_formats.md: x forward, y down, z left, origin at the bottom-face centre;
     extents exactly (l, h, w)."""
@@ -29,11 +29,12 @@ def toy_car(l: float, h: float, w: float):
     m = trimesh.util.concatenate(parts)
     # exact extents: the cabin top is at -h, the wheels touch y = 0
     m.vertices[:, 1] = np.clip(m.vertices[:, 1], -h, 0.0)
-    m = m.subdivide().subdivide()  # a few thousand faces, like a real library mesh at low res
+    for _ in range(subdivisions):  # 2: 6.5k faces; 3: 26k faces (a library mesh is ~20k)
+        m = m.subdivide()
     return m
 
 
-def make_test_library(folder, n: int = 4, seed: int = 0) -> Path:
+def make_test_library(folder, n: int = 4, seed: int = 0, subdivisions: int = 2) -> Path:
     import trimesh
     from PIL import Image
 
@@ -42,7 +43,8 @@ def make_test_library(folder, n: int = 4, seed: int = 0) -> Path:
     lines = []
     alphas = np.linspace(-2.8, 2.8, n)
     for i in range(n):
-        mesh = toy_car(*[(4.2, 1.45, 1.75), (3.6, 1.40, 1.65), (4.6, 1.70, 1.90), (4.9, 1.50, 1.85)][i % 4])
+        mesh = toy_car(*[(4.2, 1.45, 1.75), (3.6, 1.40, 1.65), (4.6, 1.70, 1.90), (4.9, 1.50, 1.85)][i % 4],
+                       subdivisions=subdivisions)
         lo, hi = mesh.bounds
         ext = hi - lo
         v = mesh.vertices

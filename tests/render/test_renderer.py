@@ -142,3 +142,40 @@ def test_backend_is_offscreen():
     import augkit.render  # noqa: F401  (sets the platform)
 
     assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa")
+
+
+def test_one_pass_instances_equal_two_pass_and_repeated_mesh(renderer, frames):
+    """Instance ids in the alpha channel (one pass) give what a separate SEG pass gives; the
+    same mesh twice in one render gets two ids."""
+    f = frames["000008"]
+    renderer.resize(*f.image_size)
+    m = box_mesh(np.array([0, 0, 0, 1.5, 1.6, 4.0, 0.0]))
+    boxes = [np.array([x, 1.7, z, 1.5, 1.6, 4.0, 0.4]) for x, z in ((-3.0, 15.0), (-1.0, 19.0), (2.0, 17.0))]
+    items = [(m, _T(b)) for b in boxes]
+    a = renderer.render(items, f.calib.P2)
+    assert renderer.last_passes == 1
+    renderer._one_pass = False
+    try:
+        b = renderer.render(items, f.calib.P2)
+        assert renderer.last_passes == 2
+    finally:
+        renderer._one_pass = True
+    assert set(np.unique(a.instance)) == {0, 1, 2, 3}
+    np.testing.assert_array_equal(a.instance, b.instance)
+    np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_array_equal(a.depth, b.depth)
+
+
+def test_translucent_texture_takes_two_passes(renderer, frames):
+    import trimesh
+    from PIL import Image
+
+    f = frames["000001"]
+    renderer.resize(*f.image_size)
+    box = np.array([0.0, 1.6, 15.0, 1.5, 1.6, 4.0, 0.0])
+    m = box_mesh(box)
+    tex = np.full((8, 8, 4), 200, np.uint8)
+    tex[..., 3] = 128
+    m.visual = trimesh.visual.TextureVisuals(uv=np.full((len(m.vertices), 2), 0.5), image=Image.fromarray(tex))
+    L = renderer.render([(m, _T(box))], f.calib.P2)
+    assert renderer.last_passes == 2 and set(np.unique(L.instance)) == {0, 1}

@@ -1,0 +1,152 @@
+"""Speed of ``augkit render`` at 1242 x 375 with 3 cars: end to end vs bare pyrender.
+
+Prints, from one run on the bundled frames:
+
+* frames/s end to end (load, depth completion, placement, render, composite, PNG writing),
+  per-stage time, and the **bare pyrender** time of the same cars at the same poses (stock
+  ``OffscreenRenderer``, full frame, one flat colour + depth pass with its default 4x MSAA),
+  rendered in the same process right after each frame: the overhead ratio is end-to-end time
+  per frame over that bare render time;
+* frames/s of ``render_dataset`` with ``--workers 1`` and ``2`` on a 20-frame root (the 5
+  bundled frames under 4 ids each), spawn start-up included.
+
+The mesh library is ``$AUGKIT_BENCH_MESHLIB`` if set (e.g. an extract-meshes output),
+otherwise a toy library of 4 textured cars of 26k faces each (tests/render/_meshlib.py).
+Timings on a shared machine vary; the load average is printed beside them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _bare_renderer(W, H):
+    from augkit.render.gl import import_pyrender
+
+    pr, _ = import_pyrender()
+    return pr, pr.OffscreenRenderer(W, H)
+
+
+def _bare_render(pr, off, meshes_T, P2) -> float:
+    K = P2[:, :3]
+    t2 = np.linalg.solve(K, P2[:, 3])
+    scene = pr.Scene(bg_color=np.zeros(4), ambient_light=np.ones(3))
+    pose = np.diag([1.0, -1.0, -1.0, 1.0])
+    pose[:3, 3] = -t2
+    scene.add(pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=0.5, zfar=300), pose=pose)
+    for pm, T in meshes_T:
+        scene.add(pm, pose=T)
+    off.render(scene, pr.RenderFlags.FLAT)  # warm: uploads meshes / textures
+    t = time.perf_counter()
+    off.render(scene, pr.RenderFlags.FLAT)
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+    from augkit.augment import AugmentConfig
+    from augkit.augment import dataset as D
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import list_frames
+    from augkit.resources import bundled_kitti_root
+
+    root = bundled_kitti_root()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_render_"))
+    lib_dir = os.environ.get("AUGKIT_BENCH_MESHLIB")
+    if lib_dir is None:
+        from tests.render._meshlib import make_test_library
+
+        lib_dir = make_test_library(tmp / "meshlib", 4, subdivisions=3)
+    lib = MeshLibrary(lib_dir)
+    lib.validate()
+    faces = [len(lib.mesh(i).faces) for i in range(len(lib))]
+    cfg = AugmentConfig(num_cars=3)
+    frames = list_frames(root)
+
+    # -- in-process, per stage -------------------------------------------------------------
+    out = tmp / "out"
+    out.mkdir()
+    D._init_worker(lib, cfg, str(D.resolve_root(root)) if hasattr(D, "resolve_root") else str(root / "training"),
+                   str(out), 0, None, False, None)
+    from augkit.kitti import resolve_root
+
+    D._STATE["root"] = resolve_root(root)
+    pr = off = None
+    stages: dict = {}
+    e2e, bare, n_cars = [], [], []
+    reps = int(os.environ.get("AUGKIT_BENCH_REPS", "3"))
+    for rep in range(reps + 1):  # rep 0 warms up (GL context, mesh uploads)
+        D._STATE["seed"] = rep
+        for fid in frames:
+            t = {}
+            t0 = time.perf_counter()
+            rec = D.process_frame(fid, timings=t)
+            dt = time.perf_counter() - t0
+            if not rec["cars"]:
+                continue
+            if off is None:
+                from augkit.kitti import load_frame
+
+                W, H = load_frame(root, fid).image_size
+                pr, off = _bare_renderer(W, H)
+            from augkit.kitti import read_calib
+            from augkit.geometry import yaw_to_matrix
+
+            P2 = read_calib(resolve_root(root) / "calib" / f"{fid}.txt").P2
+            items = []
+            for c in rec["cars"]:
+                T = np.eye(4)
+                T[:3, :3] = yaw_to_matrix(c["box"][6]) @ np.diag(c["scale_lhw"])
+                T[:3, 3] = c["box"][:3]
+                items.append((pr.Mesh.from_trimesh(lib.mesh(c["mesh_index"]), smooth=False), T))
+            b = _bare_render(pr, off, items, P2)
+            if rep == 0:
+                continue
+            e2e.append(dt)
+            bare.append(b)
+            n_cars.append(len(rec["cars"]))
+            for k, v in t.items():
+                stages[k] = stages.get(k, 0.0) + v
+            (out / ".render" / f"{fid}.json").unlink()
+    n = len(e2e)
+    load = os.getloadavg()[0]
+    print(f"meshes: {len(lib)} ({min(faces)}-{max(faces)} faces); {n} augmented frames at 1242x375 "
+          f"(mean {np.mean(n_cars):.2f} cars/frame); load average {load:.1f} on {os.cpu_count()} cores")
+    print(f"end to end   {np.mean(e2e) * 1e3:7.1f} ms/frame  ({1 / np.mean(e2e):.2f} frames/s)")
+    print(f"bare pyrender {np.mean(bare) * 1e3:6.1f} ms/frame  (same cars and poses, stock OffscreenRenderer, full frame)")
+    print(f"overhead ratio end-to-end / bare render: {np.mean(e2e) / np.mean(bare):.2f}x")
+    print("where the time goes (ms/frame):")
+    order = ["load", "depth_completion", "placement", "render", "composite", "write"]
+    for k in order:
+        print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}")
+
+    # -- workers scaling ------------------------------------------------------------------
+    big = tmp / "kitti20" / "training"
+    for sub, ext in (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin")):
+        (big / sub).mkdir(parents=True)
+        for j in range(4):
+            for fid in frames:
+                os.symlink(resolve_root(root) / sub / f"{fid}.{ext}", big / sub / f"{j}{fid[1:]}.{ext}")
+    rates = {}
+    for w in (1, 2):
+        o = tmp / f"w{w}"
+        t0 = time.perf_counter()
+        s = D.render_dataset(big.parent, lib_dir, o, cfg=cfg, workers=w, progress=False)
+        rates[w] = s.n_frames / (time.perf_counter() - t0)
+    print(f"render_dataset on 20 frames: --workers 1 {rates[1]:.2f} frames/s, --workers 2 {rates[2]:.2f} frames/s "
+          f"(x{rates[2] / rates[1]:.2f}; spawn start-up included)")
+
+
+if __name__ == "__main__":
+    main()
