@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
+
+#: What OpenCV's imwrite writes without extra codecs.
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 @click.command("inspect")
@@ -21,6 +26,9 @@ def inspect(root: str, frame_id: str, out_png: str) -> None:
     from augkit.resources import bundled_kitti_root
     from augkit.viz.inspect import render_inspect
 
+    if Path(out_png).suffix.lower() not in _IMAGE_SUFFIXES:
+        raise click.BadParameter(f"expected an image file name ({', '.join(_IMAGE_SUFFIXES)}), got {out_png!r}",
+                                 param_hint="'--out'")
     if root is None:
         root = str(bundled_kitti_root())
     frame = load_frame(root, frame_id)

@@ -229,6 +229,8 @@ def test_inspect_unwritable_output_and_missing_frame(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "000003.txt: calib file not found" in r.stderr
     r = run("inspect", str(KITTI_ROOT), "--frame", "000008", "--out", str(tmp_path))
     assert r.returncode == 2 and "is a directory" in r.stderr and r.stderr.count("\n") == 1
+    r = run("inspect", "--frame", "000008", "--out", str(tmp_path / "x.pngx"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "expected an image file name (.png" in r.stderr
     assert list(tmp_path.iterdir()) == []
 
 
