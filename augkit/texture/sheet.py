@@ -36,7 +36,7 @@ def _fit(img: np.ndarray, h: int, max_w: int) -> np.ndarray:
 
 
 def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out_png: str | os.PathLike, *,
-                  tile_h: int = 90, columns: int = 2, max_meshes: int | None = None,
+                  tile_h: int = 80, columns: int = 2, max_meshes: int | None = None,
                   ref_masks: dict | None = None) -> list[dict]:
     """Draw the library's contact sheet to ``out_png`` (atomically); returns the per-mesh scores.
 

@@ -172,7 +172,7 @@ def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, cent
     import cv2
     from scipy.sparse import diags
     from scipy.sparse.csgraph import connected_components
-    from scipy.sparse.linalg import spsolve
+    from scipy.sparse.linalg import splu
 
     from augkit.texture.raster import sample_bilinear
 
@@ -194,7 +194,8 @@ def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, cent
     deg = np.asarray(adj.sum(1)).ravel()
     A_uu = (diags(deg[u]) - adj[u][:, u]).tocsc()
     rhs = adj[u][:, k] @ col[k]
-    col[u] = np.column_stack([spsolve(A_uu, rhs[:, c]) for c in range(3)])
+    # One factorisation for the three channels (A_uu is the SPD Dirichlet Laplacian).
+    col[u] = splu(A_uu).solve(np.ascontiguousarray(rhs))
     return np.clip(col, 0, 255)
 
 

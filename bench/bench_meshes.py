@@ -1,0 +1,247 @@
+"""extract-meshes on the bundled KITTI frames: how well each textured mesh reproduces its car, and speed.
+
+1. ``annotate-shapes`` fits every car of the bundled frames (resumable: a second run reuses
+   the SHAPES.jsonl in ``--work``), then ``extract-meshes`` builds the library (timed, fresh).
+2. Every GLB is loaded back with trimesh and re-rendered at its source pose with
+   ``augkit.render`` (pyrender; the CPU raster where no GL backend works).
+3. Scores inside the car's visible mask: PSNR of the render against ``image_2`` and the
+   silhouette IoU, against (a) annotate-shapes' LIDAR + GrabCut mask of the car (an independent
+   segmentation) and (b) the mesh's own visible silhouette (the texture's own pixels).
+4. Baseline, side by side: the paper's "simple mesh texturing" taken literally, one colour per
+   vertex (front-facing, depth-tested vertices take their pixel, the rest their mirrored
+   vertex's colour, else grey), drawn the same way.
+
+    .venv/bin/python bench/bench_meshes.py [--work DIR] [--sheet docs/meshes_contact_sheet.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _reference_masks(frame):
+    """{label_index: visible mask} from annotate-shapes' mask derivation (LIDAR + GrabCut), or {}."""
+    try:
+        from augkit.annotate.instances import extract_instances
+        from augkit.annotate.pipeline import AnnotateConfig, frame_masks
+    except ImportError:
+        return {}
+    cfg = AnnotateConfig()
+    labels = frame.labels
+    real = [i for i in range(len(labels)) if labels.type[i] != "DontCare"]
+    ev = extract_instances(frame.points_velo, frame.calib, labels, frame.image_size, real, cfg.extract)
+    masks, _ = frame_masks(frame, ev, cfg, None)
+    return {k: m for k, (m, src) in masks.items() if m is not None}
+
+
+def _gl_render_fn():
+    try:
+        import trimesh
+
+        from augkit.render import T_from_box, get_renderer
+    except Exception as e:  # noqa: BLE001 - any GL failure means: use the CPU raster
+        print(f"(augkit.render unavailable: {e}; CPU raster used)")
+        return None, "cpu raster"
+
+    def fn(mesh, box, P2, image_size):
+        V, F, uv, tex = mesh
+        from PIL import Image
+
+        mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(tex))
+        tm = trimesh.Trimesh(V, F, visual=trimesh.visual.TextureVisuals(uv=uv, material=mat), process=False)
+        L = get_renderer(*image_size).render([(tm, T_from_box(box))], P2)
+        return L.color, L.depth.astype(np.float64)
+
+    return fn, "pyrender (augkit.render)"
+
+
+def _vertex_colour_baseline(V, F, box, image, P2, occ, cfg):
+    """The paper's per-vertex projective colouring + mirroring; returns (V, 3) float colours."""
+    from scipy.spatial import cKDTree
+
+    from augkit.geometry import project, yaw_to_matrix
+    from augkit.texture.raster import rasterize, window_of
+    from augkit.texture.texturing import camera_centre, face_normals, object_to_camera
+
+    H, W = image.shape[:2]
+    vc = object_to_camera(V, box)
+    uv, d = project(vc, P2)
+    ras = rasterize(uv, d, F, window_of(uv, (W, H), 1))
+    fn = face_normals(V, F)
+    vn = np.zeros_like(V)
+    for i in range(3):
+        np.add.at(vn, F[:, i], fn)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+    ray = camera_centre(P2) - vc
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    front = ((vn @ yaw_to_matrix(box[6]).T) * ray).sum(1) > 0
+    z = ras.sample(uv)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    c = np.clip(np.rint(uv).astype(np.int64), 0, [W - 1, H - 1])
+    seen = front & inside & (np.abs(d - z) < cfg.self_tol_m + cfg.self_tol_rel * d) & (occ[c[:, 1], c[:, 0]] > d - cfg.occluder_margin_m)
+    col = np.tile(np.asarray(cfg.neutral_rgb, np.float64), (len(V), 1))
+    col[seen] = image[c[seen, 1], c[seen, 0]]
+    if seen.any():
+        tree = cKDTree(V[seen])
+        dist, j = tree.query(V[~seen] * [1, 1, -1])
+        ok = dist < 0.05
+        idx = np.flatnonzero(~seen)[ok]
+        col[idx] = col[np.flatnonzero(seen)[j[ok]]]
+    return col
+
+
+def _render_vertex_colours(V, F, col, box, P2, image_size):
+    from augkit.geometry import project
+    from augkit.texture.raster import rasterize
+    from augkit.texture.texturing import object_to_camera
+
+    W, H = image_size
+    uv, d = project(object_to_camera(V, box), P2)
+    ras = rasterize(uv, d, F, (0, 0, W, H))
+    rgb = np.zeros((H, W, 3), np.uint8)
+    m = ras.mask
+    rgb[m] = np.clip(np.rint((ras.bary[m][:, :, None] * col[F[ras.face[m]]]).sum(1)), 0, 255).astype(np.uint8)
+    return rgb, m
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", default="/tmp/augkit_bench_meshes", help="work folder (SHAPES.jsonl is kept for reruns)")
+    ap.add_argument("--sheet", default=None, help="write the contact sheet PNG here (e.g. docs/meshes_contact_sheet.png)")
+    ap.add_argument("--frames", default="000000,000001,000002,000004,000008")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(2)
+    from augkit.annotate.pipeline import annotate_frames
+    from augkit.kitti import load_frame
+    from augkit.resources import bundled_kitti_root
+    from augkit.texture import TextureConfig, extract_library, read_index
+    from augkit.texture.glb import read_glb
+    from augkit.texture.quality import psnr, reproduce_frame
+    from augkit.texture.visibility import object_rasters, occluder_map
+
+    root = bundled_kitti_root()
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    shapes = work / "SHAPES.jsonl"
+    frames = args.frames.split(",")
+    t0 = time.perf_counter()
+    annotate_frames(root, frames, shapes, progress=True)
+    t_ann = time.perf_counter() - t0
+    lib = work / "MESHLIB"
+    shutil.rmtree(lib, ignore_errors=True)
+    t0 = time.perf_counter()
+    res = extract_library(root, shapes, lib, min_quality="all", progress=True)
+    t_lib = time.perf_counter() - t0
+    n = len(res.entries)
+    sizes = [(lib / e["file"]).stat().st_size for e in res.entries]
+    print(f"\nannotate-shapes {t_ann:.1f} s (0 when reused); extract-meshes {n} meshes in {t_lib:.2f} s "
+          f"({t_lib / max(n, 1) * 1000:.0f} ms / mesh incl. process start-up and decoding); "
+          f"GLB {np.mean(sizes) / 1e3:.0f} kB on average")
+
+    render_fn, render_name = _gl_render_fn()
+    cfg = TextureConfig()
+    rows = []
+    idx = read_index(lib)
+    by_frame: dict[str, list[dict]] = {}
+    for e in idx:
+        by_frame.setdefault(e["frame"], []).append(e)
+    recs = {(r["frame"], r["label_index"]): r for r in map(json.loads, shapes.read_text().splitlines())}
+    all_refs = {}
+    for fid, es in by_frame.items():
+        frame = load_frame(root, fid)
+        refs = _reference_masks(frame)
+        all_refs.update({(fid, k): m for k, m in refs.items()})
+        given = reproduce_frame(es, lib, frame, ref_masks=refs, render_fn=render_fn)
+        own = reproduce_frame(es, lib, frame, render_fn=render_fn)
+        meshes = {e["label_index"]: read_glb(lib / e["file"]) for e in es}
+        rasters = object_rasters(frame.labels, {k: m[:2] for k, m in meshes.items()}, frame.calib.P2, frame.image_size)
+        pts = frame.calib.velo_to_rect(frame.points_velo[:, :3]) if frame.points_velo is not None else None
+        for e, g, o in zip(es, given, own):
+            k = e["label_index"]
+            box = np.asarray(e["box"])
+            # Baseline on the same mesh geometry, with the same occluders.
+            occ = occluder_map(k, rasters, box, pts, frame.calib.P2, frame.image_size)
+            V, F = meshes[k][:2]
+            col = _vertex_colour_baseline(V, F, box, frame.image, frame.calib.P2, occ, cfg)
+            b_rgb, b_m = _render_vertex_colours(V, F, col, box, frame.calib.P2, frame.image_size)
+            sel = o["mask"] & b_m
+            rows.append({"mesh": f"{fid}_{k}", "dist": e["distance_m"], "quality": recs[(fid, k)]["quality"]["ok"],
+                         "psnr_self": o["psnr_db"], "iou_self": o["iou"], "px": o["n_px"],
+                         "psnr_ref": g["psnr_db"] if g["reference"] == "given" else float("nan"),
+                         "iou_ref": g["iou"] if g["reference"] == "given" else float("nan"),
+                         "psnr_base": psnr(b_rgb[sel], frame.image[sel]), "cov": e["coverage"]})
+    print(f"\nre-rendered with {render_name}; PSNR in dB inside the visible mask; 'own' = the mesh's own visible "
+          "silhouette, 'annot' = annotate-shapes' LIDAR+GrabCut mask (independent); baseline = one colour per vertex")
+    hdr = f"{'mesh':10s} {'dist m':>6s} {'ok':>3s} {'px':>6s} {'PSNR own':>8s} {'IoU own':>7s} {'PSNR annot':>10s} " \
+          f"{'IoU annot':>9s} {'PSNR vtx':>8s} {'seen/mirr/fill %':>16s}"
+    print(hdr)
+    for r in rows:
+        c = r["cov"]
+        print(f"{r['mesh']:10s} {r['dist']:6.1f} {'y' if r['quality'] else 'n':>3s} {r['px']:6d} {r['psnr_self']:8.1f} "
+              f"{r['iou_self']:7.3f} {r['psnr_ref']:10.1f} {r['iou_ref']:9.3f} {r['psnr_base']:8.1f} "
+              f"{100 * c['seen']:5.0f}/{100 * c['mirrored']:3.0f}/{100 * c['filled']:3.0f}")
+    mean = lambda k: float(np.nanmean([r[k] for r in rows]))  # noqa: E731
+    print(f"{'mean':10s} {'':6s} {'':3s} {'':6s} {mean('psnr_self'):8.1f} {mean('iou_self'):7.3f} "
+          f"{mean('psnr_ref'):10.1f} {mean('iou_ref'):9.3f} {mean('psnr_base'):8.1f} "
+          f"{100 * np.mean([r['cov']['seen'] for r in rows]):5.0f}/{100 * np.mean([r['cov']['mirrored'] for r in rows]):3.0f}/"
+          f"{100 * np.mean([r['cov']['filled'] for r in rows]):3.0f}")
+    print(f"PSNR gain of the image-resolution texture over per-vertex colours: "
+          f"{mean('psnr_self') - mean('psnr_base'):+.1f} dB (same mesh, same mask)")
+
+    # Where the time goes, per car, on the busiest frame (in-process: no start-up).
+    from augkit.shape.space import ShapeSpace
+    from augkit.texture import texture_mesh
+    from augkit.texture.glb import glb_bytes
+
+    space = ShapeSpace.load()
+    frame = load_frame(root, "000008")
+    es = by_frame.get("000008", [])
+    t = {"decode + marching cubes": 0.0, "occluder depth (objects + LIDAR)": 0.0, "texture_mesh": 0.0, "GLB encode": 0.0}
+    reps = 3
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        meshes = {}
+        for e in es:
+            m = space.decode_mesh(np.asarray(e["latent"]), e["dims_lhw"])
+            meshes[e["label_index"]] = (np.asarray(m.vertices), np.asarray(m.faces))
+        t1 = time.perf_counter()
+        rasters = object_rasters(frame.labels, meshes, frame.calib.P2, frame.image_size)
+        pts = frame.calib.velo_to_rect(frame.points_velo[:, :3])
+        occs = {k: occluder_map(k, rasters, np.asarray(e["box"]), pts, frame.calib.P2, frame.image_size)
+                for k, e in zip(meshes, es)}
+        t2 = time.perf_counter()
+        tms = [texture_mesh(*meshes[k], np.asarray(e["box"]), frame.image, frame.calib.P2, occluder_depth=occs[k])
+               for k, e in zip(meshes, es)]
+        t3 = time.perf_counter()
+        for tm in tms:
+            glb_bytes(tm)
+        t4 = time.perf_counter()
+        for key, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            t[key] += dt
+    if es:
+        per = {k: v / reps / len(es) * 1000 for k, v in t.items()}
+        print(f"\nper car on frame 000008 ({len(es)} cars, {len(es[0]['latent'])}-D latents, "
+              f"~{np.mean([e['n_faces'] for e in es]):.0f} faces): " + ", ".join(f"{k} {v:.0f} ms" for k, v in per.items())
+              + f"; total {sum(per.values()):.0f} ms")
+
+    if args.sheet:
+        from augkit.texture import contact_sheet
+
+        t0 = time.perf_counter()
+        contact_sheet(lib, root, args.sheet, ref_masks=all_refs)
+        print(f"contact sheet {args.sheet} ({Path(args.sheet).stat().st_size / 1e3:.0f} kB) in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
