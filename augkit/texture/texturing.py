@@ -8,21 +8,25 @@ Here every triangle of the mesh gets one of three sources (``face_source``):
 
 ``SEEN`` (0)
     its centre faces the camera (``cos > min_cos`` between the outward normal and the ray to
-    camera 2's centre), passes the depth test against the car itself (the z-buffer of its own
-    mesh at that pixel, within ``self_tol``) and against the occluders (nearest occluder depth
-    more than ``occluder_margin_m`` behind it), and its three corners project into the image.
-    UVs are the corners' projections: the texture is the image's own pixels, at the image's
-    resolution (a marching-cubes mesh with one colour per vertex would be a blur).
+    camera 2's centre), projects into the image, passes the depth test against the car itself
+    (the z-buffer of its own mesh at that pixel, within ``self_tol``) and against the occluders
+    (nearest occluder depth not more than ``occluder_margin_m`` in front of it). UVs are the
+    corners' projections (clamped to the image for a triangle straddling its border): the
+    texture is the image's own pixels, at the image's resolution (a marching-cubes mesh with
+    one colour per vertex would be a blur).
 ``MIRRORED`` (1)
     not seen, but its mirror image across the car's length-height plane (``z -> -z`` in the
     object frame) passes the same test (with ``mirror_tol_m`` more depth slack, the decoded
     shape being only nearly symmetric). UVs are the projections of the mirrored corners.
+    Triangles left after both tests get a second round at grazing angles (``0 < cos <=
+    min_cos``), own side first.
 ``FILLED`` (2)
-    neither: it takes the colour of the nearest (in hops over the surface) seen or mirrored
-    triangle, as one texel (its UV is that triangle's centre pixel); when the car has no
-    textured triangle at all, a neutral car colour. Never black, always counted.
+    neither: its colour solves the graph Laplace equation over shared edges with the textured
+    triangles' colours as boundary values (a smooth fill from its neighbours on the surface);
+    a piece of the surface without any textured triangle takes ``neutral_rgb``. Stored as 2 x 2
+    texels of a palette under the image crop. Never black, always counted.
 
-The texture is the image crop holding every UV, plus a strip of the neutral colour. UVs follow
+The texture is the image crop holding every seen / mirrored UV, then the palette. UVs follow
 trimesh's convention (origin at the texture's bottom-left, ``v`` up), which trimesh writes
 to glTF's top-left convention.
 """

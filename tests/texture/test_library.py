@@ -180,3 +180,48 @@ def test_min_quality_selects(tmp_path, records):
         extract_library(KITTI_ROOT, shapes, tmp_path / "L", progress=False)
     res = extract_library(KITTI_ROOT, shapes, tmp_path / "L", min_quality="all", progress=False)
     assert len(res.entries) == 1
+
+
+def test_frame_without_scan_uses_the_labels_only(tmp_path):
+    from augkit.texture import extract_library
+    from tests.conftest import KITTI_PARTIAL
+
+    recs = shape_records(KITTI_PARTIAL, ["000007"])
+    assert recs
+    shapes = write_shapes(tmp_path / "S.jsonl", recs)
+    res = extract_library(KITTI_PARTIAL, shapes, tmp_path / "L", progress=False)
+    assert len(res.entries) == len(recs) and not res.errors
+    assert {e["occluders"] for e in res.entries} == {"labels"}
+
+
+def test_texture_imports_no_gl():
+    """augkit.texture draws its own z-buffer: it never imports OpenGL or pyrender (STYLE.md layering)."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    code = (
+        "import sys\n"
+        "for m in ('pyrender', 'OpenGL'):\n"
+        "    sys.modules[m] = None\n"
+        "import augkit.texture, augkit.texture.library, augkit.texture.sheet, augkit.texture.quality\n"
+        "from tests.texture.synthetic import ellipsoid_car, render_scene, P2\n"
+        "import numpy as np\n"
+        "V, F = ellipsoid_car(2); box = np.array([1.0, 1.6, 9.0, 1.5, 1.7, 4.0, 3.14])\n"
+        "tm = augkit.texture.texture_mesh(V, F, box, render_scene(V, F, box), P2)\n"
+        "print(round(sum(tm.coverage.values()), 6))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0 and r.stdout.strip() == "1.0", r.stderr
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_bytes(library, tmp_path):
+    from augkit.texture import extract_library
+
+    d, shapes, first = library
+    res = extract_library(KITTI_ROOT, shapes, tmp_path / "w2", workers=2, progress=False)
+    assert res.entries == first.entries
+    for e in first.entries:
+        assert (tmp_path / "w2" / e["file"]).read_bytes() == (d / "MESHLIB" / e["file"]).read_bytes()
