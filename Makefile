@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 # Any torch 2.x; changing TORCH re-installs torch (the stamp file is named after its value):
 #   CPU only: make test TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
-#   CUDA:     make test TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
+#   CUDA:     make test TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128"
 TORCH  ?= torch==2.13.0
 PYRENDER ?= pyrender==0.1.45
 BIN    := $(VENV)/bin
