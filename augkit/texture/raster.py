@@ -23,6 +23,7 @@ import numpy as np
 
 #: Largest number of (triangle, pixel) candidates handled in one vectorised batch.
 _BATCH = 2_000_000
+_NO_FACE = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,6 +143,7 @@ def rasterize(uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, window: tupl
         base = csum[starts[-1] - 1] if starts[-1] > 0 else 0
         stop = int(np.searchsorted(csum, base + _BATCH, side="right"))
         starts.append(max(stop, starts[-1] + 1))
+    fbuf[:] = _NO_FACE
     for s, e in zip(starts[:-1], starts[1:]):
         f = idx[s:e]
         nf = n[f]
@@ -164,14 +166,17 @@ def rasterize(uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, window: tupl
         inv_z = q.sum(1)
         z = 1.0 / inv_z
         pix = (py - y0) * w + (px - x0)
-        order = np.lexsort((fid, z, pix))  # per pixel: nearest first, then the lower face
-        first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
-        p = pix[first]
-        better = z[first] < zbuf[p]
-        p, sel = p[better], first[better]
-        zbuf[p] = z[sel]
-        fbuf[p] = fid[sel]
-        bbuf[p] = q[sel] / inv_z[sel, None]
+        # Nearest per pixel by an unbuffered minimum (far cheaper than sorting the candidates),
+        # then among the candidates at that depth the lowest face index.
+        old = zbuf[pix]
+        np.minimum.at(zbuf, pix, z)
+        new = zbuf[pix]
+        fbuf[pix[new < old]] = _NO_FACE
+        win = z == new
+        np.minimum.at(fbuf, pix[win], fid[win])
+        sel = win & (fbuf[pix] == fid)
+        bbuf[pix[sel]] = q[sel] / inv_z[sel, None]
+    fbuf[fbuf == _NO_FACE] = -1
     return Raster(x0, y0, zbuf.reshape(h, w), fbuf.reshape(h, w), bbuf.reshape(h, w, 3))
 
 

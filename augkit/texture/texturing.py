@@ -251,11 +251,13 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     uv_vm, _ = project(v_cam_m, P2)
     front = d_v > 0.05
     win = window_of(uv_v[front], image_size, margin=1) if front.any() else (0, 0, 0, 0)
-    self_raster = rasterize(uv_v, d_v, faces, win)
-
     cam_c = camera_centre(P2)
     n_obj = face_normals(verts_obj, faces)
     c_obj = verts_obj[faces].mean(1)
+    # The nearest surface of a closed mesh seen from outside is front-facing: the self z-buffer
+    # needs only the triangles facing the camera (half the work).
+    towards = ((n_obj @ R.T) * (cam_c - object_to_camera(c_obj, box))).sum(1) > 0
+    self_raster = rasterize(uv_v, d_v, faces[towards], win)
     tests = ((object_to_camera(c_obj, box), n_obj @ R.T, 0.0, SEEN),
              (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED))
     source = np.full(len(faces), FILLED, dtype=np.int8)

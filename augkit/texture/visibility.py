@@ -25,7 +25,8 @@ from augkit.texture.raster import Raster, rasterize, window_of
 BOX_TRIANGLES = np.concatenate([BOX_FACES[:, [0, 1, 2]], BOX_FACES[:, [0, 2, 3]]])
 
 
-def mesh_depth(verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_size) -> Raster:
+def mesh_depth(verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_size, *,
+               closed_outward: bool = False) -> Raster:
     """Z-buffer of one mesh given in the rectified camera frame, over the window it covers.
 
     Parameters
@@ -34,7 +35,14 @@ def mesh_depth(verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_s
     faces : (F, 3) int.
     P2 : (3, 4) float.
     image_size : (width, height).
+    closed_outward : the mesh is closed with outward normals (a marching-cubes car): only the
+        triangles facing the camera are drawn, the nearest surface being one of them.
     """
+    if closed_outward and len(faces):
+        from augkit.texture.texturing import camera_centre, face_normals
+
+        n = face_normals(verts_cam, faces)
+        faces = faces[(n * (camera_centre(P2) - verts_cam[faces].mean(1))).sum(1) > 0]
     uv, d = project(verts_cam, P2)
     front = d > 0.05
     win = window_of(uv[front], image_size) if front.any() else (0, 0, 0, 0)
@@ -98,7 +106,7 @@ def object_rasters(labels, meshes_obj: dict, P2: np.ndarray, image_size) -> dict
     ----------
     labels : :class:`augkit.kitti.Labels` of the frame.
     meshes_obj : {label line: (vertices (V, 3) object frame, faces (F, 3))} — the objects that
-        have a mesh; every other object is drawn as its label box.
+        have a mesh (closed, outward normals); every other object is drawn as its label box.
     """
     from augkit.texture.texturing import object_to_camera
 
@@ -109,7 +117,7 @@ def object_rasters(labels, meshes_obj: dict, P2: np.ndarray, image_size) -> dict
             continue
         if j in meshes_obj:
             v, f = meshes_obj[j]
-            out[j] = mesh_depth(object_to_camera(v, boxes[j]), f, P2, image_size)
+            out[j] = mesh_depth(object_to_camera(v, boxes[j]), f, P2, image_size, closed_outward=True)
         else:
             out[j] = box_depth(boxes[j], P2, image_size)
     return out

@@ -201,3 +201,14 @@ def test_bad_arguments():
         texture_mesh(V, F, box, img, P2, occluder_depth=np.zeros((10, 10)))
     with pytest.raises(ValueError, match="min_cos"):
         TextureConfig(min_cos=2.0)
+
+
+def test_front_face_culling_keeps_the_nearest_surface(car):
+    from augkit.texture.visibility import mesh_depth
+
+    V, F = car
+    for ry in (0.0, 1.0, 2.5, -2.0):
+        v_cam = object_to_camera(V, np.array([-2.0, 1.6, 7.0, 1.5, 1.7, 4.0, ry]))
+        a = mesh_depth(v_cam, F, P2, (W, H))
+        b = mesh_depth(v_cam, F, P2, (W, H), closed_outward=True)
+        assert a.window == b.window and np.array_equal(a.depth, b.depth)
