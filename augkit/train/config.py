@@ -35,19 +35,19 @@ class TrainConfig:
     """Channels of the four ResNet stages (strides 4, 8, 16, 32); ResNet-34 is (64, 128, 256, 512)."""
     blocks: tuple[int, ...] = (1, 1, 1, 1)
     """Basic blocks per stage; ResNet-34 is (3, 4, 6, 3)."""
-    fpn_channels: int = 64
+    fpn_channels: int = 48
     """Channels of the FPN levels P3-P5 and of the heads."""
-    head_convs: int = 2
+    head_convs: int = 1
     """3x3 conv layers in each RetinaNet subnet (4 in RetinaNet)."""
-    anchor_sizes: tuple[float, ...] = (32.0, 64.0, 128.0)
+    anchor_sizes: tuple[float, ...] = (16.0, 32.0, 64.0)
     """Anchor base size in input pixels on P3, P4, P5."""
     anchor_scales: tuple[float, ...] = (1.0, 1.41)
     """Anchor size multipliers per level."""
     anchor_ratios: tuple[float, ...] = (0.5, 1.0)
     """Anchor height / width ratios (cars are wider than tall)."""
-    depth_widths: tuple[int, ...] = (16, 32, 64)
-    """Channels of the depth stream's encoder stages (strides 2, 4, 8); its output is at stride 8."""
-    fusion_channels: int = 32
+    depth_widths: tuple[int, ...] = (8, 16, 32)
+    """Channels of the depth stream's encoder stages (strides 4, 8, 16); its output is at stride 4."""
+    fusion_channels: int = 16
     """Channels of each modality after its fusion block (two 3x3 convs with GroupNorm)."""
     roi_size: int = 7
     """RoIAlign output size (square)."""
@@ -58,13 +58,13 @@ class TrainConfig:
     shape_dim: int = 6
     """Dimension of the shape latent (the shape space's)."""
     class_mean_whl: tuple[float, float, float] = (1.63, 1.53, 3.88)
-    """Car mean extents w, h, l (m); the extent head regresses the deviation from it."""
+    """Car mean extents w, h, l (m); the extent head regresses the log-ratio to it."""
     # --- data --------------------------------------------------------------------------
     classes: tuple[str, ...] = ("Car",)
     """Classes trained and predicted (one 3D class: the paper's Car)."""
-    train_short_side: int = 192
+    train_short_side: int = 160
     """Shorter image side at training (before scale jitter), pixels."""
-    test_short_side: int = 192
+    test_short_side: int = 160
     """Shorter image side at test, pixels (600 in the paper)."""
     scale_jitter: tuple[float, float] = (0.9, 1.1)
     """Uniform range of the training scale factor."""
@@ -88,15 +88,17 @@ class TrainConfig:
     """L2 weight decay."""
     batch_size: int = 2
     """Images per iteration."""
-    max_iters: int = 400
+    max_iters: int = 300
     """Iterations of the run."""
     warmup_iters: int = 20
     """Linear learning-rate warm-up from 1/10 of ``lr``."""
-    lr_steps: tuple[int, ...] = (300, 370)
+    lr_steps: tuple[int, ...] = (220, 280)
     """Iterations at which the learning rate is multiplied by ``lr_gamma``."""
+    clip_grad_norm: float = 100.0
+    """Gradient clipping (total norm); a guard against the first lifting steps, not a regulariser."""
     lr_gamma: float = 0.1
     """Learning-rate decay factor."""
-    lift_warmup_iters: int = 150
+    lift_warmup_iters: int = 100
     """Iterations with separate per-component losses before the lifting loss takes over."""
     rois_per_image: int = 16
     """RoIs sampled around the ground-truth boxes for the lifting heads per image."""
@@ -136,7 +138,7 @@ class TrainConfig:
 
 
 def cpu_smoke() -> TrainConfig:
-    """Compact model, 192-pixel images, Adam: overfits a few frames in minutes on 2 cores."""
+    """Compact model (1.35 M parameters), 160-pixel images, AdamW: overfits a few frames in minutes on 2 cores."""
     return TrainConfig()
 
 

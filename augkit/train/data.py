@@ -76,6 +76,40 @@ def list_frame_refs(roots, *, need_labels: bool = True, frames=None) -> list[Fra
     return refs
 
 
+def _png_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG header, None when the file is not a PNG."""
+    import struct
+
+    with open(path, "rb") as fh:
+        head = fh.read(24)
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    w, h = struct.unpack(">II", head[16:24])
+    return int(w), int(h)
+
+
+def check_frames(refs: list[FrameRef], *, need_labels: bool) -> None:
+    """Validate every frame before any work (calib, labels, image size vs. calib and boxes).
+
+    Reads only the PNG headers, so a large set is checked in seconds; raises the
+    :class:`KittiFormatError` of the first bad frame.
+    """
+    from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label
+    from augkit.kitti.labels import parse_labels
+
+    empty = parse_labels("", None, with_score=False)
+    for ref in refs:
+        calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
+        lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
+        labels = read_label(lp, with_score=False) if (need_labels or lp.is_file()) else empty
+        ip = ref.root / "image_2" / f"{ref.frame_id}.png"
+        size = _png_size(ip)
+        if size is None:
+            img = read_image(ip)  # raises the decode error
+            size = (img.shape[1], img.shape[0])
+        check_frame_consistency(size, calib, labels, ip)
+
+
 def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
     """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (unknown keys ignored)."""
     out = {}
@@ -193,12 +227,10 @@ def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, sour
     return complete_depth(calib.velo_to_rect(points_velo), calib.P2, image_size)
 
 
-def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: bool,
-                shapes: dict | None = None, need_labels: bool = True) -> Sample:
-    """Load, augment (when ``rng`` is given), resize and pad one frame; see the module docstring."""
-    import cv2
-
+def _read_frame(ref: FrameRef, cfg, *, train: bool, need_labels: bool):
+    """(image, calib, labels or None, depth or None) of a frame, cross-checked."""
     from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label, read_velodyne
+    from augkit.kitti.labels import parse_labels
 
     calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
     image_path = ref.root / "image_2" / f"{ref.frame_id}.png"
@@ -209,16 +241,34 @@ def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: b
     else:
         lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
         labels = read_label(lp, with_score=False) if lp.is_file() else None
-    from augkit.kitti.labels import parse_labels
-
     check_frame_consistency((W0, H0), calib, labels if labels is not None else parse_labels("", None, with_score=False), image_path)
-    P2 = calib.P2.copy()
     depth = None
     if train:
         vpath = ref.root / "velodyne" / f"{ref.frame_id}.bin"
         need_velo = not (ref.root / "depth_2" / f"{ref.frame_id}.png").is_file() and cfg.depth_source in ("auto", "lidar")
         points = read_velodyne(vpath) if need_velo and vpath.is_file() else None
         depth = read_depth_target(ref, calib, (W0, H0), points, cfg.depth_source, cfg.depth_folder)
+    return image, calib, labels, depth
+
+
+def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: bool,
+                shapes: dict | None = None, need_labels: bool = True, cache: dict | None = None) -> Sample:
+    """Load, augment (when ``rng`` is given), resize and pad one frame; see the module docstring.
+
+    ``cache`` (a dict the caller owns) keeps the decoded frames (image, labels, completed
+    depth) between calls; the augmentation is redone every time.
+    """
+    import cv2
+
+    key = (str(ref.root), ref.frame_id, train, need_labels)
+    if cache is not None and key in cache:
+        image, calib, labels, depth = cache[key]
+    else:
+        image, calib, labels, depth = _read_frame(ref, cfg, train=train, need_labels=need_labels)
+        if cache is not None:
+            cache[key] = (image, calib, labels, depth)
+    H0, W0 = image.shape[:2]
+    P2 = calib.P2.copy()
     flipped = bool(train and rng is not None and rng.random() < cfg.flip_prob)
     if flipped:
         image = np.ascontiguousarray(image[:, ::-1])

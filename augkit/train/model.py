@@ -8,7 +8,9 @@ on pixel ``(s j + (s - 1) / 2, s i + (s - 1) / 2)``. Depth is metres (third row 
 The lifting heads regress, per RoI: the allocentric quaternion (4, normalised in the
 lifting), the RoI-relative 2D centroid (2: offset from the RoI centre in RoI widths /
 heights), the depth as a log-ratio to the depth stream's estimate pooled over the RoI, the
-extents as the deviation (metres) from the class mean, a 6-D shape latent, and a 3D
+extents as the deviation from the class mean (a log-ratio, ``whl = mean * exp(e)``, so that
+they stay positive: with signed extents the lifting has degenerate optima, a negative length
+with the car turned by 180 degrees builds the same 8 points), a 6-D shape latent, and a 3D
 confidence logit.
 """
 
@@ -115,24 +117,28 @@ class RetinaHead(nn.Module):
 class DepthStream(nn.Module):
     """Small encoder-decoder predicting per-pixel depth at stride 4 (the role of SuperDepth).
 
-    Output: log-depth (B, 1, H/4, W/4); depth = exp(log-depth) metres.
+    A separate stream on the image (not a head on the detection backbone), as in the paper;
+    to stay cheap on a CPU it starts from the image at half resolution (encoder strides 4, 8,
+    16 of the input; decoder back to 4). Output: log-depth (B, 1, H/4, W/4), depth =
+    exp(log-depth) metres.
     """
 
     def __init__(self, widths):
         super().__init__()
         w0, w1, w2 = widths
-        self.e0 = nn.Sequential(conv_gn(3, w0, 2), conv_gn(w0, w0))
+        self.e0 = nn.Sequential(nn.AvgPool2d(2), conv_gn(3, w0, 2), conv_gn(w0, w0))
         self.e1 = nn.Sequential(conv_gn(w0, w1, 2), conv_gn(w1, w1))
         self.e2 = nn.Sequential(conv_gn(w1, w2, 2), conv_gn(w2, w2), conv_gn(w2, w2))
-        self.d1 = nn.Sequential(conv_gn(w2 + w1, w1), nn.Conv2d(w1, 1, 3, 1, 1))
+        self.d1 = nn.Sequential(conv_gn(w2 + w1 + w0, w1), nn.Conv2d(w1, 1, 3, 1, 1))
         nn.init.zeros_(self.d1[-1].weight)
         nn.init.constant_(self.d1[-1].bias, math.log(15.0))
 
     def forward(self, x):
-        f1 = self.e1(self.e0(x))
-        f2 = self.e2(f1)
-        up = F.interpolate(f2, size=f1.shape[-2:], mode="bilinear", align_corners=False)
-        return self.d1(torch.cat([up, f1], 1))
+        f0 = self.e0(x)  # stride 4
+        f1 = self.e1(f0)  # 8
+        f2 = self.e2(f1)  # 16
+        up = lambda f: F.interpolate(f, size=f0.shape[-2:], mode="bilinear", align_corners=False)
+        return self.d1(torch.cat([up(f2), up(f1), f0], 1))
 
 
 def coordinate_map(P2: torch.Tensor, shape: tuple[int, int], stride: int) -> torch.Tensor:
@@ -201,8 +207,11 @@ class ROI10D(nn.Module):
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, images: torch.Tensor, P2: torch.Tensor) -> dict:
+    def forward(self, images: torch.Tensor, P2: torch.Tensor, log_depth_override: torch.Tensor | None = None) -> dict:
         """images (B, 3, H, W) in [0, 1], H and W multiples of 32; P2 (B, 3, 4) of the resized images.
+
+        ``log_depth_override`` (B, 1, H/4, W/4), NaN where absent, replaces the depth stream's
+        log-depth (the oracle-depth ablation of ``augkit predict --oracle-lidar-depth`` only).
 
         Returns ``logits`` (B, A_total, C), ``deltas`` (B, A_total, 4), ``log_depth`` (B, 1, H/4, W/4),
         ``fused`` (B, 3 F, H/8, W/8), ``feat_shapes`` [(h, w) per FPN level].
@@ -211,6 +220,8 @@ class ROI10D(nn.Module):
         feats = self.backbone(x)
         logits, deltas = self.head(feats)
         log_depth = self.depth(x)
+        if log_depth_override is not None:
+            log_depth = torch.where(torch.isnan(log_depth_override), log_depth, log_depth_override)
         p3 = feats[0]
         d8 = F.avg_pool2d(log_depth, 2)
         if d8.shape[-2:] != p3.shape[-2:]:

@@ -1,0 +1,115 @@
+"""augkit train / predict end to end on the bundled frames (tiny model, few iterations)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from augkit.train.config import TrainConfig, TrainConfigError, load_config, override
+
+TINY = {
+    "widths": [8, 8, 16, 16], "fpn_channels": 16, "depth_widths": [4, 8, 8], "fusion_channels": 8, "lift_hidden": 32,
+    "train_short_side": 64, "test_short_side": 64, "rois_per_image": 4, "max_iters": 4, "log_every": 1,
+    "checkpoint_every": 2, "lift_warmup_iters": 2, "warmup_iters": 1,
+}
+
+
+@pytest.fixture()
+def tiny_config(tmp_path):
+    p = tmp_path / "tiny.json"
+    p.write_text(json.dumps(TINY))
+    return p
+
+
+def _cli(*args):
+    from cli.main import augkit
+
+    return CliRunner().invoke(augkit, list(args), catch_exceptions=False)
+
+
+def test_config_presets_and_overrides(tmp_path):
+    paper = load_config(None, "paper_gpu")
+    assert paper.optimizer == "sgd" and paper.batch_size == 8 and paper.lr == 1e-3
+    assert paper.lr_steps == (120_000, 180_000) and paper.max_iters == 200_000 and paper.test_short_side == 600
+    assert paper.nms_2d == 0.65 and paper.nms_bev == 0.05
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"lr": 0.01, "learning_rate": 2}')
+    with pytest.raises(TrainConfigError, match="unknown config key.*learning_rate.*valid: preset"):
+        load_config(bad)
+    with pytest.raises(TrainConfigError, match="widths must be a list"):
+        override(TrainConfig(), {"widths": 3})
+
+
+def test_train_resume_same_numbers_then_predict_and_evaluate(tmp_path, tiny_config, kitti_root):
+    torch.set_num_threads(1)
+    a, b = tmp_path / "a", tmp_path / "b"
+    r = _cli("train", "--data", str(kitti_root), "--out", str(a), "--config", str(tiny_config))
+    assert r.exit_code == 0, r.output
+    assert "trained 4 iterations on 5 frames" in r.output
+    # Interrupted after 2 iterations, then resumed: the same weights as the straight run.
+    r = _cli("train", "--data", str(kitti_root), "--out", str(b), "--config", str(tiny_config), "--max-iters", "2")
+    assert r.exit_code == 0, r.output
+    r = _cli("train", "--data", str(kitti_root), "--out", str(b), "--config", str(tiny_config), "--resume")
+    assert r.exit_code == 0, r.output
+    sa = torch.load(a / "checkpoint.pt", weights_only=False)
+    sb = torch.load(b / "checkpoint.pt", weights_only=False)
+    assert sa["iter"] == sb["iter"] == 4
+    for k in sa["model"]:
+        assert torch.equal(sa["model"][k], sb["model"][k]), k
+    ma = [json.loads(l) for l in (a / "metrics.jsonl").read_text().splitlines()]
+    mb = [json.loads(l) for l in (b / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iter"] for r in ma] == [1, 2, 3, 4]
+    assert [r["loss"] for r in ma] == [r["loss"] for r in mb]
+    assert (a / "loss_curve.png").stat().st_size > 1000
+    # Without --resume the run folder is not overwritten.
+    r = _cli("train", "--data", str(kitti_root), "--out", str(a), "--config", str(tiny_config))
+    assert r.exit_code == 2 and "pass --resume" in r.output
+    # predict: one 16-column file per frame (possibly empty), read by the evaluator.
+    pred = tmp_path / "pred"
+    r = _cli("predict", "--checkpoint", str(a / "checkpoint.pt"), "--data", str(kitti_root), "--out", str(pred))
+    assert r.exit_code == 0, r.output
+    files = sorted(p.name for p in pred.iterdir())
+    assert files == ["000000.txt", "000001.txt", "000002.txt", "000004.txt", "000008.txt"]
+    for p in pred.iterdir():
+        for line in p.read_text().splitlines():
+            assert len(line.split()) == 16 and line.startswith("Car ")
+    r = _cli("evaluate", "--gt", str(kitti_root / "training" / "label_2"), "--pred", str(pred))
+    assert r.exit_code == 0, r.output
+
+
+def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
+    # A data root without label_2.
+    nolab = tmp_path / "nolab" / "training"
+    for sub in ("image_2", "calib"):
+        shutil.copytree(kitti_root / "training" / sub, nolab / sub)
+    r = _cli("train", "--data", str(tmp_path / "nolab"), "--out", str(tmp_path / "r0"), "--config", str(tiny_config))
+    assert r.exit_code == 2 and "no label_2/ folder" in r.output and len(r.output.strip().splitlines()) == 1
+    # A checkpoint from another config: resume with other widths.
+    run = tmp_path / "r1"
+    r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(tiny_config), "--max-iters", "1")
+    assert r.exit_code == 0, r.output
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**TINY, "fpn_channels": 24}))
+    r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(other), "--resume")
+    assert r.exit_code == 2 and "checkpoint is from another model config (differs in fpn_channels" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    # A file that is not a checkpoint.
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    r = _cli("predict", "--checkpoint", str(junk), "--data", str(kitti_root), "--out", str(tmp_path / "p"))
+    assert r.exit_code == 2 and "not a readable checkpoint" in r.output
+    # A frame whose image size disagrees with its calib.
+    bad = tmp_path / "bad" / "training"
+    for sub in ("image_2", "calib", "label_2"):
+        shutil.copytree(kitti_root / "training" / sub, bad / sub)
+    import cv2
+
+    img = cv2.imread(str(bad / "image_2" / "000002.png"))
+    cv2.imwrite(str(bad / "image_2" / "000002.png"), cv2.resize(img, (620, 188)))
+    r = _cli("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tmp_path / "bad"), "--out", str(tmp_path / "p2"))
+    assert r.exit_code == 2 and "000002.png: image is 620x188 but calib" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "p2").exists() or not any((tmp_path / "p2").iterdir())  # nothing half-written
