@@ -16,10 +16,13 @@ import click
               help="Shape space the latents live in (default: the bundled one).")
 @click.option("--min-quality", type=click.Choice(["ok", "all"]), default="ok", show_default=True,
               help="ok: only records annotate-shapes marked ok; all: every record.")
+@click.option("--masks", "masks_dir", type=click.Path(file_okay=False), default=None,
+              help="mask_2-format instance masks NNNNNN.png (value = label line + 1): where a frame has one, "
+                   "a car takes colours only from its own mask's pixels.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes (frames in parallel).")
 @click.option("--contact-sheet", "sheet_png", type=click.Path(dir_okay=False), default=None,
               help="PNG: every mesh re-rendered at its source viewpoint beside its image crop.")
-def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, workers, sheet_png) -> None:
+def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, masks_dir, workers, sheet_png) -> None:
     """Texture every selected car of SHAPES.jsonl from its image and write the mesh library."""
     from augkit.texture import extract_library
 
@@ -27,13 +30,13 @@ def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, wo
         click.echo(f"augkit: skipped {e}", err=True)
 
     res = extract_library(kitti_root, shapes_path, out_dir, space_path=space_path, min_quality=min_quality,
-                          workers=workers, on_error=report)
+                          workers=workers, masks_dir=masks_dir, on_error=report)
     cov = {k: sum(e["coverage"][k] for e in res.entries) / len(res.entries) for k in ("seen", "mirrored", "filled")}
     wrote = ""
     if sheet_png:
         from augkit.texture import contact_sheet
 
-        contact_sheet(out_dir, kitti_root, sheet_png)
+        contact_sheet(out_dir, kitti_root, sheet_png, masks_dir=masks_dir)
         wrote = f"; wrote {sheet_png}"
     click.echo(
         f"{len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused, {len(res.errors)} records skipped) "

@@ -68,11 +68,14 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _frame_files(kitti_dir: Path, frame: str) -> dict:
+def _frame_files(kitti_dir: Path, frame: str, masks_dir: Path | None) -> dict:
     out = {}
     for sub, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt"), ("velodyne", "bin")):
         p = kitti_dir / sub / f"{frame}.{ext}"
         out[sub] = _sha256_file(p) if p.is_file() else None
+    if masks_dir is not None:
+        p = masks_dir / f"{frame}.png"
+        out["mask"] = _sha256_file(p) if p.is_file() else None
     return out
 
 
@@ -198,6 +201,17 @@ def _mesh_frame(job: dict) -> list:
     if cfg.use_lidar and frame.points_velo is not None and len(frame.points_velo):
         points = frame.calib.velo_to_rect(frame.points_velo[:, :3])
     occluders = "labels+lidar" if points is not None else "labels"
+    inst = None
+    if job["masks_dir"] is not None and (Path(job["masks_dir"]) / f"{fid}.png").is_file():
+        from augkit.kitti import read_mask
+
+        try:
+            inst = read_mask(Path(job["masks_dir"]) / f"{fid}.png", frame.image_size, len(frame.labels))
+        except KittiFormatError as e:
+            for pos, rec, _ in targets:
+                fail(pos, rec, f"frame {fid}: bad instance mask: {e}")
+            return results
+        occluders += "+mask"
 
     for pos, rec, key in targets:
         k = rec.label_index
@@ -205,7 +219,8 @@ def _mesh_frame(job: dict) -> list:
             fail(pos, rec, bad[k])
             continue
         occ = occluder_map(k, rasters, boxes[k], points, P2, frame.image_size, cfg.lidar_spread_px)
-        tm = texture_mesh(*meshes[k], boxes[k], frame.image, P2, occluder_depth=occ, cfg=cfg)
+        tm = texture_mesh(*meshes[k], boxes[k], frame.image, P2, occluder_depth=occ,
+                          visible_mask=None if inst is None else inst == k + 1, cfg=cfg)
         data = glb_bytes(tm)
         entry = index_entry(rec, tm.coverage, len(tm.faces), occluders, (tm.texture.shape[1], tm.texture.shape[0]))
         glb_path = out_dir / entry["file"]
@@ -234,8 +249,8 @@ def _reusable(out_dir: Path, rec: ShapeRecord, key: str) -> dict | None:
 
 def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLike, out_dir: str | os.PathLike, *,
                     space_path: str | os.PathLike | None = None, min_quality: Literal["ok", "all"] = "ok",
-                    workers: int = 1, cfg: TextureConfig = TextureConfig(), progress: bool = True,
-                    on_error: Callable[[RecordError], None] | None = None) -> LibraryResult:
+                    workers: int = 1, cfg: TextureConfig = TextureConfig(), masks_dir: str | os.PathLike | None = None,
+                    progress: bool = True, on_error: Callable[[RecordError], None] | None = None) -> LibraryResult:
     """Build (or complete) a mesh library from SHAPES.jsonl.
 
     Parameters
@@ -249,6 +264,9 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
     min_quality : ``"ok"`` meshes the records with ``quality.ok``; ``"all"`` every record.
     workers : processes (``spawn``); 1 runs in this process. The output does not depend on it.
     cfg : texturing thresholds.
+    masks_dir : optional folder of ``mask_2``-format instance masks ``NNNNNN.png`` (value = label
+        line + 1, ``docs/pipeline_formats.md``); where a frame has one, a car is seen only on its
+        own mask's pixels (besides the depth tests). Frames without one use the depth tests alone.
     progress : show a tqdm bar.
     on_error : called with each :class:`RecordError` as it is found (the CLI prints them).
 
@@ -278,6 +296,10 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         raise MeshLibraryError(str(e)) from e
     out_dir = Path(out_dir)
     index_path = out_dir / "index.jsonl"
+    if masks_dir is not None:
+        masks_dir = Path(masks_dir)
+        if not masks_dir.is_dir():
+            raise MeshLibraryError(f"{masks_dir}: no such masks folder")
     records, errors = read_shapes(shapes_path)
     report = on_error or (lambda e: None)
     for e in errors:
@@ -301,7 +323,7 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
     for pos, r in enumerate(selected):
         sel_by_frame.setdefault(r.frame, []).append((pos, r))
     for fid, items in sel_by_frame.items():
-        files = _frame_files(kitti_dir, fid)
+        files = _frame_files(kitti_dir, fid, masks_dir)
         todo = []
         for pos, r in items:
             key = _input_key(r, by_frame[fid], files, space_sha, cfg)
@@ -313,7 +335,8 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
                 todo.append((pos, r, key))
         if todo:
             jobs.append({"frame": fid, "targets": todo, "frame_records": by_frame[fid], "kitti_dir": str(kitti_dir),
-                         "out_dir": str(out_dir), "space_path": str(space_path), "space_sha": space_sha, "cfg": cfg})
+                         "out_dir": str(out_dir), "space_path": str(space_path), "space_sha": space_sha, "cfg": cfg,
+                         "masks_dir": None if masks_dir is None else str(masks_dir)})
 
     from tqdm import tqdm
 

@@ -37,7 +37,7 @@ def _fit(img: np.ndarray, h: int, max_w: int) -> np.ndarray:
 
 def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out_png: str | os.PathLike, *,
                   tile_h: int = 80, columns: int = 2, max_meshes: int | None = None,
-                  ref_masks: dict | None = None) -> list[dict]:
+                  ref_masks: dict | None = None, masks_dir: str | os.PathLike | None = None) -> list[dict]:
     """Draw the library's contact sheet to ``out_png`` (atomically); returns the per-mesh scores.
 
     Parameters
@@ -48,7 +48,9 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
     columns : cells per row.
     max_meshes : draw only the first ones.
     ref_masks : {(frame, label_index): (H, W) bool} reference masks for the scores
-        (:func:`augkit.texture.quality.reproduce_frame`); default: each mesh's own visible silhouette.
+        (:func:`augkit.texture.quality.reproduce_frame`); default: each mesh's own visible silhouette
+        (then the caption gives no IoU: it would only check the round trip).
+    masks_dir : ``mask_2``-format instance masks ``NNNNNN.png``, the reference where a frame has one.
     """
     import cv2
 
@@ -65,6 +67,11 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
         frame = load_frame(kitti_root, fid)
         W, H = frame.image_size
         refs = None if ref_masks is None else {k: m for (f, k), m in ref_masks.items() if f == fid}
+        if masks_dir is not None and (Path(masks_dir) / f"{fid}.png").is_file():
+            from augkit.kitti import read_mask
+
+            inst = read_mask(Path(masks_dir) / f"{fid}.png", frame.image_size, len(frame.labels))
+            refs = {**(refs or {}), **{e["label_index"]: inst == e["label_index"] + 1 for e in es}}
         res = reproduce_frame(es, lib_dir, frame, ref_masks=refs)
         for e, r in zip(es, res):
             x1, y1, x2, y2 = frame.labels.bbox[e["label_index"]]
@@ -86,7 +93,8 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
             gap = np.full((tile_h, 3, 3), 255, np.uint8)
             row = np.concatenate([tiles[0], gap, tiles[1], gap, tiles[2]], 1)
             cov = e["coverage"]
-            text = (f"{fid}/{e['label_index']} {e['distance_m']:.0f} m  {r['psnr_db']:.1f} dB  IoU {r['iou']:.2f}  "
+            iou = f"IoU {r['iou']:.2f}  " if r["reference"] == "given" else ""
+            text = (f"{fid}/{e['label_index']} {e['distance_m']:.0f} m  {r['psnr_db']:.1f} dB  {iou}"
                     f"seen/mirr/fill {100 * cov['seen']:.0f}/{100 * cov['mirrored']:.0f}/{100 * cov['filled']:.0f}%")
             cap = np.full((16, row.shape[1], 3), 255, np.uint8)
             cv2.putText(cap, text, (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.34, (0, 0, 0), 1, cv2.LINE_AA)

@@ -133,7 +133,8 @@ def camera_centre(P: np.ndarray) -> np.ndarray:
 
 
 def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster, occ: np.ndarray | None,
-             cfg: TextureConfig, extra_tol: float, min_cos: float) -> tuple[np.ndarray, np.ndarray]:
+             cfg: TextureConfig, extra_tol: float, min_cos: float,
+             vis_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which surface points a camera pixel shows (see the module docstring); also their pixels (N, 2)."""
     W, H = image_size
     ray = cam_c - points_cam
@@ -149,6 +150,10 @@ def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster
         c = np.clip(np.floor(uv[ok, 0] + 0.5).astype(np.int64), 0, W - 1)
         r = np.clip(np.floor(uv[ok, 1] + 0.5).astype(np.int64), 0, H - 1)
         ok[np.flatnonzero(ok)] = occ[r, c] > d[ok] - cfg.occluder_margin_m
+    if vis_mask is not None and ok.any():
+        c = np.clip(np.floor(uv[ok, 0] + 0.5).astype(np.int64), 0, W - 1)
+        r = np.clip(np.floor(uv[ok, 1] + 0.5).astype(np.int64), 0, H - 1)
+        ok[np.flatnonzero(ok)] = vis_mask[r, c]
     return ok, uv
 
 
@@ -204,7 +209,8 @@ def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, cent
 
 
 def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, image: np.ndarray, P2: np.ndarray, *,
-                 occluder_depth: np.ndarray | None = None, cfg: TextureConfig = TextureConfig()) -> TexturedMesh:
+                 occluder_depth: np.ndarray | None = None, visible_mask: np.ndarray | None = None,
+                 cfg: TextureConfig = TextureConfig()) -> TexturedMesh:
     """Texture a car mesh from the image it was seen in.
 
     Parameters
@@ -218,6 +224,8 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     occluder_depth : (H, W) float, optional — nearest depth (metres) of anything in front of the
         car (other objects, LIDAR); ``inf`` or 0 where nothing is known. See
         :mod:`augkit.texture.visibility`.
+    visible_mask : (H, W) bool, optional — the car's visible pixels (an instance mask, e.g. from
+        ``mask_2``); when given, a surface point is seen only where it projects into the mask.
     cfg : thresholds.
 
     Returns
@@ -242,6 +250,10 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
         if occ.shape != (H, W):
             raise ValueError(f"occluder_depth must be the image's size {(H, W)}, got {occ.shape}")
         occ = np.where(occ > 0, occ, np.inf)
+    if visible_mask is not None:
+        visible_mask = np.asarray(visible_mask, dtype=bool)
+        if visible_mask.shape != (H, W):
+            raise ValueError(f"visible_mask must be the image's size {(H, W)}, got {visible_mask.shape}")
 
     R = yaw_to_matrix(float(box[6]))
     mirror = np.array([1.0, 1.0, -1.0])
@@ -265,7 +277,8 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     # Frontal views first (own side, then the mirror side), then what is left at grazing angles.
     for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
         for points, normals, tol, label in tests:
-            ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos)
+            ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos,
+                                visible_mask)
             ok &= source == FILLED
             source[ok] = label
             centre_px[ok] = uv_c[ok]

@@ -225,3 +225,25 @@ def test_workers_give_the_same_bytes(library, tmp_path):
     assert res.entries == first.entries
     for e in first.entries:
         assert (tmp_path / "w2" / e["file"]).read_bytes() == (d / "MESHLIB" / e["file"]).read_bytes()
+
+
+def test_masks_limit_the_seen_pixels_and_bad_masks_are_reported(tmp_path, records):
+    from augkit.kitti import load_frame, write_mask
+    from augkit.texture import extract_library
+
+    f = load_frame(KITTI_ROOT, "000002", velodyne=False)
+    W, H = f.image_size
+    x1, y1, x2, y2 = f.labels.bbox[1]
+    m = np.zeros((H, W), np.uint8)
+    m[int(y1):int(y2) + 1, int(x1):int((x1 + x2) / 2)] = 2  # label line 1: the left half of its box
+    masks = tmp_path / "masks"
+    write_mask(masks / "000002.png", m)
+    write_mask(masks / "000004.png", np.zeros((10, 10), np.uint8))  # wrong size
+    shapes = write_shapes(tmp_path / "S.jsonl", records)
+    plain = extract_library(KITTI_ROOT, shapes, tmp_path / "L0", progress=False)
+    errs = []
+    res = extract_library(KITTI_ROOT, shapes, tmp_path / "L1", masks_dir=masks, progress=False, on_error=errs.append)
+    assert [e["frame"] for e in res.entries] == ["000002"]
+    assert res.entries[0]["occluders"] == "labels+lidar+mask"
+    assert res.entries[0]["coverage"]["seen"] < 0.8 * plain.entries[0]["coverage"]["seen"]
+    assert len(errs) == 2 and all("bad instance mask" in str(e) and "000004.png" in str(e) for e in errs)

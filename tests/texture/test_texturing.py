@@ -212,3 +212,22 @@ def test_front_face_culling_keeps_the_nearest_surface(car):
         a = mesh_depth(v_cam, F, P2, (W, H))
         b = mesh_depth(v_cam, F, P2, (W, H), closed_outward=True)
         assert a.window == b.window and np.array_equal(a.depth, b.depth)
+
+
+def test_visible_mask_limits_what_is_seen(car):
+    V, F = car
+    box = np.array([1.0, 1.6, 9.0, 1.5, 1.7, 4.0, np.pi])
+    img = render_scene(V, F, box)
+    full = texture_mesh(V, F, box, img, P2)
+    # An instance mask holding only the left half (in the image) of the car.
+    uv, _ = project(object_to_camera(V, box), P2)
+    mid = np.median(uv[:, 0])
+    mask = np.zeros((H, W), bool)
+    mask[:, : int(mid)] = True
+    tm = texture_mesh(V, F, box, img, P2, visible_mask=mask)
+    c_uv, _ = project(object_to_camera(V[F].mean(1), box), P2)
+    seen = tm.face_source == SEEN
+    assert seen.any() and (c_uv[seen, 0] < mid + 0.5).all()
+    assert tm.coverage["seen"] < 0.7 * full.coverage["seen"]
+    with pytest.raises(ValueError, match="visible_mask"):
+        texture_mesh(V, F, box, img, P2, visible_mask=mask[:10])
