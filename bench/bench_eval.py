@@ -69,6 +69,31 @@ def overlap_phase(g, p, cls="Car"):
     return len(gb), t_ak, t_sh, dev
 
 
+def height_limit_effect(gt, pred, n_boxes=5):
+    """R40 easy with the devkit's `height <= 40` vs the older 11-point copy's `<`, when a few
+    easy cars are exactly 40.00 px high (the only boxes where the two differ)."""
+    import copy
+
+    from augkit.eval import kitti_eval as ke
+
+    gt = copy.deepcopy(gt)
+    n = 0
+    for g in gt:
+        h = g.bbox[:, 3] - g.bbox[:, 1]
+        for i in np.flatnonzero((g.type == "Car") & (g.occluded == 0) & (g.truncated <= 0.15) & (h > 40) & (h < 41)):
+            if n < n_boxes:
+                g.bbox[i, 3] = g.bbox[i, 1] + 40.0
+                n += 1
+    le = ke.evaluate_labels(gt, pred)["Car"]["strict"]["R40"]
+    saved = ke.MIN_HEIGHT
+    try:
+        ke.MIN_HEIGHT = tuple(m - 1e-9 for m in saved)  # `<=` just below the limit == `<` at it
+        lt = ke.evaluate_labels(gt, pred)["Car"]["strict"]["R40"]
+    finally:
+        ke.MIN_HEIGHT = saved
+    return n, {m: abs(le[m][0] - lt[m][0]) for m in ("bbox", "bev", "3d")}
+
+
 def main() -> None:
     rng = np.random.default_rng(0)
     gt = make_ground_truth(N_FRAMES, rng)
@@ -107,6 +132,9 @@ def main() -> None:
         print(f"overlap phase ({n_pairs} same-frame Car pairs, circumcircle prefilter, BEV + 3D IoU): augkit "
               f"{t_ak * 1e3:.0f} ms, shapely 2 vectorised with the same prefilter {t_sh * 1e3:.0f} ms "
               f"-> augkit {t_sh / t_ak:.1f}x faster; max |diff| {dev:.1e}")
+    n40, moved = height_limit_effect(gt, pred)
+    print(f"height limit: {n40} easy cars at exactly 40.00 px move R40 easy (strict) by "
+          + ", ".join(f"{m} {v:.3f}" for m, v in moved.items()) + " AP between `<=` (devkit R40) and `<` (old R11 copy)")
     print(REFERENCE)
     lo, hi = REFERENCE_S
     worst = max(total, t_cli)  # conservative: the slower of library and CLI
