@@ -24,7 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `augkit render` does (cli/render_cmd.py)
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -130,6 +131,8 @@ def main() -> None:
     order = ["load", "depth_completion", "placement", "render", "composite", "write"]
     for k in order:
         print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}")
+    print(f"renders per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
+          f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps)")
 
     # -- workers scaling ------------------------------------------------------------------
     big = tmp / "kitti20" / "training"

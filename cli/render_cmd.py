@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
 import click
+
+
+def _quiet_blas() -> None:
+    # numpy's BLAS starts a thread per core for every small matrix product (points @ R.T);
+    # on a shared 2-core machine those threads spin against the render workers and made a
+    # 120k-point transform 100x slower. The user's own setting wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _depth_range(s: str) -> tuple[float, float]:
@@ -69,6 +78,7 @@ def _with_common(f):
 def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, workers, frames, occlusion, preview,
            ground_height, dontcare_noise, max_tries, depth_range) -> None:
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
+    _quiet_blas()
     from augkit.annotate.pipeline import parse_frame_ids
     from augkit.augment import parse_shard, render_dataset
     from augkit.kitti import resolve_root
@@ -92,6 +102,7 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
 def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, frames, occlusion, preview,
                       ground_height, dontcare_noise, max_tries, depth_range) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
+    _quiet_blas()
     from augkit.annotate.pipeline import parse_frame_ids
     from augkit.augment.build import build_dataset
     from augkit.kitti import resolve_root

@@ -17,40 +17,48 @@ import numpy as np
 from augkit.placement import GroundPlane
 
 
-def occluder_depth(scene_depth, ground: GroundPlane | None, P2, where, *, clearance_m: float = 0.25) -> np.ndarray:
-    """Depth of what can hide a new car, at the pixels ``where``.
+def occluder_map(scene_depth, ground: GroundPlane | None, P2, *, clearance_m: float = 0.25) -> np.ndarray:
+    """Depth of what can hide a new car, per pixel (computed once per frame).
 
     Parameters
     ----------
     scene_depth : (H, W) float32 metres (0 = unknown) or None (nothing known: nothing hides).
     ground : the road plane, or None (every known scene point may hide).
     P2 : (3, 4).
-    where : (H, W) bool — pixels to evaluate (the rendered cars' pixels).
+    clearance_m : scene points this close above the road (or below it) are road.
 
     Returns
     -------
-    (H, W) float32 — the scene depth at occluding pixels, ``inf`` elsewhere.
+    (H, W) float32 — the scene depth where the scene point stands above the road, ``inf``
+    elsewhere (road, unknown).
     """
-    from augkit.geometry import backproject
-
-    H, W = where.shape
-    occ = np.full((H, W), np.inf, np.float32)
     if scene_depth is None:
+        return None
+    d = np.asarray(scene_depth, dtype=np.float32)
+    occ = np.where(d > 0, d, np.inf).astype(np.float32)
+    if ground is None:
         return occ
-    vs, us = np.nonzero(where & (scene_depth > 0))
-    if not len(vs):
-        return occ
-    d = scene_depth[vs, us].astype(np.float64)
-    if ground is not None:
-        X = backproject(np.stack([us, vs], 1).astype(np.float64), d, P2)
-        hides = ground.height_of(X) > clearance_m
-        vs, us, d = vs[hides], us[hides], d[hides]
-    occ[vs, us] = d
+    H, W = d.shape
+    K = np.asarray(P2, dtype=np.float64)[:, :3]
+    t2 = np.linalg.solve(K, np.asarray(P2, dtype=np.float64)[:, 3])
+    # Height above the road of the back-projected pixel, without forming the points:
+    # X = d K^-1 [u, v, 1] - t2, height = n . X + offset (linear in u and v for each row).
+    Kinv = np.linalg.inv(K)
+    n = np.asarray(ground.normal)
+    a = n @ Kinv  # (3,): height = d (a0 u + a1 v + a2) - n . t2 + offset
+    u = np.arange(W, dtype=np.float32)[None, :]
+    v = np.arange(H, dtype=np.float32)[:, None]
+    ray = (a[0] * u + a[1] * v + a[2]).astype(np.float32)
+    height = d * ray + np.float32(ground.offset - n @ t2)
+    occ[height <= clearance_m] = np.inf
     return occ
 
 
 def visible_instances(instance, depth, occ_depth) -> np.ndarray:
-    """(H, W) int32 — ``instance`` where the rendered surface is in front of the occluders, else 0."""
+    """(H, W) int32 — ``instance`` where the rendered surface is in front of the occluders
+    (``occ_depth`` from :func:`occluder_map`; None: nothing hides), else 0."""
+    if occ_depth is None:
+        return instance.astype(np.int32)
     return np.where((instance > 0) & (depth < occ_depth), instance, 0).astype(np.int32)
 
 

@@ -307,6 +307,8 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
             import multiprocessing as mp
 
             threads = max(1, (os.cpu_count() or 1) // workers)
+            # Spawned children read these when they import numpy (see cli/render_cmd.py).
+            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             ctx = mp.get_context("spawn")  # forking a process that holds a GL context hangs
             with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(*init, threads)) as pool:
                 for _, rec in pool.imap_unordered(_job, todo):

@@ -17,7 +17,7 @@ from augkit.augment.composite import (
     Region,
     blend,
     instance_stats,
-    occluder_depth,
+    occluder_map,
     occlusion_level,
     real_object_region,
     rect_slices,
@@ -33,6 +33,7 @@ from augkit.placement import (
     check_placement,
     fit_ground_plane,
     sample_placement,
+    sort_points,
 )
 
 #: Representative occluded fraction of each KITTI occlusion level (to combine an original
@@ -209,6 +210,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     else:
         regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
                    for k in real}
+    occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
+    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg)
     t0 = tick("composite", t0)
     accepted: list[Placement] = []
     accepted_try: list[int] = []
@@ -224,7 +227,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
             idx = avail[int(g_place.integers(len(avail)))]
             p = sample_placement(library.choice(idx), ground, P2, (W, H), pcfg, rng=g_place)
             reason = check_placement(p, labelled_boxes=lab_boxes, labelled_box2d=lab_2d, placed=accepted,
-                                     points_rect=points_rect, ground=ground, scene_depth=scene_depth, P2=P2,
+                                     points_rect=points_sorted, occluders=occ, P2=P2,
                                      image_size=(W, H), cfg=pcfg)
             if reason:
                 record["rejected"].append({"try": tries, **p.to_json(), "reason": reason})
@@ -239,11 +242,12 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
             items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
             t0 = tick("placement", t0)
             layers = renderer.render(items, P2)
+            clock["renders"] = clock.get("renders", 0) + 1
             t0 = tick("render", t0)
-            occ = occluder_depth(scene_depth, ground, P2, layers.instance > 0, clearance_m=pcfg.ground_clearance_m)
             vis = visible_instances(layers.instance, layers.depth, occ)
             t0 = tick("composite", t0)
-            full = _full_counts(accepted, items, layers, renderer, P2)
+            # Full silhouettes are needed in the loop only for avoid's occluded fraction.
+            full = _full_counts(accepted, items, layers, renderer, P2, clock) if pcfg.occlusion == "avoid" else None
             t0 = tick("render", t0)
             why, bad = _exact_failure(accepted, vis, full, regions, cfg, (W, H))
             t0 = tick("composite", t0)
@@ -258,9 +262,9 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     if placements is not None and accepted:
         items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
         layers = renderer.render(items, P2)
-        occ = occluder_depth(scene_depth, ground, P2, layers.instance > 0, clearance_m=pcfg.ground_clearance_m)
         vis = visible_instances(layers.instance, layers.depth, occ)
-        full = _full_counts(accepted, items, layers, renderer, P2)
+    if accepted and full is None:
+        full = _full_counts(accepted, items, layers, renderer, P2, clock)
     record["tries"] = tries
     t0 = tick("placement", t0)
     if not accepted:
@@ -335,7 +339,7 @@ def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size)
     counts, boxes = instance_stats(vis, len(accepted), image_size)
     for k in range(len(accepted)):
         n_vis, b = int(counts[k]), boxes[k]
-        occ_frac = 1.0 - n_vis / max(full[k], 1)
+        occ_frac = 0.0 if full is None else 1.0 - n_vis / max(full[k], 1)
         if n_vis < pcfg.min_visible_px:
             return f"exact: {n_vis} visible px < {pcfg.min_visible_px}", k
         if b[3] - b[1] < pcfg.min_height_px:
@@ -356,18 +360,24 @@ def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size)
     return "", -1
 
 
-def _full_counts(accepted, items, layers, renderer, P2) -> list[int]:
+def _full_counts(accepted, items, layers, renderer, P2, clock=None) -> list[int]:
     """In-image silhouette size of each new car, ignoring the other new cars: the joint
-    render's count where no other car's 2D box comes near, a render of the car alone otherwise."""
+    render's count unless another car that may be nearer (its nearest corner nearer than this
+    car's farthest) has a 2D box coming within 3 px; then a render of the car alone."""
+    from augkit.geometry import box_to_corners, project
+
     out = []
     boxes = [p.box2d for p in accepted]
+    depths = [project(box_to_corners(p.box), P2)[1] for p in accepted]
     for k in range(len(accepted)):
         bk = boxes[k]
         alone = all(not (np.isfinite(b).all() and b[0] - 3 <= bk[2] + 3 and bk[0] - 3 <= b[2] + 3
-                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3)
+                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3 and depths[j].min() < depths[k].max())
                     for j, b in enumerate(boxes) if j != k)
         if alone:
             out.append(int((layers.instance == k + 1).sum()))
         else:
             out.append(int(renderer.render([items[k]], P2).instance.astype(bool).sum()))
+            if clock is not None:
+                clock["renders_alone"] = clock.get("renders_alone", 0) + 1
     return out

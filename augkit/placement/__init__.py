@@ -9,6 +9,7 @@ from augkit.placement.sampling import (
     check_placement,
     make_placement,
     sample_placement,
+    sort_points,
 )
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -33,9 +33,9 @@ class GroundConfig:
     #: The normal may tilt at most this far from straight up (deg).
     max_tilt_deg: float = 12.0
     #: RANSAC hypotheses (vectorised: all are scored at once).
-    iterations: int = 200
+    iterations: int = 128
     #: Points used for scoring the hypotheses (a random subset when there are more).
-    max_score_points: int = 4000
+    max_score_points: int = 2000
     #: Fewer candidate points than this: no fit.
     min_points: int = 100
 

@@ -158,13 +158,15 @@ def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: G
 def sample_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg: PlacementConfig,
                      *, rng: np.random.Generator) -> Placement:
     """One random try (see the module docstring). Draws exactly three numbers from ``rng``."""
-    from augkit.geometry import backproject
-
     W, _ = image_size
     u, z, d = rng.uniform(0.0, W - 1.0), rng.uniform(*cfg.depth_range), rng.uniform(-1.0, 1.0)
     # The ray through column u: every pixel (u, v) at depth z back-projects to the same x
-    # (P2 = K [I | t2] has no skew), so the row does not matter for x.
-    x = float(backproject([[u, 0.0]], [z + float(np.linalg.solve(P2[:, :3], P2[:, 3])[2])], P2)[0, 0])
+    # (P2 = K [I | t2] has no skew): depth_2 = z + t2_z, x = (u - cx) depth_2 / fx - t2_x.
+    P2 = np.asarray(P2, dtype=np.float64)
+    fx, cx = P2[0, 0], P2[0, 2]
+    t2z = P2[2, 3]
+    t2x = (P2[0, 3] - cx * t2z) / fx
+    x = float((u - cx) * (z + t2z) / fx - t2x)
     perturb = d * cfg.max_perturb_deg
     return make_placement(mesh, x, z, mesh.alpha + np.radians(perturb), ground, P2, image_size,
                           perturb_deg=perturb, column_px=u)
@@ -177,7 +179,7 @@ def _grow(boxes, m):
 
 
 def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: list[Placement], points_rect,
-                    ground: GroundPlane, scene_depth, P2, image_size, cfg: PlacementConfig) -> str:
+                    occluders, P2, image_size, cfg: PlacementConfig) -> str:
     """Why ``p`` is rejected (a short reason for the manifest), or ``""`` when it passes.
 
     Parameters
@@ -185,8 +187,9 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     labelled_boxes : (B, 7) boxes of the frame's labelled objects (DontCare excluded).
     labelled_box2d : (B, 4) their 2D boxes ``x1 y1 x2 y2``.
     placed : cars accepted before in this frame.
-    points_rect : (N, 3) scene LIDAR points (rectified frame) or None.
-    scene_depth : (H, W) float32 metres (0 = unknown) or None.
+    points_rect : (N, 3) scene LIDAR points (rectified frame), sorted by x (:func:`sort_points`), or None.
+    occluders : (H, W) float32 — depth of scene surfaces standing above the road, ``inf``
+        elsewhere (``augkit.augment.composite.occluder_map``), or None (no scene depth).
     """
     from augkit.geometry import bev_iou, box_to_corners, iou_2d, points_in_boxes, project
 
@@ -210,9 +213,11 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         lifted = p.box.copy()
         lifted[1] -= cfg.ground_clearance_m
         lifted[3] = max(lifted[3] - cfg.ground_clearance_m, 0.01)
-        # Only points within the box's BEV circumcircle can be inside (a cheap pre-filter).
+        # Only points within the box's BEV circumcircle can be inside: a slice of the points
+        # sorted by x (see sort_points), then a test on z.
         r = 0.5 * np.hypot(lifted[4], lifted[5]) + 0.2
-        near_pts = points_rect[(np.abs(points_rect[:, 0] - lifted[0]) < r) & (np.abs(points_rect[:, 2] - lifted[2]) < r)]
+        cand = _x_slice(points_rect, lifted[0] - r, lifted[0] + r)
+        near_pts = cand[np.abs(cand[:, 2] - lifted[2]) < r]
         n = int(points_in_boxes(near_pts, lifted, margin=0.1).sum()) if len(near_pts) else 0
         if n > cfg.max_points_inside:
             return f"{n} scene LIDAR points inside the box"
@@ -224,13 +229,13 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         for name, b in others:
             if len(b) == 4 and np.isfinite(b).all() and iou_2d(p.box2d[None], np.asarray(b)[None])[0, 0] > 0:
                 return f"avoid: 2D box meets {name}"
-        if scene_depth is not None:
-            occ = _scene_occluded_fraction(p, near, scene_depth, ground, P2, cfg)
+        if occluders is not None:
+            occ = _scene_occluded_fraction(p, near, occluders)
             if occ > cfg.avoid_max_occluded:
                 return f"avoid: {occ:.0%} of the 2D box has nearer scene depth"
     else:
-        if scene_depth is not None:
-            occ = _scene_occluded_fraction(p, near, scene_depth, ground, P2, cfg)
+        if occluders is not None:
+            occ = _scene_occluded_fraction(p, near, occluders)
             if occ > cfg.max_scene_occluded:
                 return f"{occ:.0%} of the 2D box has nearer scene depth"
         for k, b in enumerate(np.atleast_2d(labelled_box2d)):
@@ -244,22 +249,30 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     return ""
 
 
-def _scene_occluded_fraction(p: Placement, near: float, scene_depth, ground: GroundPlane, P2, cfg) -> float:
-    """Fraction of known-depth pixels of the projected 2D box whose scene surface is nearer
-    than the car's nearest corner and stands above the road (the road itself never hides a
-    car that stands on it)."""
-    from augkit.geometry import backproject
+def sort_points(points_rect, cfg: "PlacementConfig | None" = None) -> np.ndarray:
+    """The points a placed car could contain (in front of the camera, within the depth range
+    grown by 5 m), sorted by x: the form :func:`check_placement` reads fastest (once per frame)."""
+    p = np.asarray(points_rect, dtype=np.float64)
+    if cfg is not None:
+        lo, hi = cfg.depth_range
+        p = p[(p[:, 2] > lo - 5.0) & (p[:, 2] < hi + 5.0)]
+    return p[np.argsort(p[:, 0], kind="stable")]
 
-    H, W = scene_depth.shape
+
+def _x_slice(points_sorted, lo, hi) -> np.ndarray:
+    x = points_sorted[:, 0]
+    if len(x) > 1 and x[0] > x[-1]:
+        raise ValueError("points must be sorted by x (sort_points)")
+    i, j = np.searchsorted(x, [lo, hi])
+    return points_sorted[i:j]
+
+
+def _scene_occluded_fraction(p: Placement, near: float, occluders) -> float:
+    """Fraction of the pixels of the projected 2D box whose scene surface (standing above the
+    road: the road never hides a car on it) is nearer than the car's nearest corner."""
+    H, W = occluders.shape
     x1, y1 = int(max(0, np.ceil(p.box2d[0]))), int(max(0, np.ceil(p.box2d[1])))
     x2, y2 = int(min(W - 1, np.floor(p.box2d[2]))), int(min(H - 1, np.floor(p.box2d[3])))
     if x2 < x1 or y2 < y1:
         return 0.0
-    d = scene_depth[y1:y2 + 1, x1:x2 + 1]
-    known = d > 0
-    if not known.any():
-        return 0.0
-    vs, us = np.nonzero(known)
-    X = backproject(np.stack([us + x1, vs + y1], 1), d[known], P2)
-    nearer = (d[known] < near - 0.3) & (ground.height_of(X) > cfg.ground_clearance_m)
-    return float(nearer.mean())
+    return float((occluders[y1:y2 + 1, x1:x2 + 1] < near - 0.3).mean())

@@ -247,6 +247,12 @@ class Renderer:
             self._offscreen = None
             self._meshes.clear()
 
+    def _close_quietly(self) -> None:
+        try:
+            self.close()
+        except Exception:  # at exit: another context may already have terminated the display
+            self._offscreen = None
+
     def __enter__(self) -> "Renderer":
         return self
 
@@ -326,7 +332,12 @@ def get_renderer(width: int, height: int) -> Renderer:
     """
     global _PROCESS_RENDERER
     if _PROCESS_RENDERER is None or _PROCESS_RENDERER._offscreen is None:
+        import atexit
+
         _PROCESS_RENDERER = Renderer(width, height)
+        # Free the context before the interpreter tears modules down (PyOpenGL otherwise
+        # prints import errors from its finalisers at exit).
+        atexit.register(_PROCESS_RENDERER._close_quietly)
     elif (_PROCESS_RENDERER.width, _PROCESS_RENDERER.height) != (int(width), int(height)):
         _PROCESS_RENDERER.resize(width, height)
     return _PROCESS_RENDERER
