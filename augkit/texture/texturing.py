@@ -61,6 +61,11 @@ class TextureConfig:
     """A triangle is occluded when an occluder lies more than this in front of it."""
     neutral_rgb: tuple[int, int, int] = (110, 110, 115)
     """Colour of triangles that no seen or mirrored triangle can reach (a mid-grey car paint)."""
+    rim_px: int = 0
+    """If > 0, pixels this close to the car's visible outline (background, occluders) — which blend
+    the car with its surroundings — are used only for triangles nothing else can texture. Off by
+    default: on the bundled frames ``rim_px=1`` costs 8.5 dB of re-render PSNR (36.0 -> 27.5 dB,
+    bench_meshes), the mirrored colour being further from the rim pixel than the blend is."""
     use_lidar: bool = True
     """Test against the scene's LIDAR (besides the other labelled objects)."""
     lidar_spread_px: tuple[int, int] = (3, 5)
@@ -69,7 +74,7 @@ class TextureConfig:
     def __post_init__(self):
         if not -1.0 <= self.min_cos < 1.0:
             raise ValueError(f"min_cos must be in [-1, 1), got {self.min_cos}")
-        for k in ("self_tol_m", "self_tol_rel", "mirror_tol_m", "occluder_margin_m"):
+        for k in ("self_tol_m", "self_tol_rel", "mirror_tol_m", "occluder_margin_m", "rim_px"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
         if len(self.neutral_rgb) != 3 or not all(0 <= c <= 255 for c in self.neutral_rgb):
@@ -155,6 +160,26 @@ def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster
         r = np.clip(np.floor(uv[ok, 1] + 0.5).astype(np.int64), 0, H - 1)
         ok[np.flatnonzero(ok)] = vis_mask[r, c]
     return ok, uv
+
+
+def _inner_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, image_size,
+                  cfg: TextureConfig) -> np.ndarray:
+    """(H, W) bool: the car's visible pixels eroded by ``cfg.rim_px`` (its outline and the edges
+    of what hides it left out)."""
+    import cv2
+
+    W, H = image_size
+    x0, y0, x1, y1 = self_raster.window
+    vis = self_raster.mask.copy()
+    if occ is not None:
+        vis &= ~(occ[y0:y1, x0:x1] <= self_raster.depth - cfg.occluder_margin_m)
+    if visible_mask is not None:
+        vis &= visible_mask[y0:y1, x0:x1]
+    k = 2 * cfg.rim_px + 1
+    inner = cv2.erode(vis.astype(np.uint8), np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    out = np.zeros((H, W), bool)
+    out[y0:y1, x0:x1] = inner.astype(bool)
+    return out
 
 
 def face_adjacency(faces: np.ndarray) -> "scipy.sparse.csr_matrix":  # noqa: F821
@@ -274,14 +299,20 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
              (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED))
     source = np.full(len(faces), FILLED, dtype=np.int8)
     centre_px = np.zeros((len(faces), 2))
-    # Frontal views first (own side, then the mirror side), then what is left at grazing angles.
-    for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
-        for points, normals, tol, label in tests:
-            ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos,
-                                visible_mask)
-            ok &= source == FILLED
-            source[ok] = label
-            centre_px[ok] = uv_c[ok]
+    # Rounds, best first: pixels away from the car's visible outline (which blend the car with
+    # what lies beside or in front of it), then the outline itself; within each, frontal views
+    # before grazing ones, own side before the mirror side.
+    masks = [visible_mask]
+    if cfg.rim_px > 0:
+        masks.insert(0, _inner_pixels(self_raster, occ, visible_mask, image_size, cfg))
+    for vmask in masks:
+        for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
+            for points, normals, tol, label in tests:
+                ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos,
+                                    vmask)
+                ok &= source == FILLED
+                source[ok] = label
+                centre_px[ok] = uv_c[ok]
     seen, mir, filled = source == SEEN, source == MIRRORED, source == FILLED
     known = ~filled
 

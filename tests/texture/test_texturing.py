@@ -231,3 +231,17 @@ def test_visible_mask_limits_what_is_seen(car):
     assert tm.coverage["seen"] < 0.7 * full.coverage["seen"]
     with pytest.raises(ValueError, match="visible_mask"):
         texture_mesh(V, F, box, img, P2, visible_mask=mask[:10])
+
+
+def test_rim_pixels_go_last_when_asked(car):
+    V, F = car
+    # A three-quarter view: the outline of the visible end has its mirror image inside the view.
+    box = np.array([0.5, 1.6, 9.0, 1.5, 1.7, 4.0, 0.8])
+    img = render_scene(V, F, box)
+    base = texture_mesh(V, F, box, img, P2)
+    rim = texture_mesh(V, F, box, img, P2, cfg=TextureConfig(rim_px=2))
+    # Outline triangles are mirrored from inner pixels instead; nothing becomes filled.
+    assert rim.coverage["seen"] < base.coverage["seen"] - 0.003
+    assert rim.coverage["filled"] == pytest.approx(base.coverage["filled"])
+    moved = (base.face_source == SEEN) & (rim.face_source != SEEN)
+    assert (rim.face_source[moved] == MIRRORED).all()
