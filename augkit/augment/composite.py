@@ -174,7 +174,7 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
                 ok &= ground.height_of(X) > clearance_m
             if ok.any():
                 out[vs[ok], us[ok]] = True
-                return Region(rs, cs, out)
+                return Region(rs, cs, out | _enclosed(out))
     uv, z = project(box_to_corners(box), P2)
     if (z > 0.1).all():
         hull = cv2.convexHull(np.round(uv - [cs.start, rs.start]).astype(np.int32))
@@ -184,6 +184,50 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
     else:
         out[:] = True
     return Region(rs, cs, out)
+
+
+def _enclosed(m) -> np.ndarray:
+    """Pixels lying between pixels of ``m`` both along their row and along their column: the
+    windows of a car, which LIDAR sees through (its returns come from behind the glass)."""
+    if not m.any():
+        return m
+    row = np.maximum.accumulate(m, 1) & np.maximum.accumulate(m[:, ::-1], 1)[:, ::-1]
+    col = np.maximum.accumulate(m, 0) & np.maximum.accumulate(m[::-1], 0)[::-1]
+    return row & col
+
+
+def box_entry_depth(box, us, vs, P2) -> np.ndarray:
+    """Depth (third row of ``P2 X``) where the rays of pixels ``(us, vs)`` enter the 3D box, NaN on a miss."""
+    from augkit.geometry import backproject, yaw_to_matrix
+
+    uv = np.stack([us, vs], 1).astype(np.float64)
+    X1 = backproject(uv, np.ones(len(uv)), P2)
+    X2 = backproject(uv, np.full(len(uv), 2.0), P2)
+    R = yaw_to_matrix(box[6])
+    o = (X1 - box[:3]) @ R
+    d = (X2 - X1) @ R
+    h, w, l = box[3:6]
+    lo, hi = np.array([-l / 2, -h, -w / 2]), np.array([l / 2, 0.0, w / 2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - o) / d, (hi - o) / d
+    tn = np.nanmax(np.minimum(t1, t2), 1)
+    tf = np.nanmin(np.maximum(t1, t2), 1)
+    hit = (tn <= tf) & (tf > 0)
+    # depth is linear along the ray: 1 at t = 0, 2 at t = 1
+    return np.where(hit, 1.0 + np.maximum(tn, 0.0), np.nan)
+
+
+def add_object_occluders(occ, regions: dict, boxes, P2) -> None:
+    """Make labelled objects hide what is behind them on all their region's pixels, windows
+    included: ``occ`` (H, W) becomes ``min(occ, depth where the pixel's ray enters the box)``."""
+    for k, reg in regions.items():
+        vs, us = np.nonzero(reg.sub)
+        if not len(vs):
+            continue
+        vs, us = vs + reg.rs.start, us + reg.cs.start
+        z = box_entry_depth(np.asarray(boxes[k], dtype=np.float64), us, vs, P2)
+        ok = np.isfinite(z)
+        occ[vs[ok], us[ok]] = np.minimum(occ[vs[ok], us[ok]], z[ok].astype(np.float32))
 
 
 def instance_stats(vis, n: int, image_size) -> tuple[np.ndarray, np.ndarray]:

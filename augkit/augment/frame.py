@@ -15,6 +15,7 @@ import numpy as np
 
 from augkit.augment.composite import (
     Region,
+    add_object_occluders,
     blend,
     instance_stats,
     occluder_map,
@@ -211,6 +212,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
                    for k in real}
     occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
+    if occ is not None:
+        add_object_occluders(occ, regions, lab.boxes, P2)
     points_sorted = None if points_rect is None else sort_points(points_rect, pcfg)
     t0 = tick("composite", t0)
     accepted: list[Placement] = []

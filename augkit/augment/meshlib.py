@@ -101,8 +101,10 @@ class MeshLibrary:
 
         Raises
         ------
-        MeshLibraryError : the GLB does not load, has no faces, or its extents disagree with
-            ``dims_lhw`` by more than 5 % (the record would scale it wrongly).
+        MeshLibraryError : the GLB does not load, has no faces, or does not fit the box of its
+            ``dims_lhw`` (the label box the mesh came from: the mesh must lie inside it, 10 %
+            of slack for mirrors and rounding, and fill at least 60 % of each extent; a mesh
+            in the wrong frame or units fails this).
         """
         m = self._cache.get(index)
         if m is None:
@@ -121,12 +123,16 @@ class MeshLibrary:
             raise MeshLibraryError(f"{where}: mesh does not load ({type(e).__name__}: {e})") from None
         if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
             raise MeshLibraryError(f"{where}: mesh does not load (no triangles)")
-        ext = m.bounds[1] - m.bounds[0]
-        lhw = np.array([ext[0], ext[1], ext[2]])
-        # z may carry mirrors beyond the body width; length and height must match.
-        if np.abs(lhw[:2] / rec.dims_lhw[:2] - 1).max() > 0.05:
-            raise MeshLibraryError(f"{where}: mesh extents l, h = {lhw[0]:.3f}, {lhw[1]:.3f} m disagree with "
-                                   f"dims_lhw {rec.dims_lhw.tolist()}")
+        lo, hi = m.bounds
+        l, h, w = rec.dims_lhw
+        box_lo, box_hi = np.array([-l / 2, -h, -w / 2]), np.array([l / 2, 0.0, w / 2])
+        slack = 0.1 * rec.dims_lhw[[0, 1, 2]]
+        ext = hi - lo
+        if (lo < box_lo - slack).any() or (hi > box_hi + slack).any() or (ext < 0.6 * rec.dims_lhw).any():
+            raise MeshLibraryError(
+                f"{where}: mesh bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} do not fit the "
+                f"object-frame box of dims_lhw {rec.dims_lhw.tolist()} (x forward, y down, z left, origin at the "
+                f"bottom-face centre, metres)")
         return m
 
     def validate(self, progress=None) -> None:
