@@ -216,7 +216,7 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
         for k, v in last.items():
             acc[k] = acc.get(k, 0.0) + v
             cnt[k] = cnt.get(k, 0) + 1
-        bar.set_postfix(loss=f"{float(loss):.3f}", lift_m=f"{terms.get('lift_m', float('nan')):.2f}")
+        bar.set_postfix(loss=f"{last['loss']:.3f}", lift_m=f"{terms.get('lift_m', float('nan')):.2f}")
         done = it + 1
         if done % cfg.log_every == 0 or done == cfg.max_iters:
             now = time.perf_counter()

@@ -8,7 +8,7 @@ from augkit.train.lifting_experiment import LiftingExperimentConfig, jacobian_we
 def test_lifting_loss_converges_from_random_starts(frames):
     f = frames["000004"]
     lab = f.labels.select(f.labels.type == "Car")
-    cfg = LiftingExperimentConfig(steps=1200)
+    cfg = LiftingExperimentConfig(steps=500)
     r = run_lifting_experiment(lab.boxes[0], f.calib.P2, lab.bbox[0], "lifting", seeds=[0, 1, 2], cfg=cfg)
     assert r.corner_error[0].min() > 0.5  # the random starts are far off
     assert r.corner_error[-1].max() < 0.02  # every seed ends within 2 cm mean corner error

@@ -113,3 +113,41 @@ def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
     assert r.exit_code == 2 and "000002.png: image is 620x188 but calib" in r.output
     assert len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "p2").exists() or not any((tmp_path / "p2").iterdir())  # nothing half-written
+
+
+def _depth2_root(tmp_path, kitti_root):
+    """A KITTI-layout root with depth_2 (written by complete_depth) and no velodyne: the shape of
+    `augkit build-dataset` output, built from the bundled frames."""
+    from augkit.depth import complete_depth
+    from augkit.kitti import list_frames, load_frame, write_depth
+
+    out = tmp_path / "aug" / "training"
+    for sub in ("image_2", "calib", "label_2"):
+        shutil.copytree(kitti_root / "training" / sub, out / sub)
+    (out / "depth_2").mkdir()
+    for fid in list_frames(kitti_root):
+        f = load_frame(kitti_root, fid)
+        write_depth(out / "depth_2" / f"{fid}.png", complete_depth(f.calib.velo_to_rect(f.points_velo), f.calib.P2, f.image_size))
+    return tmp_path / "aug"
+
+
+def test_original_plus_augmented_mix(tmp_path, tiny_config, kitti_root):
+    from augkit.kitti import read_depth
+    from augkit.train.data import list_frame_refs, load_sample
+
+    aug = _depth2_root(tmp_path, kitti_root)
+    cfg = load_config(tiny_config)
+    refs = list_frame_refs([kitti_root, aug])
+    assert len(refs) == 10 and refs[5].root == aug / "training"
+    # The augmented root's supervision is its depth_2 (no velodyne there), resized.
+    s = load_sample(refs[9], override(cfg, {"flip_prob": 0.0, "scale_jitter": [1.0, 1.0]}), np.random.default_rng(0), train=True)
+    d2 = read_depth(aug / "training" / "depth_2" / "000008.png")
+    import cv2
+
+    ref = cv2.resize(d2, s.size, interpolation=cv2.INTER_NEAREST)
+    np.testing.assert_array_equal(s.depth[: s.size[1], : s.size[0]], ref)
+    r = _cli("train", "--data", str(kitti_root), "--data", str(aug), "--out", str(tmp_path / "mix"), "--config", str(tiny_config))
+    assert r.exit_code == 0, r.output
+    assert "on 10 frames" in r.output
+    rec = [json.loads(l) for l in (tmp_path / "mix" / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(r["loss"]) and r["depth_map"] > 0 for r in rec)
