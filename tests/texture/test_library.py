@@ -247,3 +247,27 @@ def test_masks_limit_the_seen_pixels_and_bad_masks_are_reported(tmp_path, record
     assert res.entries[0]["occluders"] == "labels+lidar+mask"
     assert res.entries[0]["coverage"]["seen"] < 0.8 * plain.entries[0]["coverage"]["seen"]
     assert len(errs) == 2 and all("bad instance mask" in str(e) and "000004.png" in str(e) for e in errs)
+
+
+def test_glb_is_valid_gltf_for_another_reader(library):
+    """pygltflib (independent of trimesh) reads the file: one textured primitive, the unlit
+    material, a clamp-to-edge sampler, accessors inside the binary buffer."""
+    pygltflib = pytest.importorskip("pygltflib")
+    from augkit.texture import read_index
+
+    d, _, _ = library
+    e = read_index(d / "MESHLIB")[0]
+    g = pygltflib.GLTF2().load_binary(str(d / "MESHLIB" / e["file"]))
+    assert g.asset.version == "2.0" and len(g.meshes) == 1 and len(g.meshes[0].primitives) == 1
+    prim = g.meshes[0].primitives[0]
+    assert prim.attributes.POSITION is not None and prim.attributes.TEXCOORD_0 is not None
+    mat = g.materials[prim.material]
+    assert "KHR_materials_unlit" in mat.extensions and "KHR_materials_unlit" in g.extensionsUsed
+    tex = g.textures[mat.pbrMetallicRoughness.baseColorTexture.index]
+    assert g.samplers[tex.sampler].wrapS == 33071 and g.samplers[tex.sampler].wrapT == 33071
+    assert g.images[tex.source].mimeType == "image/png"
+    blob = g.binary_blob()
+    for acc in g.accessors:
+        bv = g.bufferViews[acc.bufferView]
+        assert bv.byteOffset + bv.byteLength <= len(blob)
+    assert g.accessors[prim.indices].count == 3 * e["n_faces"]
