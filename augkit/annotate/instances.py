@@ -4,8 +4,9 @@ For every labelled object of a frame this module gathers, from the scan alone:
 
 * the object's **points**: scan points inside the label box (grown by
   :attr:`ExtractConfig.box_margin`), with the **ground removed** — points within
-  :attr:`ExtractConfig.ground_clearance` of the frame's ground plane (a RANSAC plane fitted
-  to the low points of the scan) or of the box's bottom face;
+  :attr:`ExtractConfig.ground_clearance` of the box's bottom face, or of the frame's ground
+  plane (a RANSAC plane fitted to the low points of the scan) where that plane passes within
+  :attr:`ExtractConfig.plane_agreement_m` of the box bottom;
 * the **rays** that pass through the box: scan points beyond the box whose ray from the
   sensor crosses it (the space before their hit is free, so the car cannot be there);
 * which of the object's points the camera **sees**: a point is hidden when another scan
@@ -36,6 +37,8 @@ class ExtractConfig:
     """Metres added to the label box on every side (labels are not exact to the centimetre)."""
     ground_clearance: float = 0.12
     """Points closer than this (m) to the ground plane or above the box bottom are ground."""
+    plane_agreement_m: float = 0.25
+    """The ground plane is used for a box only if the box bottom lies within this of it."""
     occlusion_radius_px: int = 3
     """Half size (px) of the window in which a nearer foreign point hides a point."""
     occlusion_depth_m: float = 0.6
@@ -169,7 +172,11 @@ def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size,
         R = yaw_to_matrix(b[6])
         mine = points_in_boxes(pts, b, margin=cfg.box_margin)
         obj = (pts[mine] - b[:3]) @ R  # R^T (X - t), row form
-        keep = (~ground[mine]) & (obj[:, 1] < -cfg.ground_clearance)
+        keep = obj[:, 1] < -cfg.ground_clearance
+        # The frame's plane is trusted only where it agrees with the label's bottom (roads are
+        # not planar over 60 m; a far car on a dip would lose its points).
+        if plane is not None and abs(float(height_above(plane, b[None, :3])[0])) < cfg.plane_agreement_m:
+            keep &= ~ground[mine]
         pc, po = pts[mine][keep], obj[keep]
         # Visibility: the nearest foreign, non-ground point around each of the object's pixels.
         sel_idx = np.flatnonzero(mine)[keep]

@@ -66,13 +66,28 @@ class FitConfig:
     """Free-space samples used (evenly subsampled beyond this)."""
     mask_cells: int = 40
     """Cells along the longer side of the mask region."""
-    tau: float = 0.15
+    tau: float = 0.1
     """Softness of the silhouette (TSDF units)."""
+    mask_cover: float = 0.3
+    """A cell counts as fully in the mask from this covered fraction on (linear below)."""
+    mask_voxel_stride: int = 2
+    """Every n-th voxel along each axis is projected for the silhouette (cells are at least
+    that coarse, so the silhouette has no holes)."""
     use_lidar: bool = True
     """Use the LIDAR and free-space terms (False: mask-only fit)."""
     use_mask: bool = True
     """Use the mask term (False: LIDAR-only fit)."""
     # -- greedy search --
+    search: str = "linearised"
+    """``"linearised"``: greedy moves scored on a first-order model of the decoder around the
+    current latent (2-5 decodes per move, verified by a true decode); ``"plain"``: every
+    proposal decoded (see :mod:`augkit.annotate.search`)."""
+    probe: float = 0.05
+    """Finite-difference step (rad) of the linear model."""
+    outer: int = 5
+    """Linearised search: model rebuilds (verified moves) per start."""
+    inner_rounds: int = 10
+    """Linearised search: greedy rounds on each model."""
     candidates: int = 8
     """Proposals per start per round (all starts' proposals are decoded in one batch)."""
     rounds: int = 12
@@ -163,6 +178,47 @@ class FitProblem:
     def has_mask(self) -> bool:
         return self.mask_vox is not None
 
+    def sample(self, tsdfs: np.ndarray) -> dict:
+        """The TSDF values the objective reads: {"pts", "mirrored", "free": (B, P) at the stencils,
+        "vox": (B, V) at the mask voxels}, each only where the instance has that evidence."""
+        B = len(tsdfs)
+        flat = np.asarray(tsdfs).reshape(B, -1)
+        out = {}
+        for name in ("pts", "mirrored", "free"):
+            st = getattr(self, name)
+            if st is not None:
+                out[name] = sample_tsdf(flat, *st)
+        if self.mask_vox is not None:
+            out["vox"] = flat[:, self.mask_vox]
+        return out
+
+    def score(self, values: dict, latents: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Objective from :meth:`sample`'s values (or a linear model of them) and the latents."""
+        c = self.cfg
+        B = len(latents)
+        zero = np.zeros(B)
+        terms = {t: zero.copy() for t in TERMS}
+        if "pts" in values and c.use_lidar:
+            s2 = c.robust_scale ** 2
+            v = np.clip(values["pts"].astype(np.float64), -1.0, 1.0)
+            r = (v * v / (v * v + s2)).mean(1)
+            vm = np.clip(values["mirrored"].astype(np.float64), -1.0, 1.0)
+            rm = (vm * vm / (vm * vm + s2)).mean(1)
+            terms["lidar"] = (r + c.w_mirror * rm) / (1.0 + c.w_mirror)
+            if "free" in values:
+                terms["free_space"] = np.maximum(-np.clip(values["free"].astype(np.float64), -1.0, 1.0), 0.0).mean(1)
+        if "vox" in values and c.use_mask:
+            mn = np.minimum.reduceat(values["vox"], self.mask_starts, axis=1).astype(np.float64)
+            occ = 1.0 / (1.0 + np.exp(np.clip(mn / c.tau, -50, 50)))
+            t, w = self.mask_target, self.mask_weight
+            inter = (occ * t * w).sum(1)
+            union = ((occ + t - occ * t) * w).sum(1) + self.mask_const_union
+            terms["mask"] = 1.0 - inter / np.maximum(union, 1e-9)
+        terms["prior"] = sphere_angle(np.asarray(latents, np.float64), np.asarray(start, np.float64)) ** 2
+        obj = (c.w_lidar * terms["lidar"] + c.w_free * terms["free_space"] + c.w_mask * terms["mask"]
+               + c.w_prior * terms["prior"])
+        return obj, terms
+
     def evaluate(self, tsdfs: np.ndarray, latents: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, dict]:
         """Objective of B decoded shapes.
 
@@ -175,32 +231,7 @@ class FitProblem:
         -------
         objective (B,) float64 and {term: (B,) float64}.
         """
-        c = self.cfg
-        B = len(tsdfs)
-        flat = tsdfs.reshape(B, -1)
-        zero = np.zeros(B)
-        terms = {t: zero.copy() for t in TERMS}
-        if self.pts is not None and c.use_lidar:
-            s2 = c.robust_scale ** 2
-            v = sample_tsdf(flat, *self.pts).astype(np.float64)
-            r = (v * v / (v * v + s2)).mean(1)
-            vm = sample_tsdf(flat, *self.mirrored).astype(np.float64)
-            rm = (vm * vm / (vm * vm + s2)).mean(1)
-            terms["lidar"] = (r + c.w_mirror * rm) / (1.0 + c.w_mirror)
-            if self.free is not None:
-                vf = sample_tsdf(flat, *self.free).astype(np.float64)
-                terms["free_space"] = np.maximum(-vf, 0.0).mean(1)
-        if self.mask_vox is not None and c.use_mask:
-            mn = np.minimum.reduceat(flat[:, self.mask_vox], self.mask_starts, axis=1).astype(np.float64)
-            occ = 1.0 / (1.0 + np.exp(np.clip(mn / c.tau, -50, 50)))
-            t, w = self.mask_target, self.mask_weight
-            inter = (occ * t * w).sum(1)
-            union = ((occ + t - occ * t) * w).sum(1) + self.mask_const_union
-            terms["mask"] = 1.0 - inter / np.maximum(union, 1e-9)
-        terms["prior"] = sphere_angle(np.asarray(latents, np.float64), np.asarray(start, np.float64)) ** 2
-        obj = (c.w_lidar * terms["lidar"] + c.w_free * terms["free_space"] + c.w_mask * terms["mask"]
-               + c.w_prior * terms["prior"])
-        return obj, terms
+        return self.score(self.sample(tsdfs), latents, start)
 
 
 def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarray, through_obj: np.ndarray,
@@ -263,13 +294,15 @@ def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarra
         rx1, ry1 = int(max(0, np.floor(x1 - ex))), int(max(0, np.floor(y1 - ey)))
         rx2, ry2 = int(min(W - 1, np.ceil(x2 + ex))), int(min(H - 1, np.ceil(y2 + ey)))
         # Voxel centres -> pixels at the label pose.
-        vn = grid.points()
+        st = max(1, int(cfg.mask_voxel_stride))
+        all_idx = np.arange(int(np.prod(grid.shape))).reshape(grid.shape)[::st, ::st, ::st].ravel()
+        vn = grid.points()[all_idx]
         vm = normalised_to_metric(vn, dims)
         R = yaw_to_matrix(box[6])
         vc = vm @ R.T + box[:3]
         uv, depth = project(vc, P2)
         # Cell size: at least the voxels' projected spacing (no holes) and the region / mask_cells.
-        sp = normalised_to_metric(grid.spacing[None] + grid.lo, dims)[0] - normalised_to_metric(grid.lo[None], dims)[0]
+        sp = st * (normalised_to_metric(grid.spacing[None] + grid.lo, dims)[0] - normalised_to_metric(grid.lo[None], dims)[0])
         f = P2[0, 0]
         zmin = max(float(depth.min()), 0.5)
         vox_px = f * float(np.max(sp)) / zmin
@@ -286,13 +319,16 @@ def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarra
             cell_pix, weights=ignore[ry1:ry2 + 1, rx1:rx2 + 1].ravel().astype(np.float64), minlength=nx * ny)
         with np.errstate(invalid="ignore", divide="ignore"):
             tfrac = np.where(npix > 0, tgt / npix, 0.0)
+            # The silhouette's cell occupancy means "some of the shape projects here", so
+            # compare it with "the mask covers a fair part of the cell", not with the fraction.
+            tfrac = np.clip(tfrac / cfg.mask_cover, 0.0, 1.0)
             ifrac = np.where(npix > 0, ign / npix, 1.0)
         used = (ifrac < 0.5) & (npix > 0)
         ok = (depth > 0.1) & (uv[:, 0] >= rx1 - 0.5) & (uv[:, 0] < rx2 + 0.5) & (uv[:, 1] >= ry1 - 0.5) & (uv[:, 1] < ry2 + 0.5)
         cx = np.clip(np.floor((uv[ok, 0] + 0.5 - rx1) / cs).astype(np.int64), 0, nx - 1)
         cy = np.clip(np.floor((uv[ok, 1] + 0.5 - ry1) / cs).astype(np.int64), 0, ny - 1)
         vcell = cy * nx + cx
-        vidx = np.flatnonzero(ok)
+        vidx = all_idx[ok]
         keep = used[vcell]
         vcell, vidx = vcell[keep], vidx[keep]
         order = np.lexsort((vidx, vcell))

@@ -227,14 +227,28 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
 # --------------------------------------------------------------------------------------
 _WORKER: dict = {}
 
+DECODE_THREADS = 1
+"""torch threads of every decode during annotation, in every process: parallelism comes from
+``workers``. One thread is also faster than two on a busy 2-core machine, and the same
+count everywhere keeps the bytes the same for any number of workers."""
 
-def _worker_init(space_path: str, threads: int):
+
+def decoding_space(space):
+    """The space with its decoder set to :data:`DECODE_THREADS` threads (same weights)."""
+    from dataclasses import replace as _replace
+
+    if space.config.threads == DECODE_THREADS:
+        return space
+    return _replace(space, config=_replace(space.config, threads=DECODE_THREADS))
+
+
+def _worker_init(space_path: str):
     import torch
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(DECODE_THREADS)
     from augkit.shape.space import ShapeSpace
 
-    _WORKER["space"] = ShapeSpace.load(space_path)
+    _WORKER["space"] = decoding_space(ShapeSpace.load(space_path))
 
 
 def _frame_job(args):
@@ -263,6 +277,23 @@ def _write_outputs(root, fid, fits, export_dir, preview_dir):
         from augkit.annotate.preview import draw_preview
 
         draw_preview(root, fid, fits, Path(preview_dir) / f"{fid}.png")
+
+
+def _check_masks(root, frame_ids, masks_dir: Path) -> None:
+    """Read every given mask once before any fitting, so a bad one fails the run up front."""
+    import cv2
+
+    from augkit.kitti import read_label, read_mask
+    from augkit.kitti.dataset import resolve_root
+
+    r = resolve_root(root)
+    for fid in frame_ids:
+        p = masks_dir / f"{fid}.png"
+        if not p.is_file():
+            continue
+        img = cv2.imread(str(r / "image_2" / f"{fid}.png"), cv2.IMREAD_UNCHANGED)
+        size = None if img is None else (img.shape[1], img.shape[0])
+        read_mask(p, size, len(read_label(r / "label_2" / f"{fid}.txt", with_score=False)))
 
 
 def _selected_instances(root, frame_ids, classes) -> dict[str, list[int]]:
@@ -306,11 +337,12 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     from augkit.shape.space import ShapeSpace
 
     space_path = Path(bundled_space_path() if space_path is None else space_path)
-    space = ShapeSpace.load(space_path)
+    space = decoding_space(ShapeSpace.load(space_path))
     # Fail now, not in a worker, when the weights do not fit the latent size.
-    space.decode_tsdf(space.medians["all"])
-    if "all" not in space.medians:
-        raise AnnotateError(f"{space_path}: the shape space has no 'all' median")
+    try:
+        space.decode_tsdf(space.medians["all"])
+    except ValueError as e:
+        raise AnnotateError(f"{space_path}: cannot decode its own median: {e}") from e
     sha = space_sha256(space_path)
     out_path = Path(out_path)
     journal = out_path.with_name(out_path.name + ".partial")
@@ -321,6 +353,8 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     if masks_dir is not None and not masks_dir.is_dir():
         raise AnnotateError(f"{masks_dir}: --masks is not a directory")
     wanted = _selected_instances(root, frame_ids, set(cfg.classes))
+    if masks_dir is not None:
+        _check_masks(root, frame_ids, masks_dir)
     done: dict[tuple[str, int], dict] = {}
     for src in (out_path, journal):
         if src.is_file():
@@ -359,20 +393,22 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
                     os.write(fd, record_line(rec).encode("utf-8"))
                     bar.update(1)
         if workers <= 1 or len(jobs) <= 1:
-            import torch
-
-            torch.set_num_threads(min(2, os.cpu_count() or 1))
             _WORKER["space"] = space
             consume(_frame_job(j) for j in jobs)
         else:
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_worker_init, initargs=(str(space_path), 1)) as pool:
+            with ctx.Pool(workers, initializer=_worker_init, initargs=(str(space_path),)) as pool:
                 consume(pool.imap(_frame_job, jobs))
-    finally:
+    except BaseException:
         os.close(fd)
         bar.close()
+        if journal.stat().st_size == 0:
+            journal.unlink(missing_ok=True)  # nothing finished: leave nothing behind
+        raise
+    os.close(fd)
+    bar.close()
     keys = [(fid, k) for fid in frame_ids for k in wanted[fid]]
     recs = [done[k] for k in keys]
     atomic_write_text(out_path, "".join(record_line(r) for r in recs))

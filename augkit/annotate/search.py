@@ -50,7 +50,125 @@ def _tangent_steps(z: np.ndarray, sigma: float, n: int, rng: np.random.Generator
 
 
 def greedy_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:
-    """Minimise ``problem``'s objective over the unit latents of ``space``.
+    """Minimise the objective from every median: :func:`linearised_search` or :func:`plain_search`
+    as :attr:`FitConfig.search` says."""
+    if problem.cfg.search == "plain":
+        return plain_search(problem, space, starts, rng)
+    if problem.cfg.search == "linearised":
+        return linearised_search(problem, space, starts, rng)
+    raise ValueError(f"FitConfig.search must be 'plain' or 'linearised', got {problem.cfg.search!r}")
+
+
+def _tangent_basis(z: np.ndarray) -> np.ndarray:
+    """(d-1, d) orthonormal basis of the tangent space of the unit sphere at unit ``z``."""
+    d = len(z)
+    Q, _ = np.linalg.qr(np.c_[z, np.eye(d)])
+    B = Q[:, 1:d].T
+    return B
+
+
+def _exp(z: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Exponential map of the sphere at unit ``z`` of tangent vectors ``v`` (n, d) -> (n, d)."""
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    safe = np.where(n > 1e-12, n, 1.0)
+    out = np.cos(n) * z + np.sin(n) * v / safe
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:
+    """Greedy search on a first-order model of the decoder, verified by true decodes.
+
+    Per start and outer iteration: the decoder is linearised at the current latent ``z``
+    by forward differences along an orthonormal tangent basis (``d - 1`` decodes, all
+    starts in one batch); the sampled values the objective reads are then linear in the
+    tangent step, so a greedy search (random proposals at step ``sigma`` inside a trust
+    radius, accept improving, shrink otherwise) costs no decode. Its end point is decoded
+    (one decode per start, batched) and accepted only if the *true* objective improves;
+    otherwise the trust radius halves and the same model is searched again. After the first
+    outer iteration only the best :attr:`FitConfig.keep_starts` starts go on.
+    """
+    c = problem.cfg
+    names = list(starts)
+    S = len(names)
+    Z0 = np.stack([np.asarray(starts[n], np.float64) for n in names])
+    Z0 /= np.linalg.norm(Z0, axis=1, keepdims=True)
+    T = space.decode_tsdf(Z0)
+    vals = problem.sample(T)
+    f, terms = problem.score(vals, Z0, Z0)
+    n_dec = S
+    start_obj = {n: float(f[i]) for i, n in enumerate(names)}
+    cur_z, cur_f, cur_T = Z0.copy(), f.copy(), T.copy()
+    cur_vals = [{k: v[i] for k, v in vals.items()} for i in range(S)]
+    cur_terms = [{k: float(v[i]) for k, v in terms.items()} for i in range(S)]
+    trust = np.full(S, c.step0)
+    active = np.ones(S, bool)
+    model = [None] * S  # (basis, {key: (d-1, P) slopes}) at cur_z
+    for it in range(c.outer):
+        if it == 1 and c.keep_starts < S:
+            keep = np.argsort(cur_f, kind="stable")[:c.keep_starts]
+            active[:] = False
+            active[keep] = True
+        active &= trust >= c.step_min
+        act = np.flatnonzero(active)
+        if not len(act):
+            break
+        # (Re)build the models that are missing, in one batch.
+        need = [i for i in act if model[i] is None]
+        if need:
+            bases = [_tangent_basis(cur_z[i]) for i in need]
+            probes = np.concatenate([_exp(cur_z[i], c.probe * b) for i, b in zip(need, bases)])
+            pv = problem.sample(space.decode_tsdf(probes))
+            n_dec += len(probes)
+            m = len(bases[0])
+            for j, (i, b) in enumerate(zip(need, bases)):
+                sl = slice(j * m, (j + 1) * m)
+                model[i] = (b, {k: (pv[k][sl] - cur_vals[i][k][None]) / c.probe for k in pv})
+        # Greedy on each model (no decodes).
+        ends = []
+        for i in act:
+            basis, slope = model[i]
+            base = cur_vals[i]
+            delta = np.zeros(len(basis))
+            f_model = cur_f[i]
+            sigma = trust[i] / 2
+            for _ in range(c.inner_rounds):
+                u = rng.standard_normal((c.candidates * 2, len(basis)))
+                u /= np.linalg.norm(u, axis=1, keepdims=True)
+                cand = delta + sigma * u
+                nrm = np.linalg.norm(cand, axis=1, keepdims=True)
+                cand = np.where(nrm > trust[i], cand * (trust[i] / np.maximum(nrm, 1e-12)), cand)
+                lv = {k: base[k][None] + cand @ slope[k] for k in base}
+                zc = _exp(cur_z[i], cand @ basis)
+                fc, _ = problem.score(lv, zc, Z0[i])
+                b = int(np.argmin(fc))
+                if fc[b] < f_model:
+                    delta, f_model = cand[b], fc[b]
+                else:
+                    sigma *= c.shrink
+                    if sigma < c.step_min / 4:
+                        break
+            ends.append(delta)
+        Zv = np.stack([_exp(cur_z[i], (dl @ model[i][0])[None])[0] for i, dl in zip(act, ends)])
+        Tv = space.decode_tsdf(Zv)
+        n_dec += len(Zv)
+        vv = problem.sample(Tv)
+        fv, tv = problem.score(vv, Zv, Z0[act])
+        for j, i in enumerate(act):
+            step = float(np.linalg.norm(ends[j]))
+            if fv[j] < cur_f[i] and step > 0:
+                cur_z[i], cur_f[i], cur_T[i] = Zv[j], fv[j], Tv[j]
+                cur_vals[i] = {k: v[j] for k, v in vv.items()}
+                cur_terms[i] = {k: float(v[j]) for k, v in tv.items()}
+                trust[i] = min(max(trust[i], 2 * step), 4 * c.step0)
+                model[i] = None
+            else:
+                trust[i] = 0.5 * (step if step > 0 else trust[i])
+    w = int(np.argmin(cur_f))
+    return SearchResult(cur_z[w].copy(), names[w], float(cur_f[w]), cur_terms[w], cur_T[w].copy(), start_obj, n_dec)
+
+
+def plain_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:
+    """Plain batched greedy search: every proposal is decoded.
 
     Parameters
     ----------

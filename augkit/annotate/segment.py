@@ -42,6 +42,8 @@ class MaskConfig:
     """GrabCut iterations."""
     margin_px: int = 12
     """Context around the 2D box given to GrabCut, pixels."""
+    grabcut_max_side: int = 200
+    """Larger crops are downscaled to this side for GrabCut (its cost grows with the area)."""
     beam_spacing_deg: float = 0.42
     """Vertical angle between scan lines (HDL-64E, ~26.9 deg / 63)."""
     azimuth_step_deg: float = 0.18
@@ -127,12 +129,27 @@ def grabcut_refine(image_rgb: np.ndarray, seed_mask: np.ndarray, point_pix: np.n
     gc[forbidden[cy1:cy2 + 1, cx1:cx2 + 1]] = cv2.GC_BGD
     if not (gc == cv2.GC_FGD).any() or min(crop.shape[:2]) < 4:
         return None
+    ch, cw = crop.shape[:2]
+    scale = min(1.0, cfg.grabcut_max_side / max(ch, cw))
+    small, gcs = crop, gc
+    if scale < 1.0:
+        size = (max(4, int(round(cw * scale))), max(4, int(round(ch * scale))))
+        small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
+        gcs = cv2.resize(gc, size, interpolation=cv2.INTER_NEAREST)
+        # Keep every sure-foreground seed (nearest-neighbour resizing may drop some).
+        ps = np.minimum((p * scale).astype(np.int64), [size[0] - 1, size[1] - 1])
+        inner = gcs[ps[:, 1], ps[:, 0]] != cv2.GC_BGD
+        gcs[ps[inner, 1], ps[inner, 0]] = cv2.GC_FGD
     cv2.setRNGSeed(0)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     try:
-        cv2.grabCut(crop, gc, None, bgd, fgd, cfg.grabcut_iters, cv2.GC_INIT_WITH_MASK)
+        cv2.grabCut(small, gcs, None, bgd, fgd, cfg.grabcut_iters, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return None
+    if scale < 1.0:
+        gc = cv2.resize(gcs, (cw, ch), interpolation=cv2.INTER_NEAREST)
+    else:
+        gc = gcs
     res = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)) & inbox
     # Keep the connected pieces that hold seed points (GrabCut can grab look-alike background).
     n, lab = cv2.connectedComponents(res.astype(np.uint8), connectivity=8)
