@@ -155,7 +155,7 @@ def _mesh_frame(job: dict) -> list:
     from augkit.texture.glb import glb_bytes
     from augkit.texture.texturing import texture_mesh
     from augkit.texture.visibility import object_rasters, occluder_map
-    from augkit.io import atomic_write_bytes
+    from augkit.io import atomic_write_bytes, atomic_write_text
 
     targets: list[tuple[int, ShapeRecord, str]] = job["targets"]
     frame_recs: list[ShapeRecord] = job["frame_records"]
@@ -226,8 +226,7 @@ def _mesh_frame(job: dict) -> list:
         glb_path = out_dir / entry["file"]
         atomic_write_bytes(glb_path, data)
         state = {"key": key, "glb_sha256": hashlib.sha256(data).hexdigest(), "entry": entry}
-        from augkit.io import atomic_write_text
-
+        # The state is written after the GLB: a state file always names a complete mesh.
         atomic_write_text(out_dir / ".work" / f"{rec.stem}.json", _json_line(state) + "\n")
         results.append((pos, entry))
     return results
