@@ -95,6 +95,25 @@ def test_mirroring_copies_the_seen_side_onto_the_hidden_side(car):
     assert abs(sum(cov.values()) - 1) < 1e-9 and cov["mirrored"] > 0.2 and cov["seen"] > 0.3
 
 
+def test_mirrored_side_rendered_in_place_of_the_seen_side_reproduces_the_image(car):
+    """Swap the car's sides (z -> -z) and draw it at the source pose: the hidden side, now
+    facing the camera, must look like the image did (the same pixels, through the mirror)."""
+    from augkit.texture.cpu_render import render_textured
+
+    V, F = car
+    box = np.array([1.0, 1.6, 9.0, 1.5, 1.7, 4.0, np.pi])
+    img = render_scene(V, F, box)
+    tm = texture_mesh(V, F, box, img, P2)
+    swapped = tm.vertices * [1, 1, -1]
+    rgb, ras = render_textured(swapped, tm.faces[:, ::-1], tm.uv, tm.texture, box, P2, (W, H))
+    x0, y0, x1, y1 = ras.window
+    from_mirror = ras.mask & (tm.face_source[np.maximum(ras.face, 0)] == MIRRORED)
+    assert from_mirror.sum() > 0.7 * ras.mask.sum()
+    diff = rgb[from_mirror].astype(float) - img[y0:y1, x0:x1][from_mirror]
+    psnr = 10 * np.log10(255 ** 2 / np.mean(diff ** 2))
+    assert psnr > 40.0, psnr  # 93 dB here: the mirror maps each hidden point onto its twin pixel
+
+
 # -- the depth test ------------------------------------------------------------------------------
 
 def _green(col):
