@@ -102,14 +102,11 @@ def main() -> None:
                 W, H = load_frame(root, fid).image_size
                 pr, off = _bare_renderer(W, H)
             from augkit.kitti import read_calib
-            from augkit.geometry import yaw_to_matrix
-
+        
             P2 = read_calib(resolve_root(root) / "calib" / f"{fid}.txt").P2
             items = []
             for c in rec["cars"]:
-                T = np.eye(4)
-                T[:3, :3] = yaw_to_matrix(c["box"][6]) @ np.diag(c["scale_lhw"])
-                T[:3, 3] = c["box"][:3]
+                T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
                 items.append((pr.Mesh.from_trimesh(lib.mesh(c["mesh_index"]), smooth=False), T))
             b = _bare_render(pr, off, items, P2)
             if rep == 0:

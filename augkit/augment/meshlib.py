@@ -94,7 +94,9 @@ class MeshLibrary:
         return len(self.records)
 
     def choice(self, index: int) -> MeshChoice:
-        return self.records[index].choice(index)
+        """Placement's view of record ``index`` (with the mesh's tight bounds; loads it)."""
+        rec = self.records[index]
+        return MeshChoice(index, rec.file, rec.dims_lhw, rec.alpha, np.asarray(self.mesh(index).bounds))
 
     def mesh(self, index: int):
         """The trimesh of record ``index`` (loaded once per process).

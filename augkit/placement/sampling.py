@@ -16,9 +16,11 @@ One try (:func:`sample_placement`):
    ``rotation_y = alpha' + atan2(x, z)`` follows from the new ray (KITTI's yaw form, so the
    label box and the rendered car are the same rigid pose; the car stands upright, as KITTI
    labels do).
-3. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad, dimensions to
-   cm) **before** rendering, and the mesh is scaled by ``rounded / true`` dimensions (< 0.3 %)
-   so that the written label describes the rendered pixels exactly.
+3. The label box is the mesh's **tight** box (its bounds in the object frame, which can be
+   smaller than the source label box the mesh was fitted in), so the label describes the
+   rendered car. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad,
+   dimensions to cm) **before** rendering, and the mesh is scaled by ``rounded / true``
+   dimensions (< 0.3 %) so that the written label describes the rendered pixels exactly.
 
 Rejection tests (:func:`check_placement`, cheap, before rendering; the exact visibility tests
 run after rendering in :mod:`augkit.augment`): depth range, outside the image / truncated,
@@ -89,10 +91,22 @@ class MeshChoice:
 
     index: int
     file: str
-    #: (3,) metric extents l, h, w (m), from the library record.
+    #: (3,) l, h, w (m) of the library record (the source label's box).
     dims_lhw: np.ndarray
     #: Allocentric yaw of the source view (KITTI alpha), rad.
     alpha: float
+    #: (2, 3) tight bounds of the mesh in its object frame (min, max), or None for the box of
+    #: ``dims_lhw``. The new label is the tight box, so it describes the rendered pixels.
+    bounds: np.ndarray | None = None
+
+    def tight_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(l, h, w) of the tight bounds and their bottom-face centre in the object frame."""
+        if self.bounds is None:
+            l, h, w = (float(v) for v in self.dims_lhw)
+            return np.array([l, h, w]), np.zeros(3)
+        lo, hi = np.asarray(self.bounds, dtype=np.float64)
+        ext = hi - lo
+        return np.array([ext[0], ext[1], ext[2]]), np.array([(lo[0] + hi[0]) / 2, hi[1], (lo[2] + hi[2]) / 2])
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +136,7 @@ class Placement:
             "alpha": round(float(self.alpha), 2), "alpha_source": round(float(self.mesh.alpha), 6),
             "perturb_deg": round(float(self.perturb_deg), 4), "column_px": round(float(self.column_px), 3),
             "scale_lhw": [round(float(v), 6) for v in self.scale],
+            "T_cam_from_obj": [[round(float(v), 6) for v in row] for row in self.T_cam_from_obj[:3]],
         }
 
 
@@ -141,7 +156,7 @@ def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: G
 
     y = float(ground.y_at(x, z))
     ry = float(yaw_allo_to_ego(alpha, x, z))
-    l, h, w = (float(v) for v in mesh.dims_lhw)
+    (l, h, w), c_obj = mesh.tight_box()
     x_r, y_r, z_r, h_r, w_r, l_r, ry_r = _r2([x, y, z, h, w, l, ry])
     if ry_r >= np.pi:  # '%.2f' of a yaw just below pi prints 3.14 (< pi); keep [-pi, pi)
         ry_r -= 0.01
@@ -150,7 +165,7 @@ def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: G
     scale = np.array([box[5] / l, box[3] / h, box[4] / w])
     T = np.eye(4)
     T[:3, :3] = yaw_to_matrix(ry_r) @ np.diag(scale)
-    T[:3, 3] = box[:3]
+    T[:3, 3] = box[:3] - T[:3, :3] @ c_obj  # the tight box's bottom centre goes to the label's
     b2d, trunc = corners_to_box2d(box_to_corners(box), P2, image_size)
     return Placement(mesh, box, alpha_r, float(perturb_deg), float(column_px), T, scale, b2d, float(trunc))
 

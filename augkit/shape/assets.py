@@ -66,6 +66,7 @@ __all__ = [
     "apolloscape_manifest",
     "to_canonical",
     "front_score",
+    "body_box",
     "bundled_manifest",
     "load_asset",
 ]
@@ -85,9 +86,12 @@ QUATERNIUS_DIR = REPO_ROOT / "data" / "car_models" / "quaternius_cc0"
 QUATERNIUS_MANIFEST = QUATERNIUS_DIR / "manifest.csv"
 
 MANIFEST_COLUMNS = (
-    "name", "source", "licence", "car_class", "length_m", "height_m", "width_m",
+    "name", "source", "licence", "car_class", "length_m", "height_m", "width_m", "width_mirrors_m",
     "path", "units", "up_axis", "length_axis", "forward_sign", "notes",
 )
+
+#: The header before ``width_mirrors_m`` existed; still read (the mirror width is then ``width_m``).
+MANIFEST_COLUMNS_V1 = tuple(c for c in MANIFEST_COLUMNS if c != "width_mirrors_m")
 
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -107,7 +111,8 @@ class AssetRecord:
     car_class: str
     """One of :data:`CAR_CLASSES`."""
     dims_lhw: tuple[float, float, float]
-    """Metric extents (length, height, width) of the canonical mesh's AABB, metres."""
+    """KITTI box of the car (length, height, width of the body *without* mirrors), metres;
+    see :func:`body_box`."""
     path: str
     """Mesh file relative to the repository root (or absolute), or ``parametric:<class>/<i>?seed=<s>``."""
     notes: str = ""
@@ -120,6 +125,8 @@ class AssetRecord:
     """Native axis along the car's length (``x``, ``y`` or ``z``)."""
     forward_sign: int = 1
     """``+1`` when the car's front is at ``+length_axis``, ``-1`` otherwise."""
+    width_mirrors: float | None = None
+    """Full width including the side mirrors, metres (``None``: the same as the body width)."""
 
     def __post_init__(self):
         if self.car_class not in CAR_CLASSES:
@@ -128,6 +135,10 @@ class AssetRecord:
         if len(dims) != 3 or not all(np.isfinite(dims)) or min(dims) <= 0:
             raise ShapeSpaceError(f"asset {self.name!r}: dims_lhw must be 3 positive metres, got {self.dims_lhw!r}")
         object.__setattr__(self, "dims_lhw", dims)
+        wm = dims[2] if self.width_mirrors is None else float(self.width_mirrors)
+        if not (np.isfinite(wm) and wm >= dims[2] - 1e-6):
+            raise ShapeSpaceError(f"asset {self.name!r}: width_mirrors must be >= the body width {dims[2]}, got {self.width_mirrors!r}")
+        object.__setattr__(self, "width_mirrors", wm)
         _parse_frame(self.units, self.up_axis, self.length_axis, self.forward_sign)
 
 
@@ -183,23 +194,25 @@ def read_manifest(path: str | os.PathLike) -> list[AssetRecord]:
         header = next(reader)
     except StopIteration:
         raise ShapeSpaceError(f"{path}:1: empty manifest, expected header {','.join(MANIFEST_COLUMNS)}") from None
-    if tuple(h.strip() for h in header) != MANIFEST_COLUMNS:
+    columns = tuple(h.strip() for h in header)
+    if columns not in (MANIFEST_COLUMNS, MANIFEST_COLUMNS_V1):
         raise ShapeSpaceError(f"{path}:1: header {','.join(header)!r} != expected {','.join(MANIFEST_COLUMNS)!r}")
     records, seen = [], {}
     for row in reader:
         line = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
-        if len(row) != len(MANIFEST_COLUMNS):
-            raise ShapeSpaceError(f"{path}:{line}: expected {len(MANIFEST_COLUMNS)} fields, got {len(row)}: {row!r}")
-        v = dict(zip(MANIFEST_COLUMNS, (c.strip() for c in row)))
+        if len(row) != len(columns):
+            raise ShapeSpaceError(f"{path}:{line}: expected {len(columns)} fields, got {len(row)}: {row!r}")
+        v = dict(zip(columns, (c.strip() for c in row)))
+        v.setdefault("width_mirrors_m", v["width_m"])
         if not re.fullmatch(r"[A-Za-z0-9_.\-]+", v["name"]):
             raise ShapeSpaceError(f"{path}:{line}: bad name {v['name']!r} (letters, digits, _ - . only)")
         if v["name"] in seen:
             raise ShapeSpaceError(f"{path}:{line}: duplicate name {v['name']!r} (first on line {seen[v['name']]})")
         seen[v["name"]] = line
         dims = []
-        for col in ("length_m", "height_m", "width_m"):
+        for col in ("length_m", "height_m", "width_m", "width_mirrors_m"):
             try:
                 d = float(v[col])
             except ValueError:
@@ -207,6 +220,9 @@ def read_manifest(path: str | os.PathLike) -> list[AssetRecord]:
             if not (np.isfinite(d) and d > 0):
                 raise ShapeSpaceError(f"{path}:{line}: {col} must be > 0, got {v[col]!r}")
             dims.append(d)
+        width_mirrors = dims.pop()
+        if width_mirrors < dims[2]:
+            raise ShapeSpaceError(f"{path}:{line}: width_mirrors_m {v['width_mirrors_m']!r} < width_m {v['width_m']!r}")
         if v["forward_sign"] not in ("1", "+1", "-1"):
             raise ShapeSpaceError(f"{path}:{line}: forward_sign must be +1 or -1, got {v['forward_sign']!r}")
         if not v["path"]:
@@ -214,7 +230,7 @@ def read_manifest(path: str | os.PathLike) -> list[AssetRecord]:
         try:
             rec = AssetRecord(
                 name=v["name"], source=v["source"], licence=v["licence"], car_class=v["car_class"],
-                dims_lhw=tuple(dims), path=v["path"], notes=v["notes"], units=v["units"],
+                dims_lhw=tuple(dims), width_mirrors=width_mirrors, path=v["path"], notes=v["notes"], units=v["units"],
                 up_axis=v["up_axis"], length_axis=v["length_axis"], forward_sign=int(v["forward_sign"]),
             )
         except ShapeSpaceError as e:
@@ -236,7 +252,7 @@ def write_manifest(records: list[AssetRecord], path: str | os.PathLike) -> None:
     w.writerow(MANIFEST_COLUMNS)
     for r in records:
         w.writerow([r.name, r.source, r.licence, r.car_class, repr(r.dims_lhw[0]), repr(r.dims_lhw[1]),
-                    repr(r.dims_lhw[2]), r.path, r.units, r.up_axis, r.length_axis, f"{r.forward_sign:+d}", r.notes])
+                    repr(r.dims_lhw[2]), repr(r.width_mirrors), r.path, r.units, r.up_axis, r.length_axis, f"{r.forward_sign:+d}", r.notes])
     atomic_write_text(path, buf.getvalue())
 
 
@@ -276,6 +292,55 @@ def to_canonical(
     lo, hi = vc.min(axis=0), vc.max(axis=0)
     vc = vc - np.array([0.5 * (lo[0] + hi[0]), hi[1], 0.5 * (lo[2] + hi[2])])
     return trimesh.Trimesh(vc, np.asarray(mesh.faces), process=False)
+
+
+def body_box(mesh_canonical: trimesh.Trimesh) -> tuple[trimesh.Trimesh, tuple[float, float, float], float]:
+    """KITTI's box of a canonical car: the body without its side mirrors.
+
+    KITTI label widths exclude the mirrors; CAD meshes (CC0, ApolloScape) include them, and
+    they add up to 0.3 m. Mirrors are found per side: the vertices between 40 % and 95 % of
+    the height that stick out more than 1 cm past the widest point of the lower body (below
+    45 % of the height), kept only within 0.25 m along x of the outermost one (a mirror is
+    short; a wide shoulder runs the car's length), and only when they reach at least 2 cm
+    past everything else on that side.
+
+    Parameters
+    ----------
+    mesh_canonical : trimesh.Trimesh
+        Canonical frame (x forward, y down, z left, origin at the AABB bottom centre), metres.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+        The same mesh shifted along z so that the origin is the bottom centre of the body box
+        (x and y unchanged; mirrors may stick out of ``[-w/2, w/2]``).
+    dims_lhw : (l, h, w) float
+        Length and height of the whole car, width of the body without mirrors, metres.
+    width_mirrors : float
+        Full width with the mirrors (the AABB's z extent), metres; equals ``w`` without mirrors.
+    """
+    v = np.asarray(mesh_canonical.vertices, dtype=np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    H = hi[1] - lo[1]
+    hf = (hi[1] - v[:, 1]) / H  # height above the ground, fraction of H
+    lower = hf < 0.45
+    if not lower.any():
+        lower = np.ones(len(v), bool)
+    keep = np.ones(len(v), bool)
+    for side, bound in ((1.0, v[lower, 2].max()), (-1.0, v[lower, 2].min())):
+        s = side * v[:, 2]
+        cand = (hf >= 0.4) & (hf <= 0.95) & (s > side * bound + 0.01)
+        if not cand.any():
+            continue
+        tip = np.argmax(np.where(cand, s, -np.inf))
+        mirror = cand & (np.abs(v[:, 0] - v[tip, 0]) < 0.25)
+        rest = s[~mirror].max()
+        if s[tip] - rest >= 0.02:
+            keep &= ~mirror
+    zlo, zhi = v[keep, 2].min(), v[keep, 2].max()
+    out = trimesh.Trimesh(v - np.array([0.0, 0.0, 0.5 * (zlo + zhi)]), np.asarray(mesh_canonical.faces), process=False)
+    out.metadata.update(mesh_canonical.metadata)
+    return out, (float(hi[0] - lo[0]), float(H), float(zhi - zlo)), float(hi[2] - lo[2])
 
 
 def front_score(mesh_canonical: trimesh.Trimesh) -> float:
@@ -396,8 +461,7 @@ def apolloscape_manifest(folder: str | os.PathLike = APOLLOSCAPE_DIR) -> list[As
         return []
     out = []
     for p in sorted(folder.glob("*.json")):
-        mesh = load_apolloscape_json(p)
-        ext = mesh.extents
+        mesh, ext, width_mirrors = body_box(load_apolloscape_json(p))
         try:
             rel = os.path.relpath(p, REPO_ROOT)
         except ValueError:
@@ -408,6 +472,7 @@ def apolloscape_manifest(folder: str | os.PathLike = APOLLOSCAPE_DIR) -> list[As
             licence="UNCLEAR: non-commercial research only; never redistribute",
             car_class=_class_from_type(mesh.metadata["car_type"], float(ext[0])),
             dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(float(ext[2]), 4)),
+            width_mirrors=round(width_mirrors, 4),
             path=rel, notes=f"car_type={mesh.metadata['car_type']}",
             units="m", up_axis="-y", length_axis="z", forward_sign=1,
         ))
@@ -446,8 +511,10 @@ def load_asset(record: AssetRecord, root: str | os.PathLike = REPO_ROOT) -> trim
     """The canonical-frame mesh of a manifest record.
 
     Parametric records are regenerated; ``.json`` files are read as ApolloScape cars; any
-    other file goes through :func:`load_mesh` with the record's frame fields. Relative paths
-    are resolved against ``root`` (default: the repository root).
+    other file goes through :func:`load_mesh` with the record's frame fields; file meshes are
+    then centred on their body box (:func:`body_box`: mirrors excluded), the frame in which
+    ``record.dims_lhw`` is the box. Relative paths are resolved against ``root`` (default:
+    the repository root).
     """
     m = _PARAMETRIC.match(record.path)
     if m:
@@ -460,6 +527,8 @@ def load_asset(record: AssetRecord, root: str | os.PathLike = REPO_ROOT) -> trim
     if not p.is_absolute():
         p = Path(root) / p
     if p.suffix.lower() == ".json":
-        return load_apolloscape_json(p)
-    return load_mesh(p, units=record.units, up_axis=record.up_axis, length_axis=record.length_axis,
-                     forward_sign=record.forward_sign)
+        mesh = load_apolloscape_json(p)
+    else:
+        mesh = load_mesh(p, units=record.units, up_axis=record.up_axis, length_axis=record.length_axis,
+                         forward_sign=record.forward_sign)
+    return body_box(mesh)[0]

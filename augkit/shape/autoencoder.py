@@ -6,18 +6,23 @@ filter sizes as the channel counts of the feature maps, so with a ``(X, Y, Z)`` 
 
     E: (1, X, Y, Z) -conv-> (8, X/2, ..) -conv-> (16, X/4, ..) -conv-> (32, X/8, ..)
                     -conv-> (32, X/16, ..) -flatten-> fc -> latent (d)
-    D: latent (d) -fc-> (32, X/16, ..) -deconv-> (32, X/8, ..) -deconv-> (16, X/4, ..)
-                    -deconv-> (8, X/2, ..) -deconv-> (1, X, Y, Z) -tanh-> TSDF in [-1, 1]
+    D: latent (d) -fc-> (32, X/16, ..) -up-> (32, X/8, ..) -up-> (16, X/4, ..)
+                    -up-> (8, X/2, ..) -deconv-> (1, X, Y, Z) -tanh-> TSDF in [-1, 1]
 
-Every conv halves (every deconv doubles) each axis, so each grid size must be divisible by
-16; the default grid (64, 32, 32) gives a 32 x 4 x 2 x 2 = 512-value bottleneck.
+where ``up`` is trilinear x2 upsampling then a 3x3x3 convolution (resize-then-convolve: no
+checkerboard) and ``deconv`` a 4x4x4 stride-2 transposed convolution (see :class:`Decoder`).
+Every conv halves (every up / deconv doubles) each axis, so each grid size must be divisible
+by 16; the default grid (64, 32, 32) gives a 32 x 4 x 2 x 2 = 512-value bottleneck.
 
 The decoder only ever sees latents projected onto the unit hypersphere, ``z = E(phi) /
 ||E(phi)||``; the loss (the paper's eq. for L_tsdf, with weights)::
 
-    L = mean|D(z) - phi| + w_norm * |(||E(phi)|| - 1)| + w_tv * mean|grad D(z)|
+    L = mean(b * |D(z) - phi|) + w_norm * |(||E(phi)|| - 1)| + w_tv * mean|grad D(z)|
 
-where ``grad`` is the forward difference along x, y and z (total variation). Training is
+where ``b`` is ``1 + w_band`` on voxels inside the truncation band (``|phi| < 1``: the surface,
+the wheels, the gap under the body) and 1 elsewhere, normalised to mean 1 per TSDF (and times
+a per-asset weight when given), and ``grad`` is the forward difference along x, y and z
+(total variation). Training is
 mini-batch Adam (``batch_size`` TSDFs per step, in an order drawn from a seeded
 ``torch.Generator``) with a cosine learning-rate decay, and bitwise deterministic for a given
 seed, thread count and torch build (``torch.use_deterministic_algorithms``).
@@ -57,23 +62,54 @@ class Encoder(nn.Module):
 
 
 class Decoder(nn.Module):
-    """(B, d) unit latent -> (B, 1, X, Y, Z) TSDF in [-1, 1]."""
+    """(B, d) unit latent -> (B, 1, X, Y, Z) TSDF in [-1, 1].
 
-    def __init__(self, grid_shape: tuple[int, int, int], latent_dim: int):
+    ``kind="upconv"`` (default): the first three stages double every axis by trilinear
+    interpolation and then apply a 3x3x3 convolution (every output voxel sees the same weights:
+    no checkerboard from them); the last, full-resolution stage stays a 4x4x4 stride-2
+    transposed convolution to one channel (a 3x3x3 convolution of the 8 upsampled channels at
+    full resolution made a training step 8x slower on 2 CPU cores). ``kind="deconv"``: four
+    transposed convolutions (format version 1 spaces).
+
+    ``upconv`` decoders add a learned full-resolution template before the tanh, initialised to
+    the mean training TSDF (:meth:`init_template`): the network models deviations from the
+    mean car, so thin parts every car has in about the same place (wheels, the gap under the
+    body) are there from the first step and survive training.
+    """
+
+    def __init__(self, grid_shape: tuple[int, int, int], latent_dim: int, kind: str = "upconv"):
         super().__init__()
+        if kind not in ("upconv", "deconv"):
+            raise ValueError(f"decoder kind must be 'upconv' or 'deconv', got {kind!r}")
         self.bottleneck = tuple(s // 16 for s in grid_shape)
         self.fc = nn.Linear(latent_dim, CHANNELS[-1] * int(np.prod(self.bottleneck)))
         rev = CHANNELS[::-1]
         layers: list[nn.Module] = []
         for n, (c_in, c_out) in enumerate(zip(rev[:-1], rev[1:])):
-            layers.append(nn.ConvTranspose3d(c_in, c_out, kernel_size=4, stride=2, padding=1))
+            if kind == "deconv" or n == len(rev) - 2:
+                layers.append(nn.ConvTranspose3d(c_in, c_out, kernel_size=4, stride=2, padding=1))
+            else:
+                layers += [nn.Upsample(scale_factor=2, mode="trilinear", align_corners=False),
+                           nn.Conv3d(c_in, c_out, kernel_size=3, padding=1)]
             if n < len(rev) - 2:
                 layers.append(nn.LeakyReLU(0.2))
         self.deconv = nn.Sequential(*layers)
+        self.template = nn.Parameter(torch.zeros(1, 1, *grid_shape)) if kind == "upconv" else None
+
+    def init_template(self, tsdfs: torch.Tensor) -> None:
+        """Start from the mean shape: template = atanh of the mean training TSDF (clipped to +-0.95),
+        and the last layer scaled by 0.1, so the first decodes are close to the mean car (wheels
+        included) and training learns the deviations from it."""
+        with torch.no_grad():
+            self.template.copy_(torch.atanh(tsdfs.mean(dim=0, keepdim=True).clamp(-0.95, 0.95)))
+            last = self.deconv[-1]
+            last.weight.mul_(0.1)
+            last.bias.zero_()
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         h = nn.functional.leaky_relu(self.fc(z), 0.2)
-        return torch.tanh(self.deconv(h.view(-1, CHANNELS[-1], *self.bottleneck)))
+        out = self.deconv(h.view(-1, CHANNELS[-1], *self.bottleneck))
+        return torch.tanh(out if self.template is None else out + self.template)
 
 
 def check_grid_shape(grid_shape: tuple[int, int, int]) -> None:
@@ -96,11 +132,22 @@ def total_variation(tsdf: torch.Tensor) -> torch.Tensor:
     )
 
 
-def tsdf_loss(encoder: Encoder, decoder: Decoder, phi: torch.Tensor, cfg: AutoencoderConfig) -> tuple[torch.Tensor, dict]:
-    """The loss of the module docstring on a (B, 1, X, Y, Z) batch; returns (loss, its terms as floats)."""
+def tsdf_loss(encoder: Encoder, decoder: Decoder, phi: torch.Tensor, cfg: AutoencoderConfig,
+              sample_weight: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+    """The loss of the module docstring on a (B, 1, X, Y, Z) batch; returns (loss, its terms as floats).
+
+    The L1 term is weighted ``1 + w_band`` inside the truncation band and 1 outside (normalised
+    per TSDF so the weights average 1), and per TSDF by ``sample_weight`` (B,) when given.
+    """
     z_raw = encoder(phi)
     out = decoder(project_to_sphere(z_raw))
-    rec = (out - phi).abs().mean()
+    err = (out - phi).abs()
+    if cfg.w_band:
+        w = 1.0 + cfg.w_band * (phi.abs() < 0.999).to(phi.dtype)
+        err = err * w / w.mean(dim=(1, 2, 3, 4), keepdim=True)
+    if sample_weight is not None:
+        err = err * (sample_weight / sample_weight.mean()).view(-1, 1, 1, 1, 1)
+    rec = err.mean()
     norm = (z_raw.norm(dim=1) - 1.0).abs().mean()
     tv = total_variation(out)
     loss = rec + cfg.w_norm * norm + cfg.w_tv * tv
@@ -134,7 +181,7 @@ class TrainedAutoencoder:
 
 
 def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderConfig(), *, seed: int,
-                      progress: bool = True) -> TrainedAutoencoder:
+                      progress: bool = True, weights: np.ndarray | None = None) -> TrainedAutoencoder:
     """Train E and D on TSDFs; same seed, config and torch build -> identical weights (bytes).
 
     Parameters
@@ -143,6 +190,8 @@ def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderCon
     cfg : hyper-parameters.
     seed : seeds the weight initialisation and the mini-batch order.
     progress : show a tqdm bar with the running loss.
+    weights : (N,) float, optional — relative weight of each TSDF in the reconstruction term
+        (e.g. real CAD cars above generated ones, so that they are not drowned out).
     """
     from tqdm import tqdm
 
@@ -158,12 +207,20 @@ def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderCon
         torch.manual_seed(seed)
         gen = torch.Generator().manual_seed(seed)
         shape = tuple(int(s) for s in tsdfs.shape[1:])
-        encoder, decoder = Encoder(shape, cfg.latent_dim), Decoder(shape, cfg.latent_dim)
+        encoder, decoder = Encoder(shape, cfg.latent_dim), Decoder(shape, cfg.latent_dim, cfg.decoder)
+        if decoder.template is not None:
+            decoder.init_template(torch.from_numpy(tsdfs).unsqueeze(1))
         params = list(encoder.parameters()) + list(decoder.parameters())
         opt = torch.optim.Adam(params, lr=cfg.lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps, eta_min=0.05 * cfg.lr)
         data = torch.from_numpy(tsdfs).unsqueeze(1)
         n, bs = len(data), min(cfg.batch_size, len(data))
+        if weights is None:
+            sw = None
+        else:
+            sw = torch.as_tensor(np.asarray(weights, dtype=np.float32))
+            if sw.shape != (n,) or not torch.isfinite(sw).all() or (sw <= 0).any():
+                raise ValueError(f"weights must be (N,) = ({n},) positive finite numbers")
         losses = np.empty(cfg.steps)
         perm, pos = torch.randperm(n, generator=gen), 0
         bar = tqdm(range(cfg.steps), desc="train autoencoder", unit="step", disable=not progress, leave=False)
@@ -171,9 +228,9 @@ def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderCon
         for step in bar:
             if pos + bs > n:
                 perm, pos = torch.randperm(n, generator=gen), 0
-            batch = data[perm[pos:pos + bs]]
+            idx = perm[pos:pos + bs]
             pos += bs
-            loss, terms = tsdf_loss(encoder, decoder, batch, cfg)
+            loss, terms = tsdf_loss(encoder, decoder, data[idx], cfg, None if sw is None else sw[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -135,3 +135,42 @@ def tsdf_iou(tsdf_a: np.ndarray, tsdf_b: np.ndarray) -> float:
         raise ValueError(f"TSDFs must share a grid, got {a.shape} and {b.shape}")
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def ground_contact(mesh, dims_lhw, *, touch: float = 0.02) -> dict:
+    """How a car mesh stands on the ground of its box: lowest point, four wheels, the gap under the body.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        In the canonical frame (y down, the box bottom at ``y = 0``), metres.
+    dims_lhw : (3,) float
+        The box (l, h, w), metres.
+    touch : float
+        A surface point within this height of the ground touches it, metres.
+
+    Returns
+    -------
+    dict
+        ``gap_m``: height of the lowest surface point above the box bottom (negative: below);
+        ``wheels``: how many of the four quadrants (front/rear x left/right, outside the middle
+        30 % of the length) have a surface point touching the ground; ``clearance_m``: height of
+        the lowest surface point over the middle of the underbody (``|x| < 0.15 l``,
+        ``|z| < 0.3 w``), i.e. the gap under the body between the axles (0 when the body sits
+        on the ground there); ``standing``: ``gap_m <= touch``, four wheels and ``clearance_m >= touch``.
+    """
+    l, h, w = np.asarray(dims_lhw, dtype=np.float64)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if len(v) == 0:
+        raise ValueError("mesh has no vertices")
+    height = -v[:, 1]
+    gap = float(height.min())
+    low = height <= touch
+    x, z = v[:, 0], v[:, 2]
+    outer = np.abs(x) > 0.15 * l
+    wheels = sum(bool((low & outer & (np.sign(x) == sx) & (np.sign(z) == sz)).any())
+                 for sx in (1, -1) for sz in (1, -1))
+    mid = (np.abs(x) < 0.15 * l) & (np.abs(z) < 0.3 * w)
+    clearance = float(height[mid].min()) if mid.any() else float(h)
+    return {"gap_m": gap, "wheels": int(wheels), "clearance_m": clearance,
+            "standing": bool(gap <= touch and wheels == 4 and clearance >= touch)}

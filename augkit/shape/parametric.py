@@ -46,6 +46,9 @@ __all__ = ["CarParams", "generate_car", "load_family_spec", "sample_car_params",
 #: The family specification shipped with augkit.
 SPEC_PATH = assets_spec_dir() / "parametric_cars.json"
 
+#: Shortest roof a drawn car keeps, fraction of the length (see :func:`sample_car_params`).
+MIN_ROOF_FRAC = 0.18
+
 #: Ring vertices per side segment (bottom, ramp, outer floor, lower corner, side, greenhouse,
 #: upper corner, top); the ring has ``2 * (1 + sum) - 2`` vertices.
 _RING = dict(bottom=4, ramp=2, floor=3, corner=3, side=4, green=5, top_corner=3, top=5)
@@ -69,8 +72,8 @@ class CarParams:
     """Tyre radius, metres."""
     tire_width: float = 0.2
     """Tyre width, metres."""
-    ground_clearance: float = 0.14
-    """Underbody height between the axles, metres."""
+    ground_clearance: float = 0.22
+    """Height of the body's lower edge (sills and underbody) between the axles, metres."""
     hood_frac: float = 0.25
     """Nose to windscreen base, fraction of the length."""
     windshield_frac: float = 0.15
@@ -91,10 +94,23 @@ class CarParams:
     """Trunk deck (or hatch lower edge) height, fraction of the height."""
     tail_height_frac: float = 0.5
     """Height of the rear end's top, fraction of the height."""
-    tumblehome: float = 0.8
-    """Roof width over body width."""
+    tumblehome: float = 0.7
+    """Roof width over body width (the local half-width of the station)."""
     plan_end_frac: float = 0.86
     """Width at the bumpers over the body width (plan-view rounding)."""
+    plan_front_frac: float = 0.72
+    """Width at the front bumper over the body width: the nose is rounder in plan than the tail
+    (cubic taper over the front half, where ``plan_end_frac`` is a fifth-power one at the rear)."""
+    door_width_frac: float = 0.95
+    """Width of the body at the doors over its width at the wheel arches (the widest point)."""
+    shoulder_frac: float = 0.93
+    """Half-width at the beltline over the half-width at mid-height: the side curves in above
+    half the height (a rounded shoulder)."""
+    mirror_width: float = 0.11
+    """How far each side mirror sticks out past the widest point of the body, metres (0: no
+    mirrors). Not part of the KITTI box width (:attr:`width`)."""
+    mirror_x_frac: float = 0.13
+    """Mirror centre along x (ahead of the car's centre), fraction of the length."""
     hatch: bool = False
     """Hatchback (short tail behind a steep rear window) or sedan trunk; only changes the
     ranges drawn from, the geometry is set by ``deck_frac`` / ``deck_height_frac``."""
@@ -109,7 +125,8 @@ class CarParams:
         return cls(**{k: (bool(v) if k == "hatch" else float(v)) for k, v in values.items()})
 
 
-def _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb=0.04, rt=0.06, ramp=0.03):
+def _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb=0.04, rt=0.06, shoulder=1.0, y_mid=None,
+               ramp=0.03):
     """(P, 2) (z, y_up) points of the right half of one cross-section, bottom centre to top centre."""
     n = _RING
     pts = [np.stack([np.linspace(0.0, z_in, n["bottom"] + 1), np.full(n["bottom"] + 1, y_bot)], 1)]
@@ -120,9 +137,12 @@ def _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb=0.04
     a = np.linspace(-np.pi / 2, 0.0, n["corner"] + 1)[1:]
     pts.append(np.stack([hw - rb + rb * np.cos(a), y_bot_out + rb + rb * np.sin(a)], 1))
     y = np.linspace(y_bot_out + rb, y_belt, n["side"] + 1)[1:]
-    pts.append(np.stack([np.full(n["side"], hw), y], 1))
+    y0 = y_bot_out + rb if y_mid is None else max(min(y_mid, y_belt), y_bot_out + rb)
+    hw_belt = hw * shoulder
+    t = np.clip((y - y0) / max(y_belt - y0, 1e-6), 0.0, 1.0)
+    pts.append(np.stack([hw - (hw - hw_belt) * t * t, y], 1))  # vertical, then curving in to the belt
     t = np.linspace(0.0, 1.0, n["green"] + 1)[1:]
-    pts.append(np.stack([hw + (hw_top - hw) * t, y_belt + (y_top - rt - y_belt) * t], 1))
+    pts.append(np.stack([hw_belt + (hw_top - hw_belt) * t, y_belt + (y_top - rt - y_belt) * t], 1))
     a = np.linspace(0.0, np.pi / 2, n["top_corner"] + 1)[1:]
     pts.append(np.stack([hw_top - rt + rt * np.cos(a), y_top - rt + rt * np.sin(a) - crown], 1))
     z = np.linspace(hw_top - rt, 0.0, n["top"] + 1)[1:]
@@ -146,7 +166,7 @@ def _profiles(p: CarParams):
     x_deck_f = x_roof_r - p.rear_window_frac * L
     deck_h = p.deck_height_frac * H
     xs = [-L / 2, -L / 2 + 0.5 * p.deck_frac * L, x_deck_f, x_roof_r, 0.5 * (x_roof_r + x_roof_f), x_roof_f,
-          x_cowl, L / 2 - 0.04 * L, L / 2]
+          x_cowl, L / 2 - 0.06 * L, L / 2]
     ys = [p.tail_height_frac * H, deck_h - 0.01, deck_h, H - 0.015, H, H - 0.015,
           p.cowl_height_frac * H, p.hood_front_height_frac * H, p.nose_height_frac * H]
     # Piecewise linear (straight windscreen, roof, glass lines), corners rounded by a short
@@ -158,8 +178,10 @@ def _profiles(p: CarParams):
         return np.interp(x, fine, prof)
 
     c = p.ground_clearance
+    # Rear bumper's lower edge 12 cm above the sills, the front one level with them; the
+    # underbody rises 3 cm at the axles (matched to the mean occupancy of real CAD cars).
     bottom = PchipInterpolator([-L / 2, x_rw, 0.5 * (x_rw + x_fw), x_fw, L / 2],
-                               [c + 0.16, c + 0.01, c, c + 0.01, c + 0.12])
+                               [c + 0.12, c + 0.03, c, c + 0.03, c])
     return top, bottom, x_fw, x_rw
 
 
@@ -175,9 +197,11 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     Returns
     -------
     trimesh.Trimesh
-        Body plus four wheels (5 disjoint watertight parts, outward wound), in the canonical
-        car frame (x forward, y down, z left, origin at the AABB bottom centre, metres);
-        11-12k triangles. Pure function: the same parameters give identical vertex bytes.
+        Body, four wheels and two side mirrors (7 disjoint watertight parts, 5 without mirrors,
+        outward wound), in the canonical car frame (x forward, y down, z left, origin at the
+        bottom centre of the AABB — the mirrors stick out symmetrically, so it is also the body
+        box's); ``mesh.metadata["body_width"]`` is the width without mirrors (the KITTI box
+        width, m); 11-12k triangles. Pure function: the same parameters give identical vertex bytes.
 
     Raises
     ------
@@ -189,6 +213,20 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     if not (L > 0 and W > 0 and H > 0 and R > 0 and p.tire_width > 0):
         raise ShapeSpaceError(f"car dimensions must be positive, got {p}")
     top, bottom, x_fw, x_rw = _profiles(p)
+    flare_sigma = R + 0.135
+
+    def plan(x):
+        xi = 2.0 * x / L
+        end = 1.0 - (1.0 - p.plan_front_frac) * xi ** 3 if xi > 0 else 1.0 - (1.0 - p.plan_end_frac) * abs(xi) ** 5
+        flare = max(np.exp(-0.5 * ((x - xw) / flare_sigma) ** 2) for xw in (x_rw, x_fw))
+        return end * (p.door_width_frac + (1.0 - p.door_width_frac) * flare)
+
+    plan_max = max(plan(x) for x in np.linspace(-L / 2, L / 2, 401))
+
+    def half_width(x):
+        """Body half-width at station x: plan taper at both ends, widest over the wheel arches; max W / 2."""
+        return 0.5 * W * plan(x) / plan_max
+
     r_arch = R + 0.035
     inset = 0.015  # tyre outer face inside the body side
     rb, rt = 0.04, 0.05
@@ -208,12 +246,12 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     rings = []
     for x in xs:
         xi = 2.0 * x / L
-        hw = 0.5 * W * (1.0 - (1.0 - p.plan_end_frac) * abs(xi) ** 5)
+        hw = half_width(x)
         y_top = float(top(x))
         y_bot = float(bottom(x))
         y_belt = min(belt_h, y_top - rt - 0.015)
         green = np.clip((y_top - y_belt) / max(H - belt_h, 1e-3), 0.0, 1.0)
-        hw_top = hw * (1.0 - (1.0 - p.tumblehome) * green)
+        hw_top = hw * (p.shoulder_frac + (p.tumblehome - p.shoulder_frac) * green)
         y_bot_out = y_bot
         for xw in (x_rw, x_fw):
             dx = x - xw
@@ -229,7 +267,7 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
         if y_belt - (y_bot_out + rb) < 0.02 or z_in <= 0.05 or hw_top - rt <= 0.05:
             raise ShapeSpaceError(f"degenerate cross-section at x={x:.3f} m: {p}")
         crown = 0.02 if green > 0.5 else 0.01
-        half = _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb, rt)
+        half = _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb, rt, p.shoulder_frac, 0.5 * H)
         ring = np.concatenate([half, half[-2:0:-1] * np.array([-1.0, 1.0])])  # mirror to z < 0
         rings.append(np.column_stack([np.full(len(ring), x), ring[:, 1], ring[:, 0]]))  # (x, y_up, z)
     rings = np.stack(rings)  # (S, M, 3)
@@ -255,9 +293,20 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     if body.volume < 0:
         body.faces = body.faces[:, ::-1]
 
-    parts = [body]
+    parts, mirrors = [body], []
+    if p.mirror_width > 0:
+        # A mirror housing (8 cm deep, 10 cm tall) on each side just above the beltline, 3 mm
+        # clear of the body there so the parts stay disjoint (closed at any TSDF resolution).
+        xm = p.mirror_x_frac * L
+        hw_m = half_width(xm)
+        z_in_m, z_out_m = p.shoulder_frac * hw_m + 0.003, 0.5 * W + p.mirror_width
+        for side in (+1.0, -1.0):
+            box = trimesh.creation.box(extents=[0.08, 0.10, z_out_m - z_in_m])
+            box.apply_translation([xm, -(belt_h + 0.003 + 0.05), side * 0.5 * (z_in_m + z_out_m)])
+            mirrors.append(box)
+    parts += mirrors
     for xw in (x_rw, x_fw):
-        hw = 0.5 * W * (1.0 - (1.0 - p.plan_end_frac) * abs(2.0 * xw / L) ** 5)
+        hw = half_width(xw)
         zc = hw - inset - 0.5 * p.tire_width
         for side in (+1.0, -1.0):
             wheel = trimesh.creation.cylinder(radius=R, height=p.tire_width, sections=24)
@@ -266,7 +315,9 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     mesh = trimesh.util.concatenate(parts)
     lo, hi = mesh.bounds
     mesh.apply_translation([-0.5 * (lo[0] + hi[0]), -hi[1], -0.5 * (lo[2] + hi[2])])
+    mesh.metadata["body_width"] = float(np.ptp(np.concatenate([q.vertices[:, 2] for q in parts if all(q is not m for m in mirrors)])))
     return mesh
+
 
 
 def load_family_spec(path: str | Path = SPEC_PATH) -> dict[str, dict[str, Any]]:
@@ -320,11 +371,21 @@ def load_family_spec(path: str | Path = SPEC_PATH) -> dict[str, dict[str, Any]]:
 
 
 def sample_car_params(spec_class: Mapping[str, Any], rng: np.random.Generator) -> CarParams:
-    """Draw one :class:`CarParams` from a class block of :func:`load_family_spec`."""
+    """Draw one :class:`CarParams` from a class block of :func:`load_family_spec`.
+
+    Every parameter is uniform in its range; when hood, windscreen, rear window and deck leave
+    less than :data:`MIN_ROOF_FRAC` of the length for the roof, the four are scaled down
+    together until they leave exactly that.
+    """
     hatch = bool(rng.random() < spec_class["hatch_probability"])
     ranges = dict(spec_class["ranges"])
     ranges.update(spec_class["hatch" if hatch else "trunk"])
     values = {name: float(rng.uniform(*ranges[name])) for name in sorted(ranges)}
+    parts = ("hood_frac", "windshield_frac", "rear_window_frac", "deck_frac")
+    total = sum(values[k] for k in parts)
+    if total > 1.0 - MIN_ROOF_FRAC:  # keep a roof: scale the four side-profile parts down together
+        for k in parts:
+            values[k] *= (1.0 - MIN_ROOF_FRAC) / total
     return CarParams(hatch=hatch, **values)
 
 
@@ -365,12 +426,14 @@ def parametric_asset(car_class: str, index: int, seed: int = 0, *, spec=None, ci
     params = sample_car_params(spec[car_class], rng)
     mesh = generate_car(params)
     ext = mesh.extents
+    w_body = float(mesh.metadata["body_width"])
     rec = AssetRecord(
         name=f"parametric_{car_class}_{index:02d}",
         source="augkit parametric family (assets_spec/parametric_cars.json)",
         licence="MIT (generated by augkit)",
         car_class=car_class,
-        dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(float(ext[2]), 4)),
+        dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(w_body, 4)),
+        width_mirrors=round(float(ext[2]), 4),
         path=f"parametric:{car_class}/{index}?seed={seed}",
         notes=("hatchback" if params.hatch else "sedan/trunk") + f"; wheelbase {params.wheelbase_frac * params.length:.2f} m",
     )

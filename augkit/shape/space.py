@@ -133,7 +133,8 @@ class ShapeSpace:
 
         try:
             enc = ae.arrays_to_state(ae.Encoder(self.grid.shape, self.latent_dim), self.weights, "encoder/")
-            dec = ae.arrays_to_state(ae.Decoder(self.grid.shape, self.latent_dim), self.weights, "decoder/")
+            dec = ae.arrays_to_state(ae.Decoder(self.grid.shape, self.latent_dim, self.config.decoder), self.weights,
+                                     "decoder/")
         except (KeyError, RuntimeError, ValueError) as e:
             raise ShapeSpaceError(f"shape space weights do not fit its grid {self.grid.shape} / latent size: {e}") from e
         return enc, dec

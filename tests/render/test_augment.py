@@ -77,8 +77,13 @@ def test_layout_and_manifest(reference):
     assert all((reference / "preview" / f"{i}.png").is_file() for i in ids)
 
 
-def test_mask_box_matches_projected_box(reference):
-    from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
+def test_mask_box_matches_projected_box(reference, meshlib):
+    """Label 2D box = box of the visible mask; unoccluded and untruncated it equals the
+    projected extent of the placed mesh's vertices (to a pixel) and has IoU > 0.9 with
+    the projected 3D label box."""
+    import trimesh
+
+    from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d, project
 
     n = 0
     for rec, f, lab, mask, _ in _new_cars(reference):
@@ -92,6 +97,12 @@ def test_mask_box_matches_projected_box(reference):
                                                      min(f.image_size[0] - 1, xs.max() + 0.5),
                                                      min(f.image_size[1] - 1, ys.max() + 0.5)], atol=0.006)
             if c["truncated"] == 0 and c["occluded_fraction"] == 0:
+                mesh = trimesh.load(meshlib / c["mesh"], force="mesh")
+                T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
+                uv, _ = project(mesh.vertices @ T[:3, :3].T + T[:3, 3], f.calib.P2)
+                extent = np.r_[uv.min(0), uv.max(0)]
+                # a vertex tip may cover no pixel centre of its last row: up to 1 px
+                assert np.abs(extent - lab.bbox[k]).max() <= 1.0 + 0.01, (extent, lab.bbox[k])
                 proj, _ = corners_to_box2d(box_to_corners(lab.boxes[k]), f.calib.P2, f.image_size)
                 iou = iou_2d(proj[None], lab.bbox[k][None])[0, 0]
                 assert iou > 0.9, (rec["frame"], k, iou, proj, lab.bbox[k])
@@ -104,7 +115,6 @@ def test_depth_and_pixels(reference, meshlib, renderer):
     cars' masks changes."""
     import trimesh
 
-    from augkit.geometry import yaw_to_matrix
     from augkit.kitti import load_frame
 
     n = 0
@@ -116,9 +126,7 @@ def test_depth_and_pixels(reference, meshlib, renderer):
         renderer.resize(*f.image_size)
         for c in rec["cars"]:
             mesh = trimesh.load(meshlib / c["mesh"], force="mesh")
-            T = np.eye(4)
-            T[:3, :3] = yaw_to_matrix(c["box"][6]) @ np.diag(c["scale_lhw"])
-            T[:3, 3] = c["box"][:3]
+            T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
             L = renderer.render([(mesh, T)], f.calib.P2)
             m = mask == c["label_index"] + 1
             assert (L.instance[m] == 1).all()  # visible pixels lie on the car's own silhouette
