@@ -60,6 +60,9 @@ demo: $(STAMP)
 	$(BIN)/augkit evaluate --gt tests/eval/golden/gt --pred tests/eval/golden/pred \
 	  --json $(DEMO_OUT)/eval_golden.json --plot $(DEMO_OUT)/recall_golden.png
 	$(BIN)/augkit shape-space show --out $(DEMO_OUT)/shape_space.png
+	# annotate-shapes -> extract-meshes -> render on the bundled frames with the bundled shape
+	# space; previews (before / after, histogram) in $(DEMO_OUT)/augmented/preview/
+	$(BIN)/augkit build-dataset --kitti data/kitti --out $(DEMO_OUT)/augmented --num-cars 3 --preview
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
