@@ -167,8 +167,14 @@ def scene_depth_of(frame, depth_dir: Path | None, points_rect=None):
     return None, "none"
 
 
-def process_frame(frame_id: str, *, timings: dict | None = None) -> dict:
-    """Augment and write one frame (in a worker; state from :func:`_init_worker`); returns its record."""
+def process_frame(frame_id: str, *, timings: dict | None = None, writer=None) -> dict:
+    """Augment and write one frame (in a worker; state from :func:`_init_worker`); returns its record.
+
+    ``writer``: a ``concurrent.futures`` executor; the PNG encoding and file writing then run
+    there (overlapping the next frame) and the returned record carries the future as
+    ``"_written"`` (the caller must wait for it). The frame's record file is still written
+    last, after its other files.
+    """
     from augkit.kitti import load_frame, read_mask, write_depth, write_image, write_mask
     from augkit.render import get_renderer
 
@@ -188,29 +194,36 @@ def process_frame(frame_id: str, *, timings: dict | None = None) -> dict:
                                         renderer=renderer, scene_depth=depth, depth_source=source,
                                         input_mask=input_mask, timings=t, points_rect=points_rect)
     t3 = time.perf_counter()
-    tr = out / "training"
-    if res.changed:
-        write_image(tr / "image_2" / f"{frame_id}.png", res.image)
-    else:
-        _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
-    atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
-    write_depth(tr / "depth_2" / f"{frame_id}.png", res.depth)
-    write_mask(tr / "mask_2" / f"{frame_id}.png", res.mask)
-    _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
-    if frame.path("velodyne").is_file():
-        _copy(frame.path("velodyne"), tr / "velodyne" / f"{frame_id}.bin")
-    if st["preview"]:
-        from augkit.augment.preview import draw_before_after
-
-        draw_before_after(frame, res, out / "preview" / f"{frame_id}.png")
-    t4 = time.perf_counter()
     rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
-    atomic_write_text(out / _RECORDS / f"{frame_id}.json", json.dumps(rec, sort_keys=True) + "\n")
+
+    def write() -> None:
+        tw = time.perf_counter()
+        tr = out / "training"
+        if res.changed:
+            write_image(tr / "image_2" / f"{frame_id}.png", res.image)
+        else:
+            _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
+        atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
+        write_depth(tr / "depth_2" / f"{frame_id}.png", res.depth)
+        write_mask(tr / "mask_2" / f"{frame_id}.png", res.mask)
+        _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
+        if frame.path("velodyne").is_file():
+            _copy(frame.path("velodyne"), tr / "velodyne" / f"{frame_id}.bin")
+        if st["preview"]:
+            from augkit.augment.preview import draw_before_after
+
+            draw_before_after(frame, res, out / "preview" / f"{frame_id}.png")
+        # The record last: a frame is done when its record exists.
+        atomic_write_text(out / _RECORDS / f"{frame_id}.json", json.dumps(rec, sort_keys=True) + "\n")
+        t["write"] = t.get("write", 0.0) + time.perf_counter() - tw
+
     t["load"] = t.get("load", 0.0) + t1 - t0
     t["depth_completion"] = t.get("depth_completion", 0.0) + t2 - t1
-    t["write"] = t.get("write", 0.0) + time.perf_counter() - t3
     t["augment_total"] = t.get("augment_total", 0.0) + t3 - t2
-    return rec
+    if writer is None:
+        write()
+        return rec
+    return {**rec, "_written": writer.submit(write)}
 
 
 def _job(frame_id: str) -> tuple[str, dict]:
@@ -299,10 +312,22 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     results = []
     try:
         if workers == 1 or len(todo) <= 1:
+            from concurrent.futures import ThreadPoolExecutor
+
             _init_worker(library, *init[1:], None)
-            for f in todo:
-                results.append(process_frame(f))
-                bar.update()
+            # One writer thread: frame i's PNGs are encoded while frame i + 1 is computed.
+            with ThreadPoolExecutor(1) as writer:
+                pending = []
+                for f in todo:
+                    rec = process_frame(f, writer=writer)
+                    pending.append(rec.pop("_written"))
+                    results.append(rec)
+                    while len(pending) > 1 or (pending and pending[0].done()):
+                        pending.pop(0).result()
+                        bar.update()
+                for fut in pending:
+                    fut.result()
+                    bar.update()
         else:
             import multiprocessing as mp
 
