@@ -118,6 +118,8 @@ class Region:
     rs: slice
     cs: slice
     sub: np.ndarray
+    #: (h, w) bool or None — the part of ``sub`` closed in between seen pixels (windows).
+    filled: np.ndarray | None = None
 
     @staticmethod
     def empty() -> "Region":
@@ -156,7 +158,7 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
     """
     import cv2
 
-    from augkit.geometry import backproject, box_to_corners, points_in_boxes, project
+    from augkit.geometry import box_to_corners, points_in_boxes, project
 
     W, H = image_size
     sl = rect_slices(box2d, image_size)
@@ -168,13 +170,14 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
         d = scene_depth[rs, cs]
         vs, us = np.nonzero(d > 0)
         if len(vs):
-            X = backproject(np.stack([us + cs.start, vs + rs.start], 1).astype(np.float64), d[vs, us], P2)
+            X = pixels_to_points(us + cs.start, vs + rs.start, d[vs, us], P2)
             ok = points_in_boxes(X, box, margin=margin_m)
             if ground is not None:
                 ok &= ground.height_of(X) > clearance_m
             if ok.any():
                 out[vs[ok], us[ok]] = True
-                return Region(rs, cs, out | _enclosed(out))
+                closed = _enclosed(out)
+                return Region(rs, cs, out | closed, closed & ~out)
     uv, z = project(box_to_corners(box), P2)
     if (z > 0.1).all():
         hull = cv2.convexHull(np.round(uv - [cs.start, rs.start]).astype(np.int32))
@@ -184,6 +187,23 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
     else:
         out[:] = True
     return Region(rs, cs, out)
+
+
+def pixels_to_points(us, vs, depth, P2) -> np.ndarray:
+    """(N, 3) rectified-frame points of pixels ``(us, vs)`` at ``depth`` (third row of ``P2 X``):
+    ``X = depth K^-1 [u, v, 1] - t2``, without a linear solve per call (same as
+    ``augkit.geometry.backproject`` for ``P2 = K [I | t2]``)."""
+    P2 = np.asarray(P2, dtype=np.float64)
+    K = P2[:, :3]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    t2z = P2[2, 3]
+    t2y = (P2[1, 3] - cy * t2z) / fy
+    t2x = (P2[0, 3] - cx * t2z - K[0, 1] * t2y) / fx
+    d = np.asarray(depth, dtype=np.float64)
+    v = np.asarray(vs, dtype=np.float64)
+    y = (v - cy) / fy
+    x = (np.asarray(us, dtype=np.float64) - cx - K[0, 1] * y) / fx
+    return np.stack([x * d - t2x, y * d - t2y, d - t2z], 1)
 
 
 def _enclosed(m) -> np.ndarray:
@@ -198,11 +218,10 @@ def _enclosed(m) -> np.ndarray:
 
 def box_entry_depth(box, us, vs, P2) -> np.ndarray:
     """Depth (third row of ``P2 X``) where the rays of pixels ``(us, vs)`` enter the 3D box, NaN on a miss."""
-    from augkit.geometry import backproject, yaw_to_matrix
+    from augkit.geometry import yaw_to_matrix
 
-    uv = np.stack([us, vs], 1).astype(np.float64)
-    X1 = backproject(uv, np.ones(len(uv)), P2)
-    X2 = backproject(uv, np.full(len(uv), 2.0), P2)
+    X1 = pixels_to_points(us, vs, np.ones(len(us)), P2)
+    X2 = pixels_to_points(us, vs, np.full(len(us), 2.0), P2)
     R = yaw_to_matrix(box[6])
     o = (X1 - box[:3]) @ R
     d = (X2 - X1) @ R
@@ -218,10 +237,14 @@ def box_entry_depth(box, us, vs, P2) -> np.ndarray:
 
 
 def add_object_occluders(occ, regions: dict, boxes, P2) -> None:
-    """Make labelled objects hide what is behind them on all their region's pixels, windows
-    included: ``occ`` (H, W) becomes ``min(occ, depth where the pixel's ray enters the box)``."""
+    """Make labelled objects hide what is behind them through their windows: on the pixels
+    closed in between seen ones (``Region.filled``), ``occ`` (H, W) becomes
+    ``min(occ, depth where the pixel's ray enters the box)`` (the seen pixels hide already
+    through the scene depth)."""
     for k, reg in regions.items():
-        vs, us = np.nonzero(reg.sub)
+        if reg.filled is None:
+            continue
+        vs, us = np.nonzero(reg.filled)
         if not len(vs):
             continue
         vs, us = vs + reg.rs.start, us + reg.cs.start
