@@ -123,7 +123,8 @@ def main() -> None:
         n_pairs, t_ak, t_sh, dev = overlap_phase(g, p)
     except ImportError:
         n_pairs = None
-    print(f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}")
+    print(f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}, "
+          f"load average {os.getloadavg()[0]:.1f} (times scale with it on a shared machine)")
     print(format_table(res))
     print(f"augkit evaluate: {total:.2f} s (parse {parse:.2f} s + evaluate {ev:.2f} s; best of {len(runs)}, "
           f"first run {runs[0][0]:.2f} s)")

@@ -57,6 +57,9 @@ def shapely_iou_pairs(a, b, mode="bev"):
 
 
 def main():
+    import os
+
+    print(f"cpus: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f} (times scale with it on a shared machine)")
     rng = np.random.default_rng(0)
     a, b = boxes(200, rng), boxes(200, rng)
     b[:100] = a[:100] + rng.normal(0, 0.4, (100, 7))
