@@ -71,7 +71,7 @@ bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out build .pytest_cache
 
 # The bundled shape space: 8 CC0 cars + 52 parametric cars -> TSDFs -> autoencoder (a few minutes on 2 cores).
 SHAPE_SPACE ?= data/shape_space/default.npz

@@ -26,7 +26,7 @@ def test_evaluate_prints_table_writes_json_and_plot(tmp_path):
     assert lines[-1].startswith("60 frames (0 without predictions)") and str(out) in lines[-1]
     res = json.loads(out.read_text())
     exp = json.loads((GOLDEN / "expected.json").read_text())["results"]["Car"]
-    assert abs(res["Car"]["loose"]["R40"]["3d"][1] - exp["iou_0.70_0.50_0.50"]["R40"]["3d"][1]) < 0.01
+    assert abs(res["Car"]["loose"]["R40"]["3d"][1] - exp["iou_0.70_0.50_0.50"]["R40"]["3d"][1]) < 1e-3
     assert png.read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in out.parent.iterdir()) == ["ap.json"]
 
