@@ -190,13 +190,25 @@ def main(argv=None) -> int:
         print(f"{r['mesh']:10s} {r['dist']:6.1f} {'y' if r['quality'] else 'n':>3s} {r['px']:6d} {r['psnr_self']:8.1f} "
               f"{r['iou_self']:7.3f} {r['psnr_ref']:10.1f} {r['iou_ref']:9.3f} {r['psnr_base']:8.1f} "
               f"{100 * c['seen']:5.0f}/{100 * c['mirrored']:3.0f}/{100 * c['filled']:3.0f}")
-    mean = lambda k: float(np.nanmean([r[k] for r in rows]))  # noqa: E731
+    cap = 99.0  # a mesh that reproduces its pixels exactly has PSNR inf: capped for the mean
+
+    def mean(k):
+        return float(np.nanmean([min(r[k], cap) for r in rows]))
+
+    def pooled(k, n="px"):
+        # PSNR of all compared pixels together (large cars weigh by their pixels).
+        mse = [(255.0 ** 2 / 10 ** (r[k] / 10), r[n]) for r in rows if np.isfinite(r[k]) or r[k] == np.inf]
+        tot = sum(m * c for m, c in mse) / max(sum(c for _, c in mse), 1)
+        return float("inf") if tot == 0 else float(10 * np.log10(255.0 ** 2 / tot))
+
+    cov = lambda k: 100 * np.mean([r["cov"][k] for r in rows])  # noqa: E731
     print(f"{'mean':10s} {'':6s} {'':3s} {'':6s} {mean('psnr_self'):8.1f} {mean('iou_self'):7.3f} "
           f"{mean('psnr_ref'):10.1f} {mean('iou_ref'):9.3f} {mean('psnr_base'):8.1f} "
-          f"{100 * np.mean([r['cov']['seen'] for r in rows]):5.0f}/{100 * np.mean([r['cov']['mirrored'] for r in rows]):3.0f}/"
-          f"{100 * np.mean([r['cov']['filled'] for r in rows]):3.0f}")
-    print(f"PSNR gain of the image-resolution texture over per-vertex colours: "
-          f"{mean('psnr_self') - mean('psnr_base'):+.1f} dB (same mesh, same mask)")
+          f"{cov('seen'):5.0f}/{cov('mirrored'):3.0f}/{cov('filled'):3.0f}   (PSNR inf counted as {cap:.0f})")
+    print(f"{'pooled':10s} {'':6s} {'':3s} {sum(r['px'] for r in rows):6d} {pooled('psnr_self'):8.1f} {'':7s} "
+          f"{'':10s} {'':9s} {pooled('psnr_base'):8.1f}   (all pixels of all meshes together)")
+    print(f"image-resolution texture vs per-vertex colours (same mesh, same mask): "
+          f"{pooled('psnr_self') - pooled('psnr_base'):+.1f} dB pooled, {mean('psnr_self') - mean('psnr_base'):+.1f} dB mean")
 
     # Where the time goes, per car, on the busiest frame (in-process: no start-up).
     from augkit.shape.space import ShapeSpace
@@ -229,6 +241,28 @@ def main(argv=None) -> int:
         for key, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
             t[key] += dt
     if es:
+        # Which pixels carry the error: the re-render's pixels split by their triangle's source.
+        from augkit.texture import FILLED, MIRRORED, SEEN
+        from augkit.texture.cpu_render import render_textured
+
+        split = {SEEN: [], MIRRORED: [], FILLED: []}
+        for (k, e), tm in zip(zip(meshes, es), tms):
+            rgb, ras = render_textured(tm.vertices, tm.faces, tm.uv, tm.texture, np.asarray(e["box"]), frame.calib.P2,
+                                       frame.image_size)
+            x0, y0, x1, y1 = ras.window
+            vis = ras.mask & (occs[k][y0:y1, x0:x1] > ras.depth - cfg.occluder_margin_m)
+            src = tm.face_source[np.maximum(ras.face, 0)]
+            for s_ in split:
+                m = vis & (src == s_)
+                split[s_].append((rgb[m], frame.image[y0:y1, x0:x1][m]))
+        names = {SEEN: "seen", MIRRORED: "mirrored", FILLED: "filled"}
+        parts = []
+        for s_, lst in split.items():
+            a = np.concatenate([x for x, _ in lst]) if lst else np.zeros((0, 3))
+            b = np.concatenate([y for _, y in lst]) if lst else np.zeros((0, 3))
+            parts.append(f"{names[s_]} {psnr(a, b):.1f} dB ({len(a)} px)")
+        print("frame 000008, visible pixels of the re-render (CPU raster) by the source of their triangle: "
+              + ", ".join(parts))
         per = {k: v / reps / len(es) * 1000 for k, v in t.items()}
         print(f"\nper car on frame 000008 ({len(es)} cars, {len(es[0]['latent'])}-D latents, "
               f"~{np.mean([e['n_faces'] for e in es]):.0f} faces): " + ", ".join(f"{k} {v:.0f} ms" for k, v in per.items())

@@ -162,6 +162,22 @@ def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster
     return ok, uv
 
 
+def _unhidden(uv: np.ndarray, d: np.ndarray, occ: np.ndarray | None, vis_mask: np.ndarray | None, image_size,
+              cfg: TextureConfig) -> np.ndarray:
+    """(N,) bool: points at pixels ``uv`` and depths ``d`` lie in the image, in ``vis_mask`` and
+    not behind an occluder (nearest-pixel tests, as :func:`_visible`)."""
+    W, H = image_size
+    ok = np.isfinite(uv).all(1) & (d > 0.05)
+    ok &= (uv[:, 0] >= -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < H - 0.5)
+    c = np.clip(np.floor(np.nan_to_num(uv[:, 0]) + 0.5).astype(np.int64), 0, W - 1)
+    r = np.clip(np.floor(np.nan_to_num(uv[:, 1]) + 0.5).astype(np.int64), 0, H - 1)
+    if occ is not None:
+        ok &= occ[r, c] > d - cfg.occluder_margin_m
+    if vis_mask is not None:
+        ok &= vis_mask[r, c]
+    return ok
+
+
 def _inner_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, image_size,
                   cfg: TextureConfig) -> np.ndarray:
     """(H, W) bool: the car's visible pixels eroded by ``cfg.rim_px`` (its outline and the edges
@@ -305,7 +321,26 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     masks = [visible_mask]
     if cfg.rim_px > 0:
         masks.insert(0, _inner_pixels(self_raster, occ, visible_mask, image_size, cfg))
+    sub = np.flatnonzero(towards)
+    uv_own, d_own = project(tests[0][0], P2)
+    x0w, y0w, x1w, y1w = self_raster.window
     for vmask in masks:
+        # A triangle that wins an unoccluded pixel of the car's own z-buffer is what the camera
+        # saw there: it keeps its own pixels, whatever its angle (the render stage keeps the
+        # source viewpoint within 10 deg, so these are the triangles that show).
+        won = self_raster.mask.copy()
+        if occ is not None:
+            won &= occ[y0w:y1w, x0w:x1w] > self_raster.depth - cfg.occluder_margin_m
+        if vmask is not None:
+            won &= vmask[y0w:y1w, x0w:x1w]
+        owner = np.zeros(len(faces), bool)
+        owner[sub[np.unique(self_raster.face[won])]] = True
+        # ... provided no part of it is hidden: its centre and corners are not behind an occluder
+        # and lie in the mask (a triangle straddling an occluder's edge would carry its colours).
+        owner &= (source == FILLED) & _unhidden(uv_own, d_own, occ, vmask, image_size, cfg)
+        owner &= _unhidden(uv_v, d_v, occ, vmask, image_size, cfg)[faces].all(1)
+        source[owner] = SEEN
+        centre_px[owner] = uv_own[owner]
         for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
             for points, normals, tol, label in tests:
                 ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos,
