@@ -122,21 +122,20 @@ def test_ground_truth_height_limit_is_inclusive(height, valid):
     res = evaluate_labels(gt, pred)["Car"]["strict"]["R40"]["3d"]
     assert res == [100.0 if v else 0.0 for v in valid]
     assert ref.evaluate_reference(gt, pred, "Car")["strict"]["R40"]["3d"] == pytest.approx(res)
-    # A *detection* of exactly 25 px is not ignored (the devkit's det test stays `<`).
 
 
 def test_detection_height_limit_stays_exclusive():
-    # A false positive of exactly 25 px counts at moderate; of 24.99 px it is ignored.
+    # The devkit ignores a *detection* only below the limit (`<`): a false positive of exactly
+    # 25 px counts at moderate (precision 1/2), one of 24.99 px is ignored.
     gt = [_car(100.0, 200.0)] * 41
-    pred = [Labels.concatenate([_car(100.0, 200.0, score=0.9), _car(300.0, 300.0 + h, x=-8.0, score=0.95)])
-            for h in (25.0,)] * 41
+    pred = [Labels.concatenate([_car(100.0, 200.0, score=0.9), _car(300.0, 325.0, x=-8.0, score=0.95)])] * 41
     assert evaluate_labels(gt, pred)["Car"]["strict"]["R40"]["3d"][1] == pytest.approx(50.0)
     pred = [Labels.concatenate([_car(100.0, 200.0, score=0.9), _car(300.0, 324.99, x=-8.0, score=0.95)])] * 41
     assert evaluate_labels(gt, pred)["Car"]["strict"]["R40"]["3d"][1] == 100.0
 
 
 def _bbox_pair_iou(x2_det):
-    # gt [100, 100, 117, 140] vs det [x1, 100, x1 + 17, 140]: 40 px high, 17 px wide
+    # a 17 px wide, 40.01 px high detection whose right edge is at x2_det (the gt spans x 100..117)
     return Labels(np.array(["Car"]), np.array([-1.0]), np.array([-1]), np.array([0.3]),
                   np.array([[x2_det - 17.0, 100.0, x2_det, 140.01]]), np.array([[1.5, 1.6, 3.9]]),
                   np.array([[1.0, 1.6, 20.0]]), np.array([0.0]), np.array([0.9]))
