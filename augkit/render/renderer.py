@@ -181,15 +181,17 @@ class Renderer:
             meshes.append(self._pyrender_mesh(mesh, slot))
         # One pass when every item's colours are opaque: the instance id k + 1 rides in the
         # alpha channel (alphaMode OPAQUE writes alpha unblended; k + 1 <= 255).
-        one_pass = self._one_pass and len(items) <= 255 and all(ok for _, ok in meshes)
+        one_pass = self._one_pass and len(items) <= 255 and all(ok for _, ok, _ in meshes)
         nodes = []
         try:
-            for k, ((pm, _), T) in enumerate(zip(meshes, poses)):
+            for k, ((pm, _, node), T) in enumerate(zip(meshes, poses)):
                 for prim in pm.primitives:
                     f = np.array(prim.material.baseColorFactor, dtype=np.float64)
                     f[3] = (k + 1) / 255.0 if one_pass else 1.0
                     prim.material.baseColorFactor = f
-                nodes.append(self._scene.add(pm, pose=T))
+                self._scene.set_pose(node, T)
+                pm.is_visible = True
+                nodes.append(node)
             with _single_sample(pr):
                 if one_pass:
                     rgba, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT | pr.RenderFlags.RGBA)
@@ -202,8 +204,10 @@ class Renderer:
                     s = s.astype(np.int32)
                     inst = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
         finally:
+            # Nodes stay in the scene, hidden: pyrender frees the GPU buffers and textures of
+            # meshes that leave the scene and uploads them again when they come back.
             for n in nodes:
-                self._scene.remove_node(n)
+                n.mesh.is_visible = False
         c = np.where((inst > 0)[..., None], c, 0)
         color[y0:y0 + ch, x0:x0 + cw] = c
         depth[y0:y0 + ch, x0:x0 + cw] = d
@@ -272,13 +276,15 @@ class Renderer:
         self._cam_node = self._scene.add(cam, pose=pose)
 
     def _pyrender_mesh(self, mesh, slot: int = 0):
-        """(pyrender mesh, opaque) of a trimesh; ``slot`` > 0 gives another copy (the same mesh
-        twice in one render needs two materials for two instance ids)."""
+        """(pyrender mesh, opaque, hidden scene node) of a trimesh; ``slot`` > 0 gives another
+        copy (the same mesh twice in one render needs two materials for two instance ids)."""
         key = (id(mesh), slot)
         hit = self._meshes.get(key)
         if hit is not None and hit[0] is mesh:
             self._meshes.move_to_end(key)
             return hit[1]
+        if hit is not None:  # cannot happen while the cache holds the mesh; stay correct anyway
+            self._scene.remove_node(self._meshes.pop(key)[1][2])
         if not hasattr(mesh, "faces") or not hasattr(mesh, "vertices"):
             raise TypeError(f"expected a trimesh.Trimesh, got {type(mesh).__name__}")
         pm = self._pyrender.Mesh.from_trimesh(mesh, smooth=False)
@@ -298,10 +304,13 @@ class Renderer:
             # Extracted meshes are open and their winding is not guaranteed: draw both sides.
             mat.doubleSided = True
             mat.alphaMode = "OPAQUE"
-        self._meshes[key] = (mesh, (pm, opaque))  # holding ``mesh`` keeps its id from being reused
+        pm.is_visible = False
+        node = self._scene.add(pm)
+        self._meshes[key] = (mesh, (pm, opaque, node))  # holding ``mesh`` keeps its id from being reused
         while len(self._meshes) > self.CACHE_SIZE:
-            self._meshes.popitem(last=False)
-        return pm, opaque
+            _, (_, (_, _, old)) = self._meshes.popitem(last=False)
+            self._scene.remove_node(old)
+        return pm, opaque, node
 
 
 @contextlib.contextmanager
