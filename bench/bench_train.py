@@ -168,8 +168,9 @@ def overfit(iters: int) -> None:
     from augkit.train.trainer import _save_checkpoint, build_model, make_optimizer, plot_loss_curve, train
 
     root = bundled_kitti_root()
-    cfg = override(cpu_smoke(), {"max_iters": iters, "lr": 3e-3, "lr_steps": [int(iters * 0.8), int(iters * 0.93)],
-                                 "lift_warmup_iters": iters // 4, "log_every": 25})
+    # Overfitting is the point here: no flips, no scale jitter.
+    cfg = override(cpu_smoke(), {"max_iters": iters, "lr": 3e-3, "lr_steps": [int(iters * 0.8), int(iters * 0.94)],
+                                 "lift_warmup_iters": iters // 4, "log_every": 25, "flip_prob": 0.0, "scale_jitter": [1.0, 1.0]})
     aug = [str(REPO / ".venv" / "bin" / "augkit")]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -180,22 +181,32 @@ def overfit(iters: int) -> None:
         s = train([root], tmp / "run", cfg, threads=1)
         train_s = time.perf_counter() - t
         res = {}
-        for name, ck in (("untrained", untrained), ("trained", s.checkpoint)):
+        # The ceiling on 5 frames: the devkit's thresholds advance recall by at most 1/40 (R40) per
+        # true positive, so with a handful of cars even the ground truth itself scores low.
+        gt_dir = root / "training" / "label_2"
+        ceil = tmp / "pred_ground_truth"
+        ceil.mkdir()
+        for p in sorted(gt_dir.glob("*.txt")):
+            lines = [l for l in p.read_text().splitlines() if l.startswith("Car ")]
+            (ceil / p.name).write_text("".join(f"{l} {0.99 - 0.01 * i:.2f}\n" for i, l in enumerate(lines)))
+        for name, ck in (("untrained", untrained), ("trained", s.checkpoint), ("ground_truth", None)):
             pred = tmp / f"pred_{name}"
-            subprocess.run(aug + ["predict", "--checkpoint", str(ck), "--data", str(root), "--out", str(pred)], check=True,
-                           capture_output=True)
+            if ck is not None:
+                subprocess.run(aug + ["predict", "--checkpoint", str(ck), "--data", str(root), "--out", str(pred)], check=True,
+                               capture_output=True)
             js = tmp / f"{name}.json"
             r = subprocess.run(aug + ["evaluate", "--gt", str(root / "training" / "label_2"), "--pred", str(pred), "--json", str(js)],
                                check=True, capture_output=True, text=True)
             res[name] = json.loads(js.read_text())["Car"]
             print(f"--- {name} ---\n{r.stdout}")
+        per_car = _per_car(root, tmp / "pred_trained")
         records = [json.loads(l) for l in (tmp / "run" / "metrics.jsonl").read_text().splitlines()]
     print(f"== overfit: {iters} iterations in {train_s:.0f} s on the bundled frames ({s.frames} frames)")
     for k in ("bbox", "bev", "3d"):
         for iou in ("loose", "strict"):
-            print(f"  {k:4s} {iou:6s} R40 easy/mod/hard: untrained "
-                  + "/".join(f"{v:.1f}" for v in res["untrained"][iou]["R40"][k]) + "  trained "
-                  + "/".join(f"{v:.1f}" for v in res["trained"][iou]["R40"][k]))
+            print(f"  {k:4s} {iou:6s} R40 easy/mod/hard: " + "  ".join(
+                f"{n} " + "/".join(f"{v:.2f}" for v in res[n][iou]["R40"][k]) for n in ("untrained", "trained", "ground_truth")))
+    print(per_car)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,12 +224,14 @@ def overfit(iters: int) -> None:
     ax[0].legend(fontsize=7)
     labels = ["2D", "BEV", "3D"]
     x = np.arange(3)
-    for j, name in enumerate(("untrained", "trained")):
+    top = max(res["ground_truth"]["loose"]["R40"][k][1] for k in ("bbox", "bev", "3d"))
+    for j, name in enumerate(("untrained", "trained", "ground_truth")):
         v = [res[name]["loose"]["R40"][k][1] for k in ("bbox", "bev", "3d")]
-        ax[1].bar(x + (j - 0.5) * 0.38, v, 0.38, label=name)
+        ax[1].bar(x + (j - 1) * 0.27, v, 0.27, label=name.replace("_", " ") + (" (ceiling)" if name == "ground_truth" else ""))
         for xi, vi in zip(x, v):
-            ax[1].text(xi + (j - 0.5) * 0.38, vi + 1, f"{vi:.0f}", ha="center", fontsize=7)
-    ax[1].set(xticks=x, xticklabels=labels, ylim=(0, 105), ylabel="AP R40 moderate (%)", title="augkit evaluate, loose IoU (0.7 2D / 0.5 3D)")
+            ax[1].text(xi + (j - 1) * 0.27, vi + top * 0.02, f"{vi:.1f}", ha="center", fontsize=7)
+    ax[1].set(xticks=x, xticklabels=labels, ylim=(0, top * 1.3), ylabel="AP R40 moderate (%)",
+              title="augkit evaluate, loose (0.7 2D / 0.5 BEV, 3D)")
     ax[1].legend(fontsize=7)
     fig.tight_layout()
     out = REPO / "docs" / "train_overfit.png"
@@ -227,11 +240,33 @@ def overfit(iters: int) -> None:
     print(f"wrote {out.relative_to(REPO)} ({out.stat().st_size // 1024} kB)")
 
 
+def _per_car(root, pred_dir) -> str:
+    """Per ground-truth car: best-overlapping prediction (BEV IoU), its score and 3D errors."""
+    from augkit.geometry import bev_iou
+    from augkit.kitti import list_frames, read_label
+
+    rows = ["  frame  GT z (m)  height px  best BEV IoU  score   |dz| (m)  |dx| (m)"]
+    for fid in list_frames(root):
+        g = read_label(Path(root) / "training" / "label_2" / f"{fid}.txt", with_score=False)
+        g = g.select(g.type == "Car")
+        p = read_label(Path(pred_dir) / f"{fid}.txt", with_score=True) if (Path(pred_dir) / f"{fid}.txt").stat().st_size else None
+        for i in range(len(g)):
+            h = g.bbox[i, 3] - g.bbox[i, 1]
+            if p is None or len(p) == 0:
+                rows.append(f"  {fid}  {g.location[i, 2]:8.2f}  {h:9.1f}  {'-':>12s}")
+                continue
+            iou = bev_iou(g.boxes[i : i + 1], p.boxes)[0]
+            j = int(np.argmax(iou))
+            rows.append(f"  {fid}  {g.location[i, 2]:8.2f}  {h:9.1f}  {iou[j]:12.2f}  {p.score[j]:.3f}  "
+                        f"{abs(p.location[j, 2] - g.location[i, 2]):8.2f}  {abs(p.location[j, 0] - g.location[i, 0]):8.2f}")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--overfit", action="store_true", help="also run the overfit demonstration (minutes)")
     ap.add_argument("--overfit-only", action="store_true", help="only the overfit demonstration")
-    ap.add_argument("--iters", type=int, default=600, help="overfit iterations")
+    ap.add_argument("--iters", type=int, default=500, help="overfit iterations")
     a = ap.parse_args()
     if not a.overfit_only:
         lifting()
