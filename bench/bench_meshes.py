@@ -116,6 +116,7 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="/tmp/augkit_bench_meshes", help="work folder (SHAPES.jsonl is kept for reruns)")
     ap.add_argument("--sheet", default=None, help="write the contact sheet PNG here (e.g. docs/meshes_contact_sheet.png)")
     ap.add_argument("--frames", default="000000,000001,000002,000004,000008")
+    ap.add_argument("--rim-px", type=int, default=0, help="TextureConfig.rim_px (outline pixels used last)")
     args = ap.parse_args(argv)
 
     import torch
@@ -140,7 +141,8 @@ def main(argv=None) -> int:
     lib = work / "MESHLIB"
     shutil.rmtree(lib, ignore_errors=True)
     t0 = time.perf_counter()
-    res = extract_library(root, shapes, lib, min_quality="all", progress=True)
+    cfg = TextureConfig(rim_px=args.rim_px)
+    res = extract_library(root, shapes, lib, min_quality="all", cfg=cfg, progress=True)
     t_lib = time.perf_counter() - t0
     n = len(res.entries)
     sizes = [(lib / e["file"]).stat().st_size for e in res.entries]
@@ -149,7 +151,6 @@ def main(argv=None) -> int:
           f"GLB {np.mean(sizes) / 1e3:.0f} kB on average")
 
     render_fn, render_name = _gl_render_fn()
-    cfg = TextureConfig()
     rows = []
     idx = read_index(lib)
     by_frame: dict[str, list[dict]] = {}
@@ -232,7 +233,7 @@ def main(argv=None) -> int:
         occs = {k: occluder_map(k, rasters, np.asarray(e["box"]), pts, frame.calib.P2, frame.image_size)
                 for k, e in zip(meshes, es)}
         t2 = time.perf_counter()
-        tms = [texture_mesh(*meshes[k], np.asarray(e["box"]), frame.image, frame.calib.P2, occluder_depth=occs[k])
+        tms = [texture_mesh(*meshes[k], np.asarray(e["box"]), frame.image, frame.calib.P2, occluder_depth=occs[k], cfg=cfg)
                for k, e in zip(meshes, es)]
         t3 = time.perf_counter()
         for tm in tms:

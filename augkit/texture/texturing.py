@@ -64,8 +64,9 @@ class TextureConfig:
     rim_px: int = 0
     """If > 0, pixels this close to the car's visible outline (background, occluders) — which blend
     the car with its surroundings — are used only for triangles nothing else can texture. Off by
-    default: on the bundled frames ``rim_px=1`` costs 8.5 dB of re-render PSNR (36.0 -> 27.5 dB,
-    bench_meshes), the mirrored colour being further from the rim pixel than the blend is."""
+    default: on the bundled frames ``rim_px=1`` lowers the re-render PSNR at the source pose from
+    37.1 to 31.1 dB (all pixels pooled; ``bench_meshes.py --rim-px 1``), the mirrored colour being
+    further from the outline pixel than the blend is."""
     use_lidar: bool = True
     """Test against the scene's LIDAR (besides the other labelled objects)."""
     lidar_spread_px: tuple[int, int] = (3, 5)
