@@ -15,7 +15,7 @@ import click
 @click.option("--max-iters", type=int, default=None, help="Override max_iters.")
 @click.option("--seed", type=int, default=None, help="Override the seed (data order, augmentation, initialisation).")
 @click.option("--shapes", "shapes_files", multiple=True, type=click.Path(dir_okay=False),
-              help="SHAPES.jsonl with shape latents (ROOT/SHAPES.jsonl is read too when present).")
+              help="SHAPES.jsonl with shape latents for every --data root (ROOT/SHAPES.jsonl and a build-dataset root's inserted cars apply to their own root).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint (same config).")

@@ -130,6 +130,39 @@ def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
     return out
 
 
+def read_render_shapes(root: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
+    """Latents of the cars a render stage inserted: ``ROOT/manifest.jsonl`` (per frame, per car
+    ``label_index`` and ``mesh``) joined with ``ROOT/MESHLIB/index.jsonl`` (``file`` -> ``latent``).
+
+    ``ROOT`` is an ``augkit build-dataset`` output; returns {} when either file is absent.
+    """
+    root = Path(root)
+    man, idx = root / "manifest.jsonl", root / "MESHLIB" / "index.jsonl"
+    if not (man.is_file() and idx.is_file()):
+        return {}
+    lat = {}
+    for n, line in enumerate(idx.read_text(encoding="utf-8").splitlines(), 1):
+        if line.strip():
+            try:
+                rec = json.loads(line)
+                lat[rec["file"]] = np.asarray(rec["latent"], dtype=np.float32)
+            except (ValueError, KeyError, TypeError) as e:
+                raise KittiFormatError(idx, f"not a MESHLIB index record ({e.__class__.__name__}: {e})", n) from None
+    out = {}
+    for n, line in enumerate(man.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            for car in rec.get("cars", []):
+                v = lat.get(car["mesh"])
+                if v is not None and np.linalg.norm(v) > 0:
+                    out[(str(rec["frame"]), int(car["label_index"]))] = v / np.linalg.norm(v)
+        except (ValueError, KeyError, TypeError) as e:
+            raise KittiFormatError(man, f"not a render manifest record ({e.__class__.__name__}: {e})", n) from None
+    return out
+
+
 def flip_calib_P2(P2: np.ndarray, width: int) -> np.ndarray:
     """``P2`` of the horizontally flipped image (``u' = W - 1 - u``), same frame.
 

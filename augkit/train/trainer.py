@@ -133,7 +133,8 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     """Train ``cfg.max_iters`` iterations on the frames of ``data_roots`` into ``out_dir``.
 
     ``shapes_files`` are SHAPES.jsonl paths (frame ids are matched within every root);
-    ``<root>/SHAPES.jsonl`` is used too when present. Raises :class:`TrainConfigError` for a
+    ``<root>/SHAPES.jsonl`` and a build-dataset root's manifest + MESHLIB latents apply to
+    their own root. Raises :class:`TrainConfigError` for a
     run folder holding another config's checkpoint, :class:`TrainingDataError` for data
     without a single trainable car.
     """
@@ -141,7 +142,8 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     from tqdm import tqdm
 
     from augkit.kitti import read_label
-    from augkit.train.data import check_frames, collate, list_frame_refs, load_sample, read_shapes
+    from augkit.train.data import (check_frames, collate, list_frame_refs, load_sample, read_render_shapes, read_shapes,
+                                   resolve_image_root)
     from augkit.train.losses import compute_losses
 
     if threads:
@@ -155,9 +157,17 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     n_cars = sum(int(np.isin(read_label(r.root / "label_2" / f"{r.frame_id}.txt").type, cfg.classes).sum()) for r in refs)
     if n_cars == 0:
         raise TrainingDataError(f"no {'/'.join(cfg.classes)} label in the {len(refs)} frames of {', '.join(map(str, data_roots))}: nothing to train")
-    shapes = {}
-    for p in list(shapes_files) + [Path(r) / "SHAPES.jsonl" for r in data_roots if (Path(r) / "SHAPES.jsonl").is_file()]:
-        shapes.update(read_shapes(p))
+    # Shape latents per root: --shapes files (every root, by frame id and label line),
+    # ROOT/SHAPES.jsonl (that root: build-dataset's annotation of the originals, whose label
+    # lines an augmented copy keeps) and, for build-dataset output, the inserted cars' mesh
+    # latents (ROOT/manifest.jsonl + ROOT/MESHLIB/index.jsonl).
+    common = {}
+    for p in shapes_files:
+        common.update(read_shapes(p))
+    shapes_by_root = {}
+    for r in data_roots:
+        own = read_shapes(Path(r) / "SHAPES.jsonl") if (Path(r) / "SHAPES.jsonl").is_file() else {}
+        shapes_by_root[resolve_image_root(r, need_labels=True)] = {**common, **own, **read_render_shapes(r)}
     ck_path = out / "checkpoint.pt"
     if ck_path.exists() and not resume:
         raise TrainConfigError(f"{out}: holds a checkpoint already; pass --resume to continue it or choose another --out")
@@ -201,7 +211,8 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     bar = tqdm(range(start, cfg.max_iters), initial=start, total=cfg.max_iters, disable=not progress, unit="it", desc="train")
     for it in bar:
         rng = np.random.default_rng([cfg.seed, it])
-        samples = [load_sample(ref_at(it * cfg.batch_size + b), cfg, rng, train=True, shapes=shapes, cache=cache) for b in range(cfg.batch_size)]
+        samples = [load_sample(ref_at(it * cfg.batch_size + b), cfg, rng, train=True,
+                               shapes=shapes_by_root.get(ref_at(it * cfg.batch_size + b).root), cache=cache) for b in range(cfg.batch_size)]
         batch = [t.to(device) for t in collate(samples)]
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)

@@ -151,3 +151,28 @@ def test_original_plus_augmented_mix(tmp_path, tiny_config, kitti_root):
     assert "on 10 frames" in r.output
     rec = [json.loads(l) for l in (tmp_path / "mix" / "metrics.jsonl").read_text().splitlines()]
     assert all(np.isfinite(r["loss"]) and r["depth_map"] > 0 for r in rec)
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_mix_with_build_dataset_output(tmp_path, tiny_config, kitti_root):
+    """`augkit build-dataset` output (2 frames, 1 car each) + the originals, end to end."""
+    from augkit.train.data import list_frame_refs, load_sample, read_render_shapes
+
+    out = tmp_path / "bd"
+    r = _cli("build-dataset", "--kitti", str(kitti_root), "--out", str(out), "--frames", "000004,000008", "--num-cars", "1")
+    assert r.exit_code == 0, r.output
+    assert (out / "training" / "depth_2" / "000008.png").is_file()
+    lat = read_render_shapes(out)
+    man = [json.loads(l) for l in (out / "manifest.jsonl").read_text().splitlines()]
+    assert len(lat) == sum(len(m["cars"]) for m in man) > 0
+    ref = [x for x in list_frame_refs([out]) if any((x.frame_id, k[1]) in lat for k in lat)][0]
+    cfg = override(load_config(tiny_config), {"min_box_height": 0.0})
+    s = load_sample(ref, cfg, None, train=True, shapes=lat)
+    assert s.targets["has_shape"].any()  # the inserted car carries its mesh's latent
+    r = _cli("train", "--data", str(kitti_root), "--data", str(out), "--out", str(tmp_path / "mix"), "--config", str(tiny_config),
+             "--shapes", str(out / "SHAPES.jsonl"))
+    assert r.exit_code == 0, r.output
+    assert "on 7 frames" in r.output
+    rec = [json.loads(l) for l in (tmp_path / "mix" / "metrics.jsonl").read_text().splitlines()]
+    assert any("shape" in x for x in rec)
