@@ -180,6 +180,7 @@ def main(argv=None) -> int:
                          "psnr_self": o["psnr_db"], "iou_self": o["iou"], "px": o["n_px"],
                          "psnr_ref": g["psnr_db"] if g["reference"] == "given" else float("nan"),
                          "iou_ref": g["iou"] if g["reference"] == "given" else float("nan"),
+                         "px_ref": g["n_px"] if g["reference"] == "given" else 0,
                          "psnr_base": psnr(b_rgb[sel], frame.image[sel]), "cov": e["coverage"]})
     print(f"\nre-rendered with {render_name}; PSNR in dB inside the visible mask; 'own' = the mesh's own visible "
           "silhouette, 'annot' = annotate-shapes' LIDAR+GrabCut mask (independent); baseline = one colour per vertex")
@@ -198,7 +199,7 @@ def main(argv=None) -> int:
 
     def pooled(k, n="px"):
         # PSNR of all compared pixels together (large cars weigh by their pixels).
-        mse = [(255.0 ** 2 / 10 ** (r[k] / 10), r[n]) for r in rows if np.isfinite(r[k]) or r[k] == np.inf]
+        mse = [(255.0 ** 2 / 10 ** (r[k] / 10), r[n]) for r in rows if not np.isnan(r[k])]
         tot = sum(m * c for m, c in mse) / max(sum(c for _, c in mse), 1)
         return float("inf") if tot == 0 else float(10 * np.log10(255.0 ** 2 / tot))
 
@@ -207,7 +208,7 @@ def main(argv=None) -> int:
           f"{mean('psnr_ref'):10.1f} {mean('iou_ref'):9.3f} {mean('psnr_base'):8.1f} "
           f"{cov('seen'):5.0f}/{cov('mirrored'):3.0f}/{cov('filled'):3.0f}   (PSNR inf counted as {cap:.0f})")
     print(f"{'pooled':10s} {'':6s} {'':3s} {sum(r['px'] for r in rows):6d} {pooled('psnr_self'):8.1f} {'':7s} "
-          f"{'':10s} {'':9s} {pooled('psnr_base'):8.1f}   (all pixels of all meshes together)")
+          f"{pooled('psnr_ref', 'px_ref'):10.1f} {'':9s} {pooled('psnr_base'):8.1f}   (all pixels of all meshes together)")
     print(f"image-resolution texture vs per-vertex colours (same mesh, same mask): "
           f"{pooled('psnr_self') - pooled('psnr_base'):+.1f} dB pooled, {mean('psnr_self') - mean('psnr_base'):+.1f} dB mean")
 
