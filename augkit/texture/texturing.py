@@ -7,7 +7,9 @@ and the colours are mirrored along the car's symmetry plane for completion.
 Here every triangle of the mesh gets one of three sources (``face_source``):
 
 ``SEEN`` (0)
-    its centre faces the camera (``cos > min_cos`` between the outward normal and the ray to
+    it wins a pixel of the car's own z-buffer with its centre and corners in the image, in the
+    mask (if any) and not behind an occluder — it is what the camera saw there, whatever its
+    angle — or its centre faces the camera (``cos > min_cos`` between the outward normal and the ray to
     camera 2's centre), projects into the image, passes the depth test against the car itself
     (the z-buffer of its own mesh at that pixel, within ``self_tol``) and against the occluders
     (nearest occluder depth not more than ``occluder_margin_m`` in front of it). UVs are the
