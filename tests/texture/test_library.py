@@ -126,7 +126,8 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     root = _bad_root(tmp_path)
     good = dict(records[0])  # 000002, label 1
     missing_frame = dict(good, frame="000123")
-    short_latent = dict(good, latent=good["latent"][:5], label_index=0, box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47],
+    d = len(good["latent"])
+    short_latent = dict(good, latent=good["latent"][:-1], label_index=0, box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47],
                         dims_lhw=[2.37, 1.63, 1.48])
     out_of_range = dict(good, label_index=9)
     no_image = shape_records(KITTI_ROOT, ["000001"])[0]
@@ -142,7 +143,7 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     assert len(err) == 5, r.stderr
     text = "\n".join(err)
     assert f"{shapes}:2 (frame 000123, label 1): frame 000123 is not in" in text
-    assert f"{shapes}:3 (frame 000002, label 0): latent has 5 values, the shape space" in text
+    assert f"{shapes}:3 (frame 000002, label 0): latent has {d - 1} values, the shape space" in text
     assert f"{shapes}:4 (frame 000002, label 9): label_index 9 is out of range:" in text and "has 2 lines" in text
     assert f"{shapes}:5 (frame 000001, label 1): frame 000001 cannot be loaded:" in text and "image_2/000001.png" in text
     assert f"{shapes}:6: not JSON" in text
