@@ -3,7 +3,7 @@
 Cars whose true shape is known but that the benchmark's shape space never saw:
 
 * the space is built (``augkit.shape.space.build_space``, the current default autoencoder
-  config but one thread, batch 16, 1000 steps) from the bundled assets **minus** three CC0 Quaternius cars;
+  config but one thread, batch 16, 700 steps) from the bundled assets **minus** three CC0 Quaternius cars;
 * the test cars are those three CC0 cars and nine parametric cars drawn with another seed
   than the bundled family's (so none of them is in the space).
 
@@ -98,9 +98,9 @@ def bench_space(use_cache: bool):
     from augkit.shape.space import ShapeSpace, build_space
 
     # The default autoencoder, trained with one thread (much faster than two on a shared
-    # 2-core machine), mini-batches of 16 and 1000 steps: ~10 min once, then cached.
+    # 2-core machine), mini-batches of 16 and 700 steps: ~10 min once, then cached.
     grid = GridSpec()
-    cfg = replace(AutoencoderConfig(), threads=1, batch_size=16, steps=1000)
+    cfg = replace(AutoencoderConfig(), threads=1, batch_size=16, steps=700)
     recs = [r for r in assets.bundled_manifest() if r.name not in HELD_OUT_CC0]
     # Keyed by the assets, grid and config; a cached space the current code cannot decode is rebuilt.
     key = hashlib.sha1(f"{[r.name for r in recs]}|{grid}|{cfg}|{_code_hash('augkit/shape/parametric.py')}".encode()).hexdigest()[:12]

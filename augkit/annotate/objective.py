@@ -84,12 +84,14 @@ class FitConfig:
     proposal decoded (see :mod:`augkit.annotate.search`)."""
     probe: float = 0.05
     """Finite-difference step (rad) of the linear model."""
-    outer: int = 5
-    """Linearised search: model rebuilds (verified moves) per start."""
-    inner_rounds: int = 10
+    outer: int = 8
+    """Linearised search: verified moves (one decode each) per start."""
+    rebuild: float = 0.2
+    """Linearised search: rebuild a start's chart (d - 1 decodes) beyond this distance (rad) from its centre."""
+    inner_rounds: int = 8
     """Linearised search: greedy rounds on each model."""
-    candidates: int = 8
-    """Proposals per start per round (all starts' proposals are decoded in one batch)."""
+    candidates: int = 12
+    """Proposals per start per round (plain search: all starts' proposals are decoded in one batch)."""
     rounds: int = 12
     """Search rounds."""
     keep_starts: int = 2

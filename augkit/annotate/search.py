@@ -75,70 +75,101 @@ def _exp(z: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:
-    """Greedy search on a first-order model of the decoder, verified by true decodes.
+_START_CACHE: dict = {}
 
-    Per start and outer iteration: the decoder is linearised at the current latent ``z``
-    by forward differences along an orthonormal tangent basis (``d - 1`` decodes, all
-    starts in one batch); the sampled values the objective reads are then linear in the
-    tangent step, so a greedy search (random proposals at step ``sigma`` inside a trust
-    radius, accept improving, shrink otherwise) costs no decode. Its end point is decoded
-    (one decode per start, batched) and accepted only if the *true* objective improves;
-    otherwise the trust radius halves and the same model is searched again. After the first
-    outer iteration only the best :attr:`FitConfig.keep_starts` starts go on.
+
+def start_models(space, starts: dict, probe: float):
+    """Decoded TSDFs of the starts and of their finite-difference probes, cached per process.
+
+    They do not depend on the instance, so every instance after the first reuses them.
+    Returns (names, Z0 (S, d), T0 (S, X, Y, Z), bases [(d-1, d)], probe TSDFs [(d-1, X, Y, Z)]).
     """
-    c = problem.cfg
+    key = (id(space), tuple(starts), tuple(np.asarray(starts[n], np.float64).tobytes() for n in starts), probe)
+    hit = _START_CACHE.get(key)
+    if hit is not None and hit[0] is space:
+        return hit[1]
     names = list(starts)
-    S = len(names)
     Z0 = np.stack([np.asarray(starts[n], np.float64) for n in names])
     Z0 /= np.linalg.norm(Z0, axis=1, keepdims=True)
-    T = space.decode_tsdf(Z0)
-    vals = problem.sample(T)
+    bases = [_tangent_basis(z) for z in Z0]
+    probes = np.concatenate([_exp(z, probe * b) for z, b in zip(Z0, bases)])
+    T = space.decode_tsdf(np.concatenate([Z0, probes]))
+    S, m = len(names), len(bases[0])
+    out = (names, Z0, T[:S], bases, [T[S + i * m:S + (i + 1) * m] for i in range(S)])
+    _START_CACHE.clear()  # one space per process at a time
+    _START_CACHE[key] = (space, out)
+    return out
+
+
+def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:
+    """Greedy search on a first-order model of the decoder, each move verified by a true decode.
+
+    Every start keeps a chart of the sphere (its exponential map at a centre ``c`` with an
+    orthonormal tangent basis) and a linear model of the values the objective samples,
+    ``v(delta) = v_cur + J (delta - delta_cur)`` with ``J`` from forward differences (``d - 1``
+    decodes when a chart is built). An outer iteration runs a greedy search on the model
+    (random proposals at step ``sigma`` inside a trust radius, accept improving, shrink
+    otherwise; no decode), then decodes the end point (one decode per start, all starts in
+    one batch): the move is accepted only if the *true* objective improves. ``J`` gets a
+    Broyden rank-one update from every verified decode, the trust radius grows or halves,
+    and a chart is rebuilt when the current point is more than :attr:`FitConfig.rebuild`
+    from its centre. The starts' charts (the medians and their probes) do not depend on the
+    instance and are decoded once per process (:func:`start_models`). After the first outer
+    iteration only the best :attr:`FitConfig.keep_starts` starts go on.
+    """
+    c = problem.cfg
+    names, Z0, T0, bases, probeT = start_models(space, starts, c.probe)
+    S = len(names)
+    vals = problem.sample(T0)
     f, terms = problem.score(vals, Z0, Z0)
-    n_dec = S
+    n_dec = 0
     start_obj = {n: float(f[i]) for i, n in enumerate(names)}
-    cur_z, cur_f, cur_T = Z0.copy(), f.copy(), T.copy()
-    cur_vals = [{k: v[i] for k, v in vals.items()} for i in range(S)]
-    cur_terms = [{k: float(v[i]) for k, v in terms.items()} for i in range(S)]
-    trust = np.full(S, c.step0)
+    st = []
+    for i in range(S):
+        v0 = {k: v[i].astype(np.float32) for k, v in vals.items()}
+        pv = problem.sample(probeT[i])
+        J = {k: (pv[k] - v0[k][None]) / c.probe for k in pv}
+        st.append({"c": Z0[i], "B": bases[i], "J": J, "d": np.zeros(len(bases[i])), "v": v0,
+                   "z": Z0[i].copy(), "f": float(f[i]), "T": T0[i], "terms": {k: float(t[i]) for k, t in terms.items()},
+                   "trust": c.step0})
     active = np.ones(S, bool)
-    model = [None] * S  # (basis, {key: (d-1, P) slopes}) at cur_z
     for it in range(c.outer):
         if it == 1 and c.keep_starts < S:
-            keep = np.argsort(cur_f, kind="stable")[:c.keep_starts]
+            keep = np.argsort([s["f"] for s in st], kind="stable")[:c.keep_starts]
             active[:] = False
             active[keep] = True
-        active &= trust >= c.step_min
+        for i in range(S):
+            active[i] &= st[i]["trust"] >= c.step_min
         act = np.flatnonzero(active)
         if not len(act):
             break
-        # (Re)build the models that are missing, in one batch.
-        need = [i for i in act if model[i] is None]
+        # Rebuild the charts that drifted too far, in one batch.
+        need = [i for i in act if np.linalg.norm(st[i]["d"]) > c.rebuild]
         if need:
-            bases = [_tangent_basis(cur_z[i]) for i in need]
-            probes = np.concatenate([_exp(cur_z[i], c.probe * b) for i, b in zip(need, bases)])
+            nb = [_tangent_basis(st[i]["z"]) for i in need]
+            probes = np.concatenate([_exp(st[i]["z"], c.probe * b) for i, b in zip(need, nb)])
             pv = problem.sample(space.decode_tsdf(probes))
             n_dec += len(probes)
-            m = len(bases[0])
-            for j, (i, b) in enumerate(zip(need, bases)):
-                sl = slice(j * m, (j + 1) * m)
-                model[i] = (b, {k: (pv[k][sl] - cur_vals[i][k][None]) / c.probe for k in pv})
-        # Greedy on each model (no decodes).
+            m = len(nb[0])
+            for j, (i, b) in enumerate(zip(need, nb)):
+                s = st[i]
+                s["c"], s["B"], s["d"] = s["z"].copy(), b, np.zeros(m)
+                s["J"] = {k: (pv[k][j * m:(j + 1) * m] - s["v"][k][None]) / c.probe for k in pv}
         ends = []
         for i in act:
-            basis, slope = model[i]
-            base = cur_vals[i]
-            delta = np.zeros(len(basis))
-            f_model = cur_f[i]
-            sigma = trust[i] / 2
+            s = st[i]
+            delta, f_model, sigma = s["d"].copy(), s["f"], s["trust"] / 2
             for _ in range(c.inner_rounds):
-                u = rng.standard_normal((c.candidates * 2, len(basis)))
+                u = rng.standard_normal((c.candidates, len(delta)))
                 u /= np.linalg.norm(u, axis=1, keepdims=True)
-                cand = delta + sigma * u
-                nrm = np.linalg.norm(cand, axis=1, keepdims=True)
-                cand = np.where(nrm > trust[i], cand * (trust[i] / np.maximum(nrm, 1e-12)), cand)
-                lv = {k: base[k][None] + cand @ slope[k] for k in base}
-                zc = _exp(cur_z[i], cand @ basis)
+                step = sigma * u
+                nrm = np.linalg.norm(step, axis=1, keepdims=True)
+                step = np.where(nrm > s["trust"], step * (s["trust"] / np.maximum(nrm, 1e-12)), step)
+                cand = delta + step
+                dd = cand - s["d"]
+                dd32 = dd.astype(np.float32)
+                lv = {k: s["v"][k][None] + dd32 @ s["J"][k] for k in s["v"]}
+                zc = _exp(s["c"], cand @ s["B"])
                 fc, _ = problem.score(lv, zc, Z0[i])
                 b = int(np.argmin(fc))
                 if fc[b] < f_model:
@@ -148,23 +179,31 @@ def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.G
                     if sigma < c.step_min / 4:
                         break
             ends.append(delta)
-        Zv = np.stack([_exp(cur_z[i], (dl @ model[i][0])[None])[0] for i, dl in zip(act, ends)])
+        Zv = np.stack([_exp(st[i]["c"], (dl @ st[i]["B"])[None])[0] for i, dl in zip(act, ends)])
         Tv = space.decode_tsdf(Zv)
         n_dec += len(Zv)
         vv = problem.sample(Tv)
         fv, tv = problem.score(vv, Zv, Z0[act])
         for j, i in enumerate(act):
-            step = float(np.linalg.norm(ends[j]))
-            if fv[j] < cur_f[i] and step > 0:
-                cur_z[i], cur_f[i], cur_T[i] = Zv[j], fv[j], Tv[j]
-                cur_vals[i] = {k: v[j] for k, v in vv.items()}
-                cur_terms[i] = {k: float(v[j]) for k, v in tv.items()}
-                trust[i] = min(max(trust[i], 2 * step), 4 * c.step0)
-                model[i] = None
+            s = st[i]
+            dd = ends[j] - s["d"]
+            step = float(np.linalg.norm(dd))
+            if step <= 0:
+                s["trust"] *= 0.5
+                continue
+            vt = {k: v[j].astype(np.float32) for k, v in vv.items()}
+            # Broyden: make the model exact at the verified point.
+            for k in s["J"]:
+                pred = s["v"][k] + dd.astype(np.float32) @ s["J"][k]
+                s["J"][k] = (s["J"][k] + np.outer(dd / (dd @ dd), vt[k] - pred)).astype(np.float32)
+            if fv[j] < s["f"]:
+                s.update(d=ends[j], v=vt, z=Zv[j], f=float(fv[j]), T=Tv[j],
+                         terms={k: float(t[j]) for k, t in tv.items()})
+                s["trust"] = min(max(s["trust"], 2 * step), 4 * c.step0)
             else:
-                trust[i] = 0.5 * (step if step > 0 else trust[i])
-    w = int(np.argmin(cur_f))
-    return SearchResult(cur_z[w].copy(), names[w], float(cur_f[w]), cur_terms[w], cur_T[w].copy(), start_obj, n_dec)
+                s["trust"] = 0.5 * step
+    w = int(np.argmin([s["f"] for s in st]))
+    return SearchResult(st[w]["z"].copy(), names[w], st[w]["f"], st[w]["terms"], st[w]["T"].copy(), start_obj, n_dec)
 
 
 def plain_search(problem: FitProblem, space, starts: dict, rng: np.random.Generator) -> SearchResult:

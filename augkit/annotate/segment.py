@@ -42,7 +42,7 @@ class MaskConfig:
     """GrabCut iterations."""
     margin_px: int = 12
     """Context around the 2D box given to GrabCut, pixels."""
-    grabcut_max_side: int = 200
+    grabcut_max_side: int = 150
     """Larger crops are downscaled to this side for GrabCut (its cost grows with the area)."""
     beam_spacing_deg: float = 0.42
     """Vertical angle between scan lines (HDL-64E, ~26.9 deg / 63)."""

@@ -15,7 +15,23 @@ from tests.conftest import KITTI_PARTIAL, KITTI_ROOT, REPO
 FRAMES = "000001,000002"
 
 
+class _Result:
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
 def run(*args):
+    """The command in this process (torch stays imported between tests; a subprocess would
+    pay its start-up each time); exit status and stderr as a user sees them."""
+    from click.testing import CliRunner
+
+    from cli.main import augkit
+
+    res = CliRunner().invoke(augkit, ["annotate-shapes", *args], catch_exceptions=False)
+    return _Result(res.exit_code, res.stdout, res.stderr)
+
+
+def run_subprocess(*args):
     return subprocess.run([sys.executable, "-m", "cli.main", "annotate-shapes", *args], capture_output=True,
                           text=True, cwd=REPO)
 
@@ -126,7 +142,7 @@ def test_bad_masks_fail_with_one_line(tmp_path, space_path):
     masks.mkdir()
     cv2.imwrite(str(masks / "000004.png"), np.zeros((100, 100), np.uint8))
     out = tmp_path / "S.jsonl"
-    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000004", "--masks", str(masks),
+    r = run_subprocess("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000004", "--masks", str(masks),
             "--shape-space", str(space_path))
     _bad(r, "000004.png", "100 x 100")
     assert not out.exists() and not list(tmp_path.glob("*.partial"))
