@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 
 
 def shape_records(kitti_root, frames, space_path=None, classes=("Car",)) -> list[dict]:
