@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 
-
 def shape_records(kitti_root, frames, space_path=None, classes=("Car",)) -> list[dict]:
     """One record per labelled instance of ``classes`` in ``frames``, latent = the "all" median."""
     from augkit.kitti import load_frame
