@@ -54,30 +54,50 @@ def occluder_map(scene_depth, ground: GroundPlane | None, P2, *, clearance_m: fl
     return occ
 
 
-def visible_instances(instance, depth, occ_depth) -> np.ndarray:
+def visible_instances(instance, depth, occ_depth, window=(slice(None), slice(None))) -> np.ndarray:
     """(H, W) int32 — ``instance`` where the rendered surface is in front of the occluders
-    (``occ_depth`` from :func:`occluder_map`; None: nothing hides), else 0."""
+    (``occ_depth`` from :func:`occluder_map`; None: nothing hides), else 0. Only ``window``
+    (rows, cols slices; the render's window) is looked at: outside it ``instance`` is 0."""
     if occ_depth is None:
         return instance.astype(np.int32)
-    return np.where((instance > 0) & (depth < occ_depth), instance, 0).astype(np.int32)
+    out = np.zeros(instance.shape, np.int32)
+    i = instance[window]
+    out[window] = np.where((i > 0) & (depth[window] < occ_depth[window]), i, 0)
+    return out
 
 
-def soft_alpha(mask) -> np.ndarray:
+def grow_window(window, shape, px: int = 1) -> tuple[slice, slice]:
+    """``window`` (rows, cols) grown by ``px`` on each side, clipped to ``shape``."""
+    H, W = shape[:2]
+    rs, cs = window
+    r0, r1, _ = rs.indices(H)
+    c0, c1, _ = cs.indices(W)
+    return slice(max(0, r0 - px), min(H, r1 + px)), slice(max(0, c0 - px), min(W, c1 + px))
+
+
+def soft_alpha(mask, window=(slice(None), slice(None))) -> np.ndarray:
     """(H, W) float32 alpha: 1 inside ``mask``, the 3 x 3 mean of ``mask`` on its border pixels
-    (4/9 .. 8/9), 0 outside — so no pixel outside the mask changes."""
+    (4/9 .. 8/9), 0 outside — so no pixel outside the mask changes. ``window``: where the
+    mask can be non-zero (the rest of the image is not looked at)."""
     import cv2
 
-    m = mask.astype(np.float32)
-    a = cv2.blur(m, (3, 3), borderType=cv2.BORDER_REPLICATE)
-    return np.where(mask, a, 0.0).astype(np.float32)
+    alpha = np.zeros(mask.shape, np.float32)
+    # One pixel of margin: the blur then sees the zeros around the mask; at the image border
+    # it replicates the edge (a car cut by the border stays opaque there).
+    win = grow_window(window, mask.shape, 1)
+    m = mask[win].astype(np.float32)
+    if m.size:
+        a = cv2.blur(m, (3, 3), borderType=cv2.BORDER_REPLICATE)
+        alpha[win] = np.where(mask[win], a, 0.0)
+    return alpha
 
 
 def blend(image, color, alpha) -> np.ndarray:
     """``round(image (1 - alpha) + color alpha)`` as uint8; pixels with alpha 0 are copied."""
     out = image.copy()
-    sel = alpha > 0
-    a = alpha[sel][:, None]
-    out[sel] = np.clip(np.rint(image[sel] * (1.0 - a) + color[sel] * a), 0, 255).astype(np.uint8)
+    ys, xs = np.nonzero(alpha)
+    a = alpha[ys, xs][:, None]
+    out[ys, xs] = np.clip(np.rint(image[ys, xs] * (1.0 - a) + color[ys, xs] * a), 0, 255).astype(np.uint8)
     return out
 
 
@@ -253,10 +273,16 @@ def add_object_occluders(occ, regions: dict, boxes, P2) -> None:
         occ[vs[ok], us[ok]] = np.minimum(occ[vs[ok], us[ok]], z[ok].astype(np.float32))
 
 
-def instance_stats(vis, n: int, image_size) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel counts (n,) and :func:`mask_box` boxes (n, 4) of ids 1..n of ``vis`` in one sweep."""
-    ys, xs = np.nonzero(vis)
-    ids = vis[ys, xs]
+def instance_stats(vis, n: int, image_size, window=(slice(None), slice(None))) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel counts (n,) and :func:`mask_box` boxes (n, 4) of ids 1..n of ``vis`` in one sweep
+    (``vis`` is 0 outside ``window``)."""
+    rs, cs = window
+    r0 = rs.indices(vis.shape[0])[0]
+    c0 = cs.indices(vis.shape[1])[0]
+    sub = vis[window]
+    ys, xs = np.nonzero(sub)
+    ids = sub[ys, xs]
+    ys, xs = ys + r0, xs + c0
     counts = np.bincount(ids, minlength=n + 1)[1:n + 1]
     boxes = np.full((n, 4), np.nan)
     W, H = image_size

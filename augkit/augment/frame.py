@@ -247,12 +247,12 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
             layers = renderer.render(items, P2)
             clock["renders"] = clock.get("renders", 0) + 1
             t0 = tick("render", t0)
-            vis = visible_instances(layers.instance, layers.depth, occ)
+            vis = visible_instances(layers.instance, layers.depth, occ, layers.window)
             t0 = tick("composite", t0)
             # Full silhouettes are needed in the loop only for avoid's occluded fraction.
             full = _full_counts(accepted, items, layers, renderer, P2, clock) if pcfg.occlusion == "avoid" else None
             t0 = tick("render", t0)
-            why, bad = _exact_failure(accepted, vis, full, regions, cfg, (W, H))
+            why, bad = _exact_failure(accepted, vis, full, regions, cfg, (W, H), layers.window)
             t0 = tick("composite", t0)
             if bad < 0:
                 break
@@ -265,7 +265,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     if placements is not None and accepted:
         items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
         layers = renderer.render(items, P2)
-        vis = visible_instances(layers.instance, layers.depth, occ)
+        vis = visible_instances(layers.instance, layers.depth, occ, layers.window)
     if accepted and full is None:
         full = _full_counts(accepted, items, layers, renderer, P2, clock)
     record["tries"] = tries
@@ -284,9 +284,11 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
                 shape = image[sl].shape
                 image[sl] = g_noise.integers(0, 256, size=shape, dtype=np.uint8)
     covered = vis > 0
-    out = blend(image, layers.color, soft_alpha(covered))
+    win = layers.window
+    out = blend(image, layers.color, soft_alpha(covered, win))
     depth = np.zeros((H, W), np.float32) if scene_depth is None else scene_depth.astype(np.float32).copy()
-    depth[covered] = layers.depth[covered]
+    cw = covered[win]
+    depth[win][cw] = layers.depth[win][cw]
 
     # -- labels --------------------------------------------------------------------------------
     lines = _label_lines(frame)
@@ -312,7 +314,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     from augkit.kitti import Labels, format_labels
 
     n = len(accepted)
-    counts, boxes2d = instance_stats(vis, n, (W, H))
+    counts, boxes2d = instance_stats(vis, n, (W, H), win)
     occl, trunc = np.zeros(n, np.int64), np.zeros(n)
     for k, p in enumerate(accepted):
         n_vis = int(counts[k])
@@ -330,16 +332,16 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     text = "".join(ln + "\n" for ln in lines) + format_labels(new)
 
     mask = _real_masks(frame, scene_depth, ground, covered, input_mask, regions)
-    mask[covered] = vis[covered] + len(lines)
+    mask[win][cw] = vis[win][cw] + len(lines)
     record.update(status="augmented", reason="")
     tick("composite", t0)
     return AugmentedFrame(out, depth, mask, text, record, True, accepted)
 
 
-def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size) -> tuple[str, int]:
+def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size, window) -> tuple[str, int]:
     """The first car that fails an exact test on the render, as ``(reason, index)``; ``("", -1)`` if none."""
     pcfg = cfg.placement
-    counts, boxes = instance_stats(vis, len(accepted), image_size)
+    counts, boxes = instance_stats(vis, len(accepted), image_size, window)
     for k in range(len(accepted)):
         n_vis, b = int(counts[k]), boxes[k]
         occ_frac = 0.0 if full is None else 1.0 - n_vis / max(full[k], 1)

@@ -59,6 +59,8 @@ class RenderLayers:
     color: np.ndarray
     depth: np.ndarray
     instance: np.ndarray
+    #: (rows, cols) slices of the rendered window: every pixel outside it is background.
+    window: tuple = (slice(None), slice(None))
 
     @property
     def mask(self) -> np.ndarray:
@@ -169,7 +171,7 @@ class Renderer:
             poses.append(T)
         crop = self._crop(items, poses, K, t2)
         if crop is None:
-            return RenderLayers(color, depth, instance)
+            return RenderLayers(color, depth, instance, (slice(0, 0), slice(0, 0)))
         x0, y0, cw, ch = crop
         self._set_camera(K, t2, x0, y0)
         self._offscreen.viewport_width, self._offscreen.viewport_height = cw, ch
@@ -213,7 +215,7 @@ class Renderer:
         depth[y0:y0 + ch, x0:x0 + cw] = d
         instance[y0:y0 + ch, x0:x0 + cw] = inst
         self.last_passes = 1 if one_pass else 2
-        return RenderLayers(color, depth, instance)
+        return RenderLayers(color, depth, instance, (slice(y0, y0 + ch), slice(x0, x0 + cw)))
 
     def _crop(self, items, poses, K, t2):
         """Viewport ``(x0, y0, w, h)`` covering every item's projected bounding box, or None

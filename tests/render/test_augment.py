@@ -265,11 +265,11 @@ def test_kill_and_resume_same_bytes(reference, meshlib, tmp_path):
            "--out", str(out), "--seed", "3", "--preview"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.time()
-    while time.time() - t0 < 120 and len(list((out / ".render").glob("*.json"))) < 2 and proc.poll() is None:
+    while time.time() - t0 < 120 and len(list((out / ".render").glob("[0-9]*.json"))) < 2 and proc.poll() is None:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    n_done = len(list((out / ".render").glob("*.json")))
+    n_done = len(list((out / ".render").glob("[0-9]*.json")))
     assert 0 < n_done < 5, n_done
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
