@@ -124,6 +124,8 @@ def main() -> None:
     print(f"end to end   {np.mean(e2e) * 1e3:7.1f} ms/frame  ({1 / np.mean(e2e):.2f} frames/s)")
     print(f"bare pyrender {np.mean(bare) * 1e3:6.1f} ms/frame  (same cars and poses, stock OffscreenRenderer, full frame)")
     print(f"overhead ratio end-to-end / bare render: {np.mean(e2e) / np.mean(bare):.2f}x")
+    print(f"render stage (every GL pass of the frame: joint, re-renders, alone) {stages.get('render', 0.0) / n * 1e3:.1f} ms "
+          f"= {stages.get('render', 0.0) / n / np.mean(bare):.2f}x the bare render")
     print("where the time goes (ms/frame):")
     order = ["load", "depth_completion", "placement", "render", "composite", "write"]
     for k in order:
