@@ -73,23 +73,31 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) out build .pytest_cache
 
-# The bundled shape space: 8 CC0 cars + 52 parametric cars -> TSDFs -> autoencoder (a few minutes on 2 cores).
+# The bundled shape space: 8 CC0 cars (weight 3) + 100 parametric cars -> TSDFs -> autoencoder, 800 steps of 16
+# (minutes on 2 free cores; same seed, same bytes).
 SHAPE_SPACE ?= data/shape_space/default.npz
 shape-space: $(STAMP)
 	$(BIN)/augkit shape-space build --models bundled --out $(SHAPE_SPACE)
 	$(BIN)/augkit shape-space show $(SHAPE_SPACE) --out out/shape_space.png
 
 # The wheel, installed into a fresh venv outside the checkout, finds its bundled data
-# (KITTI frames, shape space): what `pip install .` gives a user. Reuses pip's cache.
+# (KITTI frames, shape space): what `pip install .` gives a user. First the base install
+# (inspect + evaluate, no torch), then the `shape` extra. Reuses pip's cache and TORCH.
 WHEEL_DIR ?= out/wheel
 wheel-check: $(STAMP)
 	rm -rf $(WHEEL_DIR) build && mkdir -p $(WHEEL_DIR)
 	$(BIN)/pip wheel -q --no-deps -w $(WHEEL_DIR) .
 	$(PYTHON) -m venv $(WHEEL_DIR)/venv
+	$(WHEEL_DIR)/venv/bin/pip install -q "$$(ls $(WHEEL_DIR)/augkit-*.whl)"
+	w=$$(realpath $(WHEEL_DIR)); tmp=$$(mktemp -d); cd $$tmp && \
+	  $$w/venv/bin/python -c 'import augkit.resources as r, importlib.util as u, sys; p = r.bundle_root(); print("bundle root:", p); sys.exit("not the wheel copy" if "site-packages" not in str(p) else "torch in the base install" if u.find_spec("torch") else 0)' && \
+	  $$w/venv/bin/augkit inspect --frame 000008 --out $$tmp/inspect.png && \
+	  labels=$$($$w/venv/bin/python -c 'import augkit.resources as r; print(r.bundled_kitti_root() / "training" / "label_2")') && \
+	  mkdir pred && for f in $$labels/*.txt; do sed 's/$$/ 1.0000/' $$f > pred/$$(basename $$f); done && \
+	  $$w/venv/bin/augkit evaluate --gt $$labels --pred pred | tail -1 && \
+	  test -s $$tmp/inspect.png && rm -rf $$tmp
 	$(WHEEL_DIR)/venv/bin/pip install -q $(TORCH)
 	$(WHEEL_DIR)/venv/bin/pip install -q "$$(ls $(WHEEL_DIR)/augkit-*.whl)[shape]"
 	w=$$(realpath $(WHEEL_DIR)); tmp=$$(mktemp -d); cd $$tmp && \
-	  $$w/venv/bin/python -c 'import augkit.resources as r, sys; p = r.bundle_root(); print("bundle root:", p); sys.exit("not the wheel copy" if "site-packages" not in str(p) else 0)' && \
-	  $$w/venv/bin/augkit inspect --frame 000008 --out $$tmp/inspect.png && \
 	  $$w/venv/bin/augkit shape-space show --out $$tmp/space.png && \
-	  test -s $$tmp/inspect.png && test -s $$tmp/space.png && rm -rf $$tmp && echo "wheel-check: ok"
+	  test -s $$tmp/space.png && rm -rf $$tmp && echo "wheel-check: ok"
