@@ -133,6 +133,10 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     no_image = shape_records(KITTI_ROOT, ["000001"])[0]
     lines = [json.dumps(r, sort_keys=True) for r in (good, missing_frame, short_latent, out_of_range, no_image)]
     lines.append("{not json")
+    nan_latent = json.dumps(dict(good, label_index=0, box=short_latent["box"], dims_lhw=short_latent["dims_lhw"]),
+                            sort_keys=True)
+    lines.append(nan_latent.replace('"latent": [', '"latent": [NaN, ', 1))
+    lines.append(json.dumps(dict(good, box=[b + (0.5 if i == 2 else 0) for i, b in enumerate(good["box"])]), sort_keys=True))
     shapes = tmp_path / "SHAPES.jsonl"
     shapes.write_text("\n".join(lines) + "\n")
     out = tmp_path / "LIB"
@@ -140,30 +144,35 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     assert r.exit_code == 0, r.output
     # (the progress bar shares stderr: take each message from its start)
     err = re.findall(r"augkit: skipped [^\n\r]*", r.stderr)
-    assert len(err) == 5, r.stderr
+    assert len(err) == 7, r.stderr
     text = "\n".join(err)
     assert f"{shapes}:2 (frame 000123, label 1): frame 000123 is not in" in text
     assert f"{shapes}:3 (frame 000002, label 0): latent has {d - 1} values, the shape space" in text
     assert f"{shapes}:4 (frame 000002, label 9): label_index 9 is out of range:" in text and "has 2 lines" in text
     assert f"{shapes}:5 (frame 000001, label 1): frame 000001 cannot be loaded:" in text and "image_2/000001.png" in text
     assert f"{shapes}:6: not JSON" in text
+    assert f"{shapes}:7 (frame 000002): latent has a non-finite value" in text
+    assert f"{shapes}:8 (frame 000002, label 1): a second record of this instance (the first is line 1)" in text
     idx = [json.loads(s) for s in (out / "index.jsonl").read_text().splitlines()]
     assert [(e["frame"], e["label_index"]) for e in idx] == [("000002", 1)]
     assert (out / "meshes" / "000002_1.glb").is_file()
-    assert "1 meshes" in r.stdout and "5 records skipped" in r.stdout
+    assert "1 meshes" in r.stdout and "7 records skipped" in r.stdout
 
 
 def test_cli_exit_2_when_nothing_could_be_written(tmp_path, records):
     root = _bad_root(tmp_path)
     bad = dict(records[0], label_index=7)
-    shapes = write_shapes(tmp_path / "SHAPES.jsonl", [bad, dict(bad, space_sha256="0123456789abcdef", label_index=1)])
+    moved = dict(records[0], box=[b + (0.5 if i == 2 else 0.0) for i, b in enumerate(records[0]["box"])])
+    misc = dict(bad, label_index=0, box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47], dims_lhw=[2.37, 1.63, 1.48])
+    shapes = write_shapes(tmp_path / "SHAPES.jsonl", [bad, dict(misc, space_sha256="0123456789abcdef"), moved])
     out = tmp_path / "LIB"
     r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(shapes), "--out", str(out)])
     assert r.exit_code == 2
     assert "label_index 7 is out of range" in r.stderr
     assert "the latent lives in shape space '0123456789abcdef'" in r.stderr
+    assert "is not the box of" in r.stderr and "labels changed since annotate-shapes?" in r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert re.search(r"augkit: error: \S+LIB: no mesh could be written: 2 record\(s\) failed; first: ", last), last
+    assert re.search(r"augkit: error: \S+LIB: no mesh could be written: 3 record\(s\) failed; first: ", last), last
     assert not (out / "index.jsonl").exists()
     # A missing SHAPES file, and one without any usable line: one line, exit 2.
     for path, msg in ((tmp_path / "nope.jsonl", "no such SHAPES file"), (write_shapes(tmp_path / "e.jsonl", []), "nothing to mesh")):
