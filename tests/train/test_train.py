@@ -78,6 +78,18 @@ def test_train_resume_same_numbers_then_predict_and_evaluate(tmp_path, tiny_conf
             assert len(line.split()) == 16 and line.startswith("Car ")
     r = _cli("evaluate", "--gt", str(kitti_root / "training" / "label_2"), "--pred", str(pred))
     assert r.exit_code == 0, r.output
+    # A frame with no detection gets an empty file (a threshold nothing passes).
+    ck = torch.load(a / "checkpoint.pt", weights_only=False)
+    ck["config"]["score_threshold"] = 1.0
+    torch.save(ck, tmp_path / "strict.pt")
+    r = _cli("predict", "--checkpoint", str(tmp_path / "strict.pt"), "--data", str(kitti_root), "--out", str(tmp_path / "none"),
+             "--frames", "4,8")
+    assert r.exit_code == 0 and "2 frames, 0 detections" in r.output
+    assert [p.stat().st_size for p in sorted((tmp_path / "none").iterdir())] == [0, 0]
+    # The LIDAR enters only under the named ablation, and says so.
+    r = _cli("predict", "--checkpoint", str(a / "checkpoint.pt"), "--data", str(kitti_root), "--out", str(tmp_path / "oracle"),
+             "--frames", "000008", "--oracle-lidar-depth")
+    assert r.exit_code == 0 and "ORACLE LIDAR DEPTH ablation" in r.output, r.output
 
 
 def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
@@ -96,6 +108,9 @@ def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
     r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(other), "--resume")
     assert r.exit_code == 2 and "checkpoint is from another model config (differs in fpn_channels" in r.output
     assert len(r.output.strip().splitlines()) == 1
+    # predict needs neither labels nor LIDAR: the image and the calib only.
+    r = _cli("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tmp_path / "nolab"), "--out", str(tmp_path / "p0"))
+    assert r.exit_code == 0 and "5 frames" in r.output, r.output
     # A file that is not a checkpoint.
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
