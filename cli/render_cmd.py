@@ -36,10 +36,11 @@ def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth
 
 
 def _summary(s, what: str) -> str:
-    rate = (s.n_frames - s.n_done_before) / max(s.seconds, 1e-9)
+    n_new = s.n_frames - s.n_done_before
+    rate = f" ({n_new / max(s.seconds, 1e-9):.2f} frames/s)" if n_new else ""
     tail = "" if s.complete else "; manifest.jsonl and ImageSets/train.txt follow when every shard is done"
     return (f"{what}: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_unchanged} unchanged, {s.n_cars} new cars; "
-            f"{s.n_done_before} done before) in {s.seconds:.1f} s ({rate:.2f} frames/s); wrote {s.out}{tail}")
+            f"{s.n_done_before} done before) in {s.seconds:.1f} s{rate}; wrote {s.out}{tail}")
 
 
 _common = [

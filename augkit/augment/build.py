@@ -42,5 +42,6 @@ def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed
     res = extract_library(root, shapes, meshlib, space_path=space_path, workers=workers, progress=progress,
                           on_error=lambda e: echo(f"build-dataset: extract-meshes skipped {e}"))
     echo(f"build-dataset: extract-meshes: {len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused)")
+    # A library that changed (more frames, another space) makes every rendered frame stale.
     return render_dataset(root, meshlib, out, cfg=cfg, seed=seed, workers=workers, frames=ids, preview=preview,
-                          progress=progress)
+                          progress=progress, redo_if_changed=True)

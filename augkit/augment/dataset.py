@@ -85,7 +85,14 @@ def run_settings(cfg: AugmentConfig, seed: int, library, depth_dir, frames: list
     }
 
 
-def _check_settings(out: Path, settings: dict) -> None:
+_OUTPUTS = (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin"), ("depth_2", "png"),
+            ("mask_2", "png"))
+
+
+def _check_settings(out: Path, settings: dict, frames: list[str], redo: bool) -> None:
+    """Compare with the settings OUT was made with: equal -> resume; different -> error, or
+    with ``redo`` start over (records, manifest and the outputs of frames no longer asked
+    for are removed; the others are overwritten as they are redone)."""
     path = out / "render_config.json"
     text = json.dumps(settings, indent=1, sort_keys=True) + "\n"
     if path.is_file():
@@ -93,11 +100,21 @@ def _check_settings(out: Path, settings: dict) -> None:
             old = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             old = None
-        if old != settings:
-            diff = sorted(k for k in settings if old is None or old.get(k) != settings[k])
+        if old == settings:
+            return
+        diff = sorted(k for k in settings if old is None or old.get(k) != settings[k])
+        if not redo:
             raise RenderError(f"{out} holds a run with other settings (differs in {', '.join(diff)}); "
                               f"use another --out or delete it")
-        return
+        keep = set(frames)
+        for rec in sorted((out / _RECORDS).glob("[0-9]*.json")):
+            if rec.stem not in keep:
+                for sub, ext in _OUTPUTS:
+                    (out / "training" / sub / f"{rec.stem}.{ext}").unlink(missing_ok=True)
+                (out / "preview" / f"{rec.stem}.png").unlink(missing_ok=True)
+            rec.unlink()
+        for p in (out / "manifest.jsonl", out / "ImageSets" / "train.txt", out / "preview" / "histogram.png"):
+            p.unlink(missing_ok=True)
     atomic_write_text(path, text)
 
 
@@ -248,7 +265,8 @@ class RenderSummary:
 
 def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
                    workers: int = 1, shard: tuple[int, int] = (1, 1), frames: list[str] | None = None,
-                   depth_dir=None, preview: bool = False, progress: bool = True) -> RenderSummary:
+                   depth_dir=None, preview: bool = False, progress: bool = True,
+                   redo_if_changed: bool = False) -> RenderSummary:
     """Render an augmented KITTI set into ``out`` (see the module docstring for the layout).
 
     Parameters
@@ -263,6 +281,8 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     frames : frame ids (default: every frame of the root).
     depth_dir : folder of KITTI depth PNGs for the scene depth (default: completed LIDAR).
     preview : write before / after PNGs per frame and, at the end, the histogram PNG.
+    redo_if_changed : when OUT was made with other settings (another library, frames, seed),
+        start over instead of failing (build-dataset, whose library grows with its frames).
 
     Raises
     ------
@@ -296,7 +316,7 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     library.validate()
     settings = run_settings(cfg, seed, library, depth_dir, all_frames)
     out.mkdir(parents=True, exist_ok=True)
-    _check_settings(out, settings)
+    _check_settings(out, settings, all_frames, redo_if_changed)
     _clean_temporaries(out)
     mine = shard_frames(all_frames, k, n)
     rec_dir = out / _RECORDS

@@ -319,3 +319,49 @@ def test_frame_without_velodyne_skipped_or_ground_height(meshlib, tmp_path):
     s = render_dataset(KITTI_PARTIAL, meshlib, out2, cfg=AugmentConfig(ground_height=1.65), progress=False)
     rec = _records(out2)[0]
     assert s.n_augmented == 1 and rec["ground"]["source"] == "height" and rec["depth_source"] == "none"
+
+
+def test_other_settings_into_same_out(meshlib, tmp_path):
+    from augkit.augment import render_dataset
+    from augkit.errors import RenderError
+
+    out = tmp_path / "o"
+    render_dataset(KITTI_ROOT, meshlib, out, seed=1, frames=["000001", "000004"], progress=False)
+    with pytest.raises(RenderError, match="other settings .*seed"):
+        render_dataset(KITTI_ROOT, meshlib, out, seed=2, frames=["000001", "000004"], progress=False)
+    # build-dataset's mode: start over; outputs of frames no longer asked for go
+    s = render_dataset(KITTI_ROOT, meshlib, out, seed=2, frames=["000004"], progress=False, redo_if_changed=True)
+    assert s.complete and s.n_done_before == 0
+    assert sorted(p.name for p in (out / "training" / "image_2").iterdir()) == ["000004.png"]
+    assert (out / "ImageSets" / "train.txt").read_text() == "000004\n"
+    assert _records(out)[0]["seed"] == 2
+
+
+@pytest.mark.slow
+def test_build_dataset_real_pipeline(tmp_path):
+    """annotate-shapes -> extract-meshes -> render on one bundled frame with the bundled shape
+    space; the real GLBs obey the same exactness checks; a second run reuses everything."""
+    import trimesh
+
+    from augkit.augment.build import build_dataset
+    from augkit.geometry import project
+
+    out = tmp_path / "b"
+    s = build_dataset(KITTI_ROOT, out, frames=["000004"], progress=False, echo=lambda m: None)
+    assert (out / "MESHLIB" / "index.jsonl").is_file() and s.complete
+    rec = _records(out)[0]
+    assert rec["cars"], rec["rejected"][:5]
+    for rec, f, lab, mask, depth in _new_cars(out):
+        for c in rec["cars"]:
+            k = c["label_index"]
+            assert (mask == k + 1).sum() == c["visible_px"]
+            if c["truncated"] == 0 and c["occluded_fraction"] == 0:
+                mesh = trimesh.load(out / "MESHLIB" / c["mesh"], force="mesh")
+                T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
+                uv, _ = project(mesh.vertices @ T[:3, :3].T + T[:3, 3], f.calib.P2)
+                assert np.abs(np.r_[uv.min(0), uv.max(0)] - lab.bbox[k]).max() <= 1.01
+    before = _tree(out)
+    s2 = build_dataset(KITTI_ROOT, out, frames=["000004"], progress=False, echo=lambda m: None)
+    assert s2.n_done_before == 1
+    after = _tree(out)
+    assert {k: v for k, v in after.items() if "SHAPES" not in k} == {k: v for k, v in before.items() if "SHAPES" not in k}
