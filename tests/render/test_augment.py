@@ -365,3 +365,45 @@ def test_build_dataset_real_pipeline(tmp_path):
     assert s2.n_done_before == 1
     after = _tree(out)
     assert {k: v for k, v in after.items() if "SHAPES" not in k} == {k: v for k, v in before.items() if "SHAPES" not in k}
+
+
+def test_given_depth_maps_and_bad_size(meshlib, tmp_path):
+    from augkit.augment import render_dataset
+    from augkit.depth import complete_depth
+    from augkit.errors import KittiFormatError
+    from augkit.kitti import load_frame, write_depth
+
+    dd = tmp_path / "depth"
+    f = load_frame(KITTI_ROOT, "000004")
+    write_depth(dd / "000004.png", complete_depth(f.calib.velo_to_rect(f.points_velo), f.calib.P2, f.image_size))
+    out = tmp_path / "o"
+    render_dataset(KITTI_ROOT, meshlib, out, frames=["000004"], depth_dir=dd, progress=False)
+    rec = _records(out)[0]
+    assert rec["depth_source"] == "given" and rec["cars"]
+    write_depth(dd / "000004.png", np.zeros((10, 20), np.float32))
+    with pytest.raises(KittiFormatError, match="000004.png.*20 x 10"):
+        render_dataset(KITTI_ROOT, meshlib, tmp_path / "o2", frames=["000004"], depth_dir=dd, progress=False)
+
+
+def test_dontcare_noise_changes_only_dontcare_and_cars(meshlib, renderer, tmp_path):
+    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment.composite import rect_slices
+    from augkit.augment.dataset import frame_rng, scene_depth_of
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import load_frame
+
+    f = load_frame(KITTI_ROOT, "000001")
+    dc = np.nonzero(f.labels.type == "DontCare")[0]
+    assert len(dc)
+    lib = MeshLibrary(meshlib)
+    renderer.resize(*f.image_size)
+    res = augment_frame(f, lib, AugmentConfig(dontcare_noise=True), rng=frame_rng(0, f.frame_id), renderer=renderer,
+                        scene_depth=scene_depth_of(f, None)[0])
+    inside = np.zeros(f.image.shape[:2], bool)
+    for k in dc:
+        rs, cs = rect_slices(f.labels.bbox[k], f.image_size)
+        inside[rs, cs] = True
+    cars = res.mask > len(f.labels)
+    changed = (res.image != f.image).any(2)
+    assert changed[inside & ~cars].mean() > 0.9
+    assert not changed[~inside & ~cars].any()
