@@ -155,12 +155,13 @@ def make_scenes(cars, out_root: Path, seed: int = 0):
     for s in range(0, len(cars), CARS_PER_SCENE):
         idx = list(range(s, min(s + CARS_PER_SCENE, len(cars))))
         boxes = []
+        thirds = rng.permutation(3)  # each car in its own third of the view: some overlap, not a queue
         for j, ci in enumerate(idx):
             rec = cars[ci][0]
             l, h, w = rec.dims_lhw
             for _ in range(200):
                 z = rng.uniform(*[(6, 12), (12, 22), (20, 32)][j % 3])
-                x = rng.uniform(-0.35, 0.35) * z
+                x = rng.uniform(-0.36 + 0.24 * thirds[j], -0.36 + 0.24 * (thirds[j] + 1)) * z
                 ry = rng.choice([np.pi / 2, -np.pi / 2]) + rng.normal(0, 0.15) if rng.random() < 0.5 else rng.uniform(-np.pi, np.pi)
                 ry = float((ry + np.pi) % (2 * np.pi) - np.pi)
                 b = np.array([x, ground_y, z, h, w, l, ry])
@@ -241,8 +242,14 @@ def main() -> None:
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--sweep", action="store_true", help="also sweep the objective's weights (slow)")
     ap.add_argument("--quick", action="store_true", help="only the default fit (no LIDAR-only / mask-only / refine)")
+    ap.add_argument("--real", action="store_true",
+                    help="instead: the bundled real frames with --space (default: the bundled space), the README "
+                         "table and the docs/ previews")
+    ap.add_argument("--space", default=None, help="shape space for --real")
     args = ap.parse_args()
     use_cache = not args.no_cache
+    if args.real:
+        return real_frames(args.space, args.workers)
 
     from augkit.annotate import AnnotateConfig, annotate_frames
     from augkit.annotate.pipeline import with_weights
@@ -254,7 +261,13 @@ def main() -> None:
     cars = test_assets()
     true_tsdf = [tsdf_cached(r, m, space.grid, use_cache) for r, m in cars]
     root = CACHE / "scenes"
-    scenes = make_scenes(cars, root)
+    key = _code_hash("augkit/sim/lidar.py", "bench/bench_annotate.py") + str([r.name for r, _ in cars])
+    stamp = root / "scenes.json"
+    if use_cache and stamp.is_file() and json.loads(stamp.read_text())["key"] == key:
+        scenes = [(f, [tuple(p) for p in pairs]) for f, pairs in json.loads(stamp.read_text())["scenes"]]
+    else:
+        scenes = make_scenes(cars, root)
+        stamp.write_text(json.dumps({"key": key, "scenes": scenes}))
     print(f"space {space_path.name} ({len(space.names)} assets, built in {t_build:.0f} s); "
           f"{len(cars)} unseen test cars in {len(scenes)} scenes; setup {time.perf_counter() - t0:.0f} s", flush=True)
 
@@ -281,6 +294,7 @@ def main() -> None:
     if not args.quick:
         variants["LIDAR only"] = with_weights(base, use_mask=False)
         variants["mask only"] = with_weights(base, use_lidar=False)
+        variants["plain greedy"] = with_weights(base, search="plain")
         variants["fit + --refine"] = AnnotateConfig(refine=True)
     if args.sweep:
         for wp in (0.0, 0.25, 1.0, 2.0):
@@ -306,7 +320,8 @@ def main() -> None:
             row[name] = shape_scores(space, np.array(rr["latent"]), cars[row["ci"]][1], true_tsdf[row["ci"]],
                                      np.asarray(cars[row["ci"]][0].dims_lhw))
             row[name + "/rec"] = rr
-        secs[name] = (wall / len(recs), float(np.median([r["seconds"] for r in recs])))
+        secs[name] = (wall / len(recs), float(np.median([r["seconds"] for r in recs])),
+                      float(np.median([r["decodes"] for r in recs])))
         print(f"  ran {name}: {wall:.1f} s for {len(recs)} instances", flush=True)
 
     cols = ["median_all", "best_median", "box", "encoder", "ceiling"] + list(variants)
@@ -328,12 +343,66 @@ def main() -> None:
             med = np.array([r["median_all"][0] for r in rows])
             worse = (ch - med).max()
             extra = (f"  beats median on {int((ch < med).sum())}/{len(rows)} cars; worst loss {100 * worse:+.2f} cm; "
-                     f"{secs[c][0]:.2f} s/instance wall, median seconds {secs[c][1]:.2f}")
+                     f"{secs[c][0]:.2f} s/instance wall (median {secs[c][1]:.2f} s, {secs[c][2]:.0f} decodes)")
         print(f"  {short.get(c, c):<22} {100 * ch.mean():6.2f} cm  IoU {io.mean():.3f}{extra}")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; torch threads 2 (workers {args.workers})")
     summary = {c: {"chamfer_cm": float(100 * np.mean([r[c][0] for r in rows])),
                    "iou": float(np.mean([r[c][1] for r in rows]))} for c in cols}
     (CACHE / "summary.json").write_text(json.dumps(summary, indent=1))
+
+
+def real_frames(space_path, workers: int) -> None:
+    """Annotate the bundled KITTI frames; print the per-car table of fit vs mean shape; write docs/ previews."""
+    import cv2
+
+    from augkit.annotate import annotate_frames
+    from augkit.kitti import list_frames
+    from augkit.resources import bundled_kitti_root
+
+    root = bundled_kitti_root()
+    ids = list_frames(root)
+    out = CACHE / "real" / "SHAPES.jsonl"
+    prev = CACHE / "real" / "preview"
+    for p in (out, out.with_name(out.name + ".partial")):
+        p.unlink(missing_ok=True)
+    t = time.perf_counter()
+    recs = annotate_frames(root, ids, out, space_path=space_path, workers=workers, preview_dir=prev, progress=False)
+    wall = time.perf_counter() - t
+    print(f"{len(recs)} cars of {len(ids)} bundled frames in {wall:.1f} s ({wall / len(recs):.2f} s/car incl. previews; "
+          f"median fit {np.median([r['seconds'] for r in recs]):.2f} s, {np.median([r['decodes'] for r in recs]):.0f} decodes)")
+    print("\n| frame | line | points | mask | points-to-surface fit / mean (cm) | mask IoU fit / mean | start | quality |")
+    print("|---|---|---|---|---|---|---|---|")
+
+    def cm(x):
+        return "-" if x is None else f"{100 * x:.1f}"
+
+    def iou(x):
+        return "-" if x is None else f"{x:.3f}"
+
+    for r in recs:
+        m = r["mean_shape"]
+        q = "ok" if r["quality"]["ok"] else r["quality"]["reason"]
+        print(f"| {r['frame']} | {r['label_index']} | {r['n_points']} | {r['mask_source']} | "
+              f"{cm(r['points_to_surface_m'])} / {cm(m['points_to_surface_m'])} | {iou(r['mask_iou'])} / {iou(m['mask_iou'])} | "
+              f"{r['start_median']} | {q} |")
+    both = [r for r in recs if r["points_to_surface_m"] is not None and r["mean_shape"]["points_to_surface_m"] is not None]
+    if both:
+        better = sum(r["points_to_surface_m"] < r["mean_shape"]["points_to_surface_m"] for r in both)
+        print(f"\nfit closer to the points than the mean shape on {better}/{len(both)} cars; median "
+              f"{100 * np.median([r['points_to_surface_m'] for r in both]):.1f} cm vs "
+              f"{100 * np.median([r['mean_shape']['points_to_surface_m'] for r in both]):.1f} cm")
+    ious = [r for r in recs if r["mask_iou"] is not None and r["mean_shape"]["mask_iou"] is not None]
+    if ious:
+        print(f"mask IoU: fit {np.mean([r['mask_iou'] for r in ious]):.3f} vs mean shape "
+              f"{np.mean([r['mean_shape']['mask_iou'] for r in ious]):.3f} (average over {len(ious)} cars)")
+    docs = REPO / "docs"
+    for fid in ("000008", "000004"):
+        img = cv2.imread(str(prev / f"{fid}.png"))
+        if img is None:
+            continue
+        small = cv2.resize(img, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(docs / f"annotate_{fid}.png"), small, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        print(f"wrote docs/annotate_{fid}.png ({(docs / f'annotate_{fid}.png').stat().st_size // 1024} kB)")
 
 
 if __name__ == "__main__":

@@ -134,7 +134,9 @@ def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: st
             res = refine_gradient(prob, space, res, starts[res.start])
         latent, start, obj, terms, tsdf = res.latent, res.start, res.objective, res.terms, res.tsdf
         mean_obj = res.start_objectives["all"]
+        n_dec = res.n_decodes
     else:
+        n_dec = 1
         latent = starts["all"] / np.linalg.norm(starts["all"])
         tsdf = space.decode_tsdf(latent)[0]
         obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
@@ -169,6 +171,7 @@ def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: st
         "points_to_surface_m": _r(p2s, 4),
         "quality": {"ok": not reasons, "reason": "; ".join(reasons)},
         "mean_shape": {"objective": _r(mean_obj, 8), "mask_iou": _r(m_iou, 4), "points_to_surface_m": _r(m_p2s, 4)},
+        "decodes": int(n_dec),
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return ShapeFit(rec, mesh, mask, box)

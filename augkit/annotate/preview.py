@@ -2,8 +2,8 @@
 
 Top: the image, each instance's mask tinted in its colour and the fitted shape's silhouette
 outlined (white when ``quality.ok``, red otherwise), its label line and points-to-surface
-distance written above its box. Bottom: bird's-eye view (x right, z up the page, 12 px/m,
-0-50 m) of the scan in grey, each car's points in its colour, the label box in grey and the
+distance written above its box. Bottom: bird's-eye view (x right, z up the page,
+scaled to span the fitted cars) of the scan in grey, each car's points in its colour, the label box in grey and the
 fitted mesh's footprint outline in its colour.
 """
 
@@ -17,8 +17,12 @@ _COLOURS = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 1
             (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212)]
 
 
-def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float = 12.0, depth_m: float = 50.0) -> None:
-    """Write the preview PNG of one frame (atomically)."""
+def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float | None = None,
+                 depth_m: float | None = None) -> None:
+    """Write the preview PNG of one frame (atomically).
+
+    The bird's-eye view spans the fitted cars (plus 5 m) unless ``px_per_m`` / ``depth_m`` are given.
+    """
     import cv2
 
     from augkit.annotate.pipeline import mesh_silhouette
@@ -46,11 +50,16 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
         txt = f"#{f.record['label_index']} " + ("" if p2s is None else f"{100 * p2s:.1f}cm")
         cv2.putText(img, txt, (int(x1), max(12, int(y1) - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
                     cv2.LINE_AA)
+    xs = [float(f.box[0]) for f in fits] or [0.0]
+    far = max([float(f.box[2]) for f in fits] or [40.0])
+    x0 = 0.5 * (min(xs) + max(xs))
+    depth_m = depth_m or min(80.0, far + 6.0)
+    px_per_m = px_per_m or float(np.clip(min(W / (max(xs) - min(xs) + 14), 600 / depth_m), 4, 40))
     bh = int(depth_m * px_per_m)
     bev = np.zeros((bh, W, 3), np.uint8)
 
     def to_px(x, z):
-        return np.stack([W / 2 + x * px_per_m, bh - 1 - z * px_per_m], -1)
+        return np.stack([W / 2 + (x - x0) * px_per_m, bh - 1 - z * px_per_m], -1)
 
     if frame.points_velo is not None:
         p = frame.calib.velo_to_rect(frame.points_velo)
@@ -73,7 +82,8 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
             v = np.asarray(f.mesh.vertices) @ yaw_to_matrix(f.box[6]).T + f.box[:3]
             hull = cv2.convexHull(np.rint(to_px(v[:, 0], v[:, 2]) * 4).astype(np.int32))
             cv2.polylines(bev, [hull], True, col, 1, cv2.LINE_AA, shift=2)
-    cv2.putText(bev, f"{frame_id}: BEV 0-{depth_m:.0f} m, scan grey, label boxes grey, fitted footprints coloured",
+    cv2.putText(bev, f"{frame_id}: BEV 0-{depth_m:.0f} m ({px_per_m:.0f} px/m): scan grey, label boxes grey, "
+                     "fitted footprints coloured",
                 (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (220, 220, 220), 1, cv2.LINE_AA)
     out = np.concatenate([img, bev], 0)
     with atomic_path(out_png) as tmp:
