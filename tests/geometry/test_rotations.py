@@ -101,7 +101,8 @@ def test_ray_rotation_is_scipys_shortest_arc(x, y, z):
     R = rot.ray_rotation(t)
     np.testing.assert_allclose(R, ref.as_matrix(), atol=1e-9)
     # the shortest arc: its angle is the angle between the optical axis and the ray
-    assert np.isclose(Rotation.from_matrix(R).magnitude(), np.arccos(np.clip(d[2], -1, 1)), atol=1e-9)
+    # (atan2, not arccos: arccos loses half the digits for rays near the optical axis)
+    assert np.isclose(Rotation.from_matrix(R).magnitude(), np.arctan2(np.hypot(d[0], d[1]), d[2]), atol=1e-9)
     # ego <-> allo round trip with a yaw
     R_ego = rot.yaw_to_matrix(0.4)
     np.testing.assert_allclose(rot.allo_to_ego(rot.ego_to_allo(R_ego, t), t), R_ego, atol=1e-12)
