@@ -218,9 +218,10 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None) ->
         tr = out / "training"
         if res.changed:
             write_image(tr / "image_2" / f"{frame_id}.png", res.image)
-        else:
+            atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
+        else:  # written unchanged: the input's bytes
             _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
-        atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
+            _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
         write_depth(tr / "depth_2" / f"{frame_id}.png", res.depth)
         write_mask(tr / "mask_2" / f"{frame_id}.png", res.mask)
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")

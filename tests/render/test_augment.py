@@ -313,7 +313,7 @@ def test_frame_without_velodyne_skipped_or_ground_height(meshlib, tmp_path):
     assert s.n_unchanged == 1 and rec["status"] == "unchanged" and "--ground-height" in rec["reason"]
     src = KITTI_PARTIAL / "training"
     assert (out / "training" / "image_2" / "000007.png").read_bytes() == (src / "image_2" / "000007.png").read_bytes()
-    assert (out / "training" / "label_2" / "000007.txt").read_text().split() == (src / "label_2" / "000007.txt").read_text().split()
+    assert (out / "training" / "label_2" / "000007.txt").read_bytes() == (src / "label_2" / "000007.txt").read_bytes()
     assert not (out / "training" / "velodyne").exists()
     out2 = tmp_path / "height"
     s = render_dataset(KITTI_PARTIAL, meshlib, out2, cfg=AugmentConfig(ground_height=1.65), progress=False)
