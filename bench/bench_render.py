@@ -7,8 +7,8 @@ Prints, from one run on the bundled frames:
   ``OffscreenRenderer``, full frame, one flat colour + depth pass with its default 4x MSAA),
   rendered in the same process right after each frame: the overhead ratio is end-to-end time
   per frame over that bare render time;
-* frames/s of ``render_dataset`` with ``--workers 1`` and ``2`` on a 20-frame root (the 5
-  bundled frames under 4 ids each), spawn start-up included.
+* frames/s of ``render_dataset`` with ``--workers 1`` and ``2`` on a 40-frame root (the 5
+  bundled frames under 8 ids each), spawn start-up included.
 
 The mesh library is ``$AUGKIT_BENCH_MESHLIB`` if set (e.g. an extract-meshes output),
 otherwise a toy library of 4 textured cars of 26k faces each (tests/render/_meshlib.py).
@@ -137,7 +137,7 @@ def main() -> None:
     big = tmp / "kitti20" / "training"
     for sub, ext in (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin")):
         (big / sub).mkdir(parents=True)
-        for j in range(4):
+        for j in range(8):
             for fid in frames:
                 os.symlink(resolve_root(root) / sub / f"{fid}.{ext}", big / sub / f"{j}{fid[1:]}.{ext}")
     rates = {}
@@ -146,7 +146,7 @@ def main() -> None:
         t0 = time.perf_counter()
         s = D.render_dataset(big.parent, lib_dir, o, cfg=cfg, workers=w, progress=False)
         rates[w] = s.n_frames / (time.perf_counter() - t0)
-    print(f"render_dataset on 20 frames: --workers 1 {rates[1]:.2f} frames/s, --workers 2 {rates[2]:.2f} frames/s "
+    print(f"render_dataset on 40 frames: --workers 1 {rates[1]:.2f} frames/s, --workers 2 {rates[2]:.2f} frames/s "
           f"(x{rates[2] / rates[1]:.2f}; spawn start-up included)")
 
 
