@@ -69,6 +69,23 @@ def lifting(steps: int = 3000, seeds: int = 10) -> None:
     for k in W[0]:
         v = np.array([w[k] for w in W])
         print(f"  {k:10s} {v.min():.3f} / {np.median(v):.3f} / {v.max():.3f}   (max/min {v.max() / v.min():.1f})")
+    # The same components competing for shared parameters (rank-2 codes over all bundled cars):
+    # here the objective decides where the residual goes, and weighting matters.
+    from augkit.train.lifting_experiment import run_competing_experiment
+
+    B, P, R = [], [], []
+    for fid in list_frames(root):
+        fr = load_frame(root, fid)
+        lb = fr.labels.select(fr.labels.type == "Car")
+        B += list(lb.boxes)
+        R += list(lb.bbox)
+        P += [fr.calib.P2] * len(lb)
+    ccfg = LiftingExperimentConfig(steps=1500, lr=0.01)
+    print(f"competing components: {len(B)} cars share a bias and a rank-2 basis, 3 seeds, lr {ccfg.lr}, {ccfg.steps} steps")
+    for obj in ("lifting", "separate", "weighted"):
+        e = np.array([run_competing_experiment(B, P, R, obj, s, rank=2, cfg=ccfg)[-1] for s in range(3)])
+        print(f"  {obj:10s} mean corner error over cars: per seed " + " / ".join(f"{v:.3f}" for v in e.mean(1))
+              + f" m; median car {np.median(e):.3f} m, worst car {e.max():.2f} m")
     out = REPO / "docs" / "train_lifting.png"
     plot_lifting_experiment(results, out, title=f"ROI-10D lifting, fixed RoI and box (000004 car 0, z = {box[2]:.1f} m), {seeds} random starts")
     print(f"wrote {out.relative_to(REPO)} ({out.stat().st_size // 1024} kB)")

@@ -200,3 +200,51 @@ def plot_lifting_experiment(results: list[LiftingExperimentResult], path, *, tit
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
+
+
+def run_competing_experiment(boxes, P2s, rois, objective: Objective, seed: int, *, rank: int = 2,
+                             cfg: LiftingExperimentConfig = LiftingExperimentConfig()) -> np.ndarray:
+    """The same components for several boxes, *competing* for shared parameters.
+
+    The 10 lifting components of box ``i`` are ``b + A_i @ B`` (a shared bias ``b`` (10,),
+    a per-box code ``A_i`` (rank,) and a shared basis ``B`` (rank, 10)): with ``rank`` below
+    what the boxes need, no objective can fit all of them, and the objective decides where the
+    residual error goes — as the shared features of a network do. Returns the (steps + 1, N)
+    mean corner errors (metres).
+    """
+    tg = [box_to_allo_targets(np.asarray(b)[None], P) for b, P in zip(boxes, P2s)]
+    N = len(tg)
+    cs, ss = zip(*[_roi_params(r, t["uv"][0]) for r, t in zip(rois, tg)])
+    t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float64)
+    centre, size, P = t(np.stack(cs)), t(np.stack(ss)), t(np.stack(P2s))
+    mean = t(CAR_MEAN_WHL)
+    gt_x = t(np.stack([np.concatenate([g["q_allo"][0], (g["uv"][0] - c) / s, g["depth"], g["dims_whl"][0] - CAR_MEAN_WHL])
+                       for g, c, s in zip(tg, cs, ss)]))
+    gt_c = t(np.stack([g["corners"][0] for g in tg]))
+    g = torch.Generator().manual_seed(seed)
+    b = torch.tensor([1.0, 0, 0, 0, 0, 0, 20.0, 0, 0, 0], dtype=torch.float64).requires_grad_(True)
+    A = (0.1 * torch.randn(N, rank, generator=g, dtype=torch.float64)).requires_grad_(True)
+    B = (0.1 * torch.randn(rank, 10, generator=g, dtype=torch.float64)).requires_grad_(True)
+    W = [jacobian_weights(bx, Pi, r) for bx, Pi, r in zip(boxes, P2s, rois)]
+    wq, wc, wz, we = (t([w[k] for w in W]) if objective == "weighted" else torch.ones(N, dtype=torch.float64) for k in COMPONENTS)
+    opt = torch.optim.SGD([b, A, B], lr=cfg.lr, momentum=cfg.momentum)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [int(0.6 * cfg.steps), int(0.85 * cfg.steps)], 0.1)
+    err = np.zeros((cfg.steps + 1, N))
+    for it in range(cfg.steps + 1):
+        x = b + A @ B
+        q, c, z, e = x[:, :4], x[:, 4:6], x[:, 6], x[:, 7:]
+        corners = lift_allocentric(q, centre + c * size, z.clamp_min(1.0), mean + e, P)
+        per = lifting_loss(corners, gt_c)
+        err[it] = per.detach().numpy()
+        if it == cfg.steps:
+            break
+        if objective == "lifting":
+            loss = per.sum()
+        else:
+            loss = (wq * quat_distance(q, gt_x[:, :4]) + wc * (c - gt_x[:, 4:6]).abs().sum(-1)
+                    + wz * (z - gt_x[:, 6]).abs() + we * (e - gt_x[:, 7:]).abs().sum(-1)).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+    return err
