@@ -17,7 +17,6 @@ Timings on a shared machine vary; the load average is printed beside them.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import tempfile
@@ -78,11 +77,9 @@ def main() -> None:
     # -- in-process, per stage -------------------------------------------------------------
     out = tmp / "out"
     out.mkdir()
-    D._init_worker(lib, cfg, str(D.resolve_root(root)) if hasattr(D, "resolve_root") else str(root / "training"),
-                   str(out), 0, None, False, None)
     from augkit.kitti import resolve_root
 
-    D._STATE["root"] = resolve_root(root)
+    D._init_worker(lib, cfg, str(resolve_root(root)), str(out), 0, None, False, None)
     pr = off = None
     stages: dict = {}
     e2e, bare, n_cars = [], [], []

@@ -292,7 +292,7 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     KittiFormatError : a bad input file (names it; frames done before stay valid).
     """
     from augkit.augment.meshlib import MeshLibrary
-    from augkit.kitti import list_frames, resolve_root, write_split
+    from augkit.kitti import list_frames, resolve_root
 
     t_start = time.perf_counter()
     root = resolve_root(kitti_root)

@@ -2,7 +2,6 @@
 byte-reproducibility (workers, shards, kill + resume) and bad input."""
 
 import json
-import os
 import shutil
 import signal
 import subprocess

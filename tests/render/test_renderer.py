@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from augkit.geometry import backproject, box_to_corners, corners_to_box2d, yaw_to_matrix
-from tests.conftest import FRAMES, KITTI_ROOT
+from tests.conftest import FRAMES
 from tests.render.conftest import box_mesh
 
 pytestmark = pytest.mark.render
