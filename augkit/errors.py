@@ -60,3 +60,11 @@ class MeshLibraryError(AugkitError, ValueError):
 
 class RenderError(AugkitError, ValueError):
     """render / build-dataset cannot run on this input (OUT inside ROOT, bad shard, settings that disagree with OUT)."""
+
+
+class TrainConfigError(AugkitError, ValueError):
+    """A trainer config or checkpoint does not fit (unknown key, wrong type, another model's checkpoint)."""
+
+
+class TrainingDataError(AugkitError, ValueError):
+    """The training data cannot train the model (no car in any frame, a non-finite loss)."""

@@ -182,7 +182,7 @@ def overfit(iters: int) -> None:
 
     from augkit.resources import bundled_kitti_root
     from augkit.train.config import cpu_smoke, override
-    from augkit.train.trainer import _save_checkpoint, build_model, make_optimizer, plot_loss_curve, train
+    from augkit.train.trainer import _save_checkpoint, build_model, make_optimizer, train
 
     root = bundled_kitti_root()
     # Overfitting is the point here: no flips, no scale jitter.

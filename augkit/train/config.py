@@ -17,11 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from augkit.errors import AugkitError
+from augkit.errors import TrainConfigError
 
-
-class TrainConfigError(AugkitError, ValueError):
-    """A trainer config or checkpoint does not fit (unknown key, wrong type, other model)."""
+__all__ = ["PRESETS", "TrainConfig", "TrainConfigError", "cpu_smoke", "load_config", "override", "paper_gpu"]
 
 
 @dataclass(frozen=True)
@@ -167,7 +165,9 @@ def _coerce(name: str, value, default, path):
             raise TrainConfigError(f"{path}: {name} must be true or false, got {value!r}")
         return value
     if isinstance(default, (int, float)) and not isinstance(value, bool) and isinstance(value, (int, float)):
-        return type(default)(value) if isinstance(default, float) or float(value).is_integer() else value
+        if isinstance(default, int) and not float(value).is_integer():
+            raise TrainConfigError(f"{path}: {name} must be an integer, got {value!r}")
+        return type(default)(value)
     if isinstance(default, dict):
         if not isinstance(value, dict) or set(value) - set(default):
             raise TrainConfigError(f"{path}: {name} keys must be among {sorted(default)}, got {value!r}")
@@ -183,7 +183,14 @@ def override(cfg: TrainConfig, values: dict, source: str = "<overrides>") -> Tra
     unknown = sorted(set(values) - set(names))
     if unknown:
         raise TrainConfigError(f"{source}: unknown config key(s) {', '.join(unknown)}; valid: {', '.join(names)}")
-    return dataclasses.replace(cfg, **{k: _coerce(k, v, getattr(cfg, k), source) for k, v in values.items()})
+    out = dataclasses.replace(cfg, **{k: _coerce(k, v, getattr(cfg, k), source) for k, v in values.items()})
+    if len(out.classes) != 1:
+        raise TrainConfigError(f"{source}: classes must name one class (the 3D heads and class mean are per class), got {list(out.classes)}")
+    if out.depth_source == "folder" and not out.depth_folder:
+        raise TrainConfigError(f"{source}: depth_source 'folder' needs depth_folder")
+    if out.depth_source not in ("auto", "lidar", "depth_2", "folder"):
+        raise TrainConfigError(f"{source}: depth_source must be auto, lidar, depth_2 or folder, got {out.depth_source!r}")
+    return out
 
 
 def load_config(path: str | os.PathLike | None, preset: str = "cpu_smoke") -> TrainConfig:

@@ -6,7 +6,6 @@ depth stream's map by the frame's completed LIDAR where it has a value; it is ne
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -24,13 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from augkit.errors import AugkitError
+from augkit.errors import TrainConfigError, TrainingDataError
 from augkit.io import atomic_path, atomic_write_text
-from augkit.train.config import TrainConfig, TrainConfigError
-
-
-class TrainingDataError(AugkitError, ValueError):
-    """The training data cannot be used (no cars at all, unreadable shapes file)."""
+from augkit.train.config import TrainConfig
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,14 @@ def test_config_presets_and_overrides(tmp_path):
         load_config(bad)
     with pytest.raises(TrainConfigError, match="widths must be a list"):
         override(TrainConfig(), {"widths": 3})
+    with pytest.raises(TrainConfigError, match="max_iters must be an integer"):
+        override(TrainConfig(), {"max_iters": 2.5})
+    with pytest.raises(TrainConfigError, match="classes must name one class"):
+        override(TrainConfig(), {"classes": ["Car", "Van"]})
+    from augkit.train.trainer import config_from_dict
+
+    assert config_from_dict(paper.to_dict()) == paper  # a checkpoint's config round-trips
+    assert paper.model_signature() != TrainConfig().model_signature()
 
 
 def test_train_resume_same_numbers_then_predict_and_evaluate(tmp_path, tiny_config, kitti_root):
@@ -108,6 +116,13 @@ def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
     r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(other), "--resume")
     assert r.exit_code == 2 and "checkpoint is from another model config (differs in fpn_channels" in r.output
     assert len(r.output.strip().splitlines()) == 1
+    # Frames without a single car: nothing to train, said before any iteration.
+    ped = tmp_path / "ped" / "training"
+    for sub, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt")):
+        (ped / sub).mkdir(parents=True)
+        shutil.copy(kitti_root / "training" / sub / f"000000.{ext}", ped / sub)
+    r = _cli("train", "--data", str(tmp_path / "ped"), "--out", str(tmp_path / "r2"), "--config", str(tiny_config))
+    assert r.exit_code == 2 and "no Car label in the 1 frames" in r.output and not (tmp_path / "r2" / "checkpoint.pt").exists()
     # predict needs neither labels nor LIDAR: the image and the calib only.
     r = _cli("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tmp_path / "nolab"), "--out", str(tmp_path / "p0"))
     assert r.exit_code == 0 and "5 frames" in r.output, r.output
