@@ -29,6 +29,11 @@ class KittiFormatError(AugkitError, ValueError):
             where = f"{where}:{line}"
         super().__init__(f"{where}: {message}")
 
+    def __reduce__(self):
+        # Worker processes send exceptions back pickled; the default reduce would call
+        # __init__ with the formatted message only.
+        return (self.__class__, (self.path, self.reason, self.line))
+
 
 class EmptyIsosurfaceError(AugkitError, ValueError):
     """A TSDF has no zero crossing, so marching cubes has no surface to extract."""

@@ -406,3 +406,17 @@ def test_dontcare_noise_changes_only_dontcare_and_cars(meshlib, renderer, tmp_pa
     changed = (res.image != f.image).any(2)
     assert changed[inside & ~cars].mean() > 0.9
     assert not changed[~inside & ~cars].any()
+
+
+def test_bad_frame_in_a_worker_is_one_line(meshlib, tmp_path):
+    """A truncated scan met in a spawned worker comes back as the one-line error naming it."""
+    root = tmp_path / "kitti" / "training"
+    for sub in ("image_2", "label_2", "calib", "velodyne"):
+        shutil.copytree(KITTI_ROOT / "training" / sub, root / sub)
+    v = root / "velodyne" / "000002.bin"
+    v.write_bytes(v.read_bytes()[:-6])
+    r = _cli(["render", "--kitti", str(root.parent), "--meshes", str(meshlib), "--out", str(tmp_path / "o"),
+              "--workers", "2"])
+    assert r.returncode == 2, r.stderr
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("augkit:")]  # (the rest is the progress bar)
+    assert len(err) == 1 and "000002.bin" in err[0] and "truncated" in err[0] and "Traceback" not in r.stderr
