@@ -135,6 +135,10 @@ class Renderer:
         self.last_passes = 0
         self._use_crop = True  # tests switch it off to prove the window changes no pixel
         self._one_pass = True  # tests switch it off to compare with the two-pass (SEG) render
+        if not self._offscreen._platform.supports_framebuffers():
+            # OSMesa: pyrender remakes the context whenever the viewport changes size and
+            # reads back RGB only, so render the full frame in two passes.
+            self._use_crop = self._one_pass = False
 
     # -- public ------------------------------------------------------------------------
 
@@ -197,8 +201,16 @@ class Renderer:
             with _single_sample(pr):
                 if one_pass:
                     rgba, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT | pr.RenderFlags.RGBA)
-                    c, inst = rgba[..., :3], rgba[..., 3].astype(np.int32)
-                else:
+                    if rgba.shape[2] == 4:
+                        c, inst = rgba[..., :3], rgba[..., 3].astype(np.int32)
+                    else:  # platforms without framebuffers (OSMesa) read back RGB only
+                        self._one_pass = one_pass = False
+                        for n in nodes:
+                            for prim in n.mesh.primitives:
+                                f = np.array(prim.material.baseColorFactor, dtype=np.float64)
+                                f[3] = 1.0
+                                prim.material.baseColorFactor = f
+                if not one_pass:
                     c, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT)
                     seg = {n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
                            for k, n in enumerate(nodes)}

@@ -179,3 +179,65 @@ def test_translucent_texture_takes_two_passes(renderer, frames):
     m.visual = trimesh.visual.TextureVisuals(uv=np.full((len(m.vertices), 2), 0.5), image=Image.fromarray(tex))
     L = renderer.render([(m, _T(box))], f.calib.P2)
     assert renderer.last_passes == 2 and set(np.unique(L.instance)) == {0, 1}
+
+
+def _run_py(code, **env):
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    e = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
+    e.update(env)
+    return subprocess.run([sys.executable, "-c", code], cwd=REPO, env=e, capture_output=True, text=True, timeout=120)
+
+
+def test_osmesa_fallback_draws_the_same_pixels(renderer, frames, tmp_path):
+    """With EGL unusable (no device 99) the platform falls back to OSMesa, which draws what EGL draws."""
+    import shutil
+
+    if not __import__("ctypes.util").util.find_library("OSMesa"):
+        pytest.skip("libOSMesa not installed")
+    f = frames["000008"]
+    box = f.labels.boxes[3]
+    renderer.resize(*f.image_size)
+    ref = renderer.render([(box_mesh(box), _T(box))], f.calib.P2)
+    np.save(tmp_path / "box.npy", box)
+    code = (
+        "import numpy as np\n"
+        "from augkit.render import Renderer, T_from_box, select_backend\n"
+        "from augkit.kitti import load_frame\n"
+        "from tests.render.conftest import box_mesh\n"
+        "f = load_frame('data/kitti', '000008')\n"
+        f"box = np.load({str(tmp_path / 'box.npy')!r})\n"
+        "r = Renderer(*f.image_size)\n"
+        "L = r.render([(box_mesh(box), T_from_box(box))], f.calib.P2)\n"
+        f"np.save({str(tmp_path / 'inst.npy')!r}, L.instance); np.save({str(tmp_path / 'depth.npy')!r}, L.depth)\n"
+        "print(select_backend(), r.backend)\n"
+    )
+    r = _run_py(code, EGL_DEVICE_ID="99")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["osmesa", "osmesa"]
+    inst = np.load(tmp_path / "inst.npy")
+    assert (inst != ref.instance).mean() < 1e-4  # two rasterisers may differ on exact-edge pixels
+    both = (inst > 0) & (ref.instance > 0)
+    assert np.abs(np.load(tmp_path / "depth.npy")[both] - ref.depth[both]).max() < 1e-3
+    shutil.rmtree(tmp_path)
+
+
+def test_no_backend_is_one_clear_error():
+    code = (
+        "import os\n"
+        "import augkit.render.gl as g\n"
+        "os.environ.pop('PYOPENGL_PLATFORM', None)  # chosen when augkit.render was imported\n"
+        "g._egl_works = lambda: False\n"
+        "g._osmesa_works = lambda: False\n"
+        "from augkit.errors import MissingDependencyError\n"
+        "try:\n"
+        "    g.select_backend()\n"
+        "except MissingDependencyError as e:\n"
+        "    print(e)\n"
+    )
+    r = _run_py(code)
+    assert r.returncode == 0 and "no offscreen OpenGL backend works" in r.stdout and "libosmesa6" in r.stdout, r.stderr
