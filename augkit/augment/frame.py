@@ -233,7 +233,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
                                      points_rect=points_sorted, occluders=occ, P2=P2,
                                      image_size=(W, H), cfg=pcfg)
             if reason:
-                record["rejected"].append({"try": tries, **p.to_json(), "reason": reason})
+                record["rejected"].append(_rejected(tries, p, reason))
                 continue
             accepted.append(p)
             accepted_try.append(tries)
@@ -256,7 +256,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
             t0 = tick("composite", t0)
             if bad < 0:
                 break
-            record["rejected"].append({"try": accepted_try[bad], **accepted[bad].to_json(), "reason": why})
+            record["rejected"].append(_rejected(accepted_try[bad], accepted[bad], why))
             used.discard(accepted[bad].mesh.index)
             accepted.pop(bad)
             accepted_try.pop(bad)
@@ -271,7 +271,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     record["tries"] = tries
     t0 = tick("placement", t0)
     if not accepted:
-        record.update(status="unchanged", reason=f"no car fits after {tries} tries")
+        why = "num_cars is 0" if cfg.num_cars == 0 else f"no car fits after {tries} tries"
+        record.update(status="unchanged", reason=why)
         return unchanged_frame(frame, scene_depth, record, input_mask)
 
     # -- composite -----------------------------------------------------------------------------
@@ -336,6 +337,14 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     record.update(status="augmented", reason="")
     tick("composite", t0)
     return AugmentedFrame(out, depth, mask, text, record, True, accepted)
+
+
+def _rejected(try_no: int, p: Placement, reason: str) -> dict:
+    """A rejected try for the manifest (what was tried and why not; kept short: a frame may
+    have dozens)."""
+    j = p.to_json()
+    return {"try": try_no, "mesh": j["mesh"], "box": j["box"], "alpha": j["alpha"], "perturb_deg": j["perturb_deg"],
+            "reason": reason}
 
 
 def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size, window) -> tuple[str, int]:
