@@ -242,6 +242,8 @@ def main() -> None:
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--sweep", action="store_true", help="also sweep the objective's weights (slow)")
     ap.add_argument("--quick", action="store_true", help="only the default fit (no LIDAR-only / mask-only / refine)")
+    ap.add_argument("--try", dest="tries", action="append", default=[],
+                    help="extra fit variant as FIELD=VALUE[,FIELD=VALUE] of FitConfig (repeatable)")
     ap.add_argument("--real", action="store_true",
                     help="instead: the bundled real frames with --space (default: the bundled space), the README "
                          "table and the docs/ previews")
@@ -261,7 +263,10 @@ def main() -> None:
     cars = test_assets()
     true_tsdf = [tsdf_cached(r, m, space.grid, use_cache) for r, m in cars]
     root = CACHE / "scenes"
-    key = _code_hash("augkit/sim/lidar.py", "bench/bench_annotate.py") + str([r.name for r, _ in cars])
+    import inspect
+
+    key = (_code_hash("augkit/sim/lidar.py") + hashlib.sha1(inspect.getsource(make_scenes).encode()).hexdigest()[:10]
+           + str([r.name for r, _ in cars]))
     stamp = root / "scenes.json"
     if use_cache and stamp.is_file() and json.loads(stamp.read_text())["key"] == key:
         scenes = [(f, [tuple(p) for p in pairs]) for f, pairs in json.loads(stamp.read_text())["scenes"]]
@@ -305,6 +310,12 @@ def main() -> None:
             variants[f"w_mirror={wm}"] = with_weights(base, w_mirror=wm)
         for wk in (0.3, 3.0):
             variants[f"w_mask={wk}"] = with_weights(base, w_mask=wk)
+    for t in args.tries:
+        kv = {}
+        for part in t.split(","):
+            k, v = part.split("=")
+            kv[k] = type(getattr(base.fit, k))(float(v) if isinstance(getattr(base.fit, k), (int, float)) and not isinstance(getattr(base.fit, k), bool) else v)
+        variants[t] = with_weights(base, **kv)
     secs = {}
     for name, cfg in variants.items():
         out = CACHE / "runs" / (hashlib.sha1(name.encode()).hexdigest()[:8] + ".jsonl")
