@@ -184,20 +184,14 @@ def scene_depth_of(frame, depth_dir: Path | None, points_rect=None):
     return None, "none"
 
 
-def process_frame(frame_id: str, *, timings: dict | None = None, writer=None) -> dict:
-    """Augment and write one frame (in a worker; state from :func:`_init_worker`); returns its record.
-
-    ``writer``: a ``concurrent.futures`` executor; the PNG encoding and file writing then run
-    there (overlapping the next frame) and the returned record carries the future as
-    ``"_written"`` (the caller must wait for it). The frame's record file is still written
-    last, after its other files.
-    """
-    from augkit.kitti import load_frame, read_mask, write_depth, write_image, write_mask
-    from augkit.render import get_renderer
+def prepare_frame(frame_id: str) -> tuple:
+    """Read one frame and complete its depth (no GL): ``(frame, input_mask, points_rect,
+    depth, source, seconds_load, seconds_depth)``. Runs on a reader thread for the next frame
+    while the current one is rendered."""
+    from augkit.kitti import load_frame, read_mask
 
     st = _STATE
-    root, out = st["root"], st["out"]
-    t = timings if timings is not None else {}
+    root = st["root"]
     t0 = time.perf_counter()
     frame = load_frame(root, frame_id)
     mpath = root / "mask_2" / f"{frame_id}.png"
@@ -205,6 +199,29 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None) ->
     points_rect = None if frame.points_velo is None else frame.calib.velo_to_rect(frame.points_velo)
     t1 = time.perf_counter()
     depth, source = scene_depth_of(frame, st["depth_dir"], points_rect)
+    return frame, input_mask, points_rect, depth, source, t1 - t0, time.perf_counter() - t1
+
+
+def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, prepared=None) -> dict:
+    """Augment and write one frame (in a worker; state from :func:`_init_worker`); returns its record.
+
+    ``writer``: a ``concurrent.futures`` executor; the PNG encoding and file writing then run
+    there (overlapping the next frame) and the returned record carries the future as
+    ``"_written"`` (the caller must wait for it). The frame's record file is still written
+    last, after its other files. ``prepared``: :func:`prepare_frame`'s result (or a future
+    of it) when the caller read the frame ahead.
+    """
+    from augkit.kitti import write_depth, write_image, write_mask
+    from augkit.render import get_renderer
+
+    st = _STATE
+    out = st["out"]
+    t = timings if timings is not None else {}
+    if prepared is None:
+        prepared = prepare_frame(frame_id)
+    elif hasattr(prepared, "result"):
+        prepared = prepared.result()
+    frame, input_mask, points_rect, depth, source, dt_load, dt_depth = prepared
     t2 = time.perf_counter()
     renderer = get_renderer(*frame.image_size)
     res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id),
@@ -235,8 +252,8 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None) ->
         atomic_write_text(out / _RECORDS / f"{frame_id}.json", json.dumps(rec, sort_keys=True) + "\n")
         t["write"] = t.get("write", 0.0) + time.perf_counter() - tw
 
-    t["load"] = t.get("load", 0.0) + t1 - t0
-    t["depth_completion"] = t.get("depth_completion", 0.0) + t2 - t1
+    t["load"] = t.get("load", 0.0) + dt_load
+    t["depth_completion"] = t.get("depth_completion", 0.0) + dt_depth
     t["augment_total"] = t.get("augment_total", 0.0) + t3 - t2
     if writer is None:
         write()
@@ -336,11 +353,15 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
             from concurrent.futures import ThreadPoolExecutor
 
             _init_worker(library, *init[1:], None)
-            # One writer thread: frame i's PNGs are encoded while frame i + 1 is computed.
-            with ThreadPoolExecutor(1) as writer:
+            # One writer thread (frame i's PNGs are encoded while frame i + 1 is computed) and
+            # one reader thread (frame i + 1 is read and its depth completed meanwhile).
+            with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(1) as reader:
                 pending = []
-                for f in todo:
-                    rec = process_frame(f, writer=writer)
+                ahead = reader.submit(prepare_frame, todo[0]) if todo else None
+                for i, f in enumerate(todo):
+                    cur = ahead
+                    ahead = reader.submit(prepare_frame, todo[i + 1]) if i + 1 < len(todo) else None
+                    rec = process_frame(f, writer=writer, prepared=cur)
                     pending.append(rec.pop("_written"))
                     results.append(rec)
                     while len(pending) > 1 or (pending and pending[0].done()):
