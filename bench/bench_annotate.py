@@ -411,7 +411,7 @@ def real_frames(space_path, workers: int) -> None:
         img = cv2.imread(str(prev / f"{fid}.png"))
         if img is None:
             continue
-        small = cv2.resize(img, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+        small = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
         cv2.imwrite(str(docs / f"annotate_{fid}.png"), small, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         print(f"wrote docs/annotate_{fid}.png ({(docs / f'annotate_{fid}.png').stat().st_size // 1024} kB)")
 
