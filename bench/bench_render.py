@@ -145,6 +145,8 @@ def main() -> None:
         rates[w] = s.n_frames / (time.perf_counter() - t0)
     print(f"render_dataset on 40 frames: --workers 1 {rates[1]:.2f} frames/s, --workers 2 {rates[2]:.2f} frames/s "
           f"(x{rates[2] / rates[1]:.2f}; spawn start-up included)")
+    print(f"pipeline ratio (--workers 1: reader and writer threads overlap the render) "
+          f"{1e3 / rates[1]:.1f} ms/frame = {1 / rates[1] / np.mean(bare):.2f}x the bare render")
 
 
 if __name__ == "__main__":
