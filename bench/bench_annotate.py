@@ -24,7 +24,11 @@ TSDF meshed). Fits: LIDAR + mask (the default), LIDAR-only, mask-only, and with
 Everything derived is cached under ``out/bench_cache/annotate/`` (TSDFs, the space, the
 scenes), keyed by the code that made it.
 
-Usage: ``python bench/bench_annotate.py [--workers 1] [--no-cache] [--sweep] [--quick]``
+With ``--set apollo`` (when ``../shared`` has them) the test cars are 12 ApolloScape CAD cars
+left out of a space built from the other 55 (the set-up of the issue's prototype).
+
+Usage: ``python bench/bench_annotate.py [--set bundled|apollo] [--workers 1] [--no-cache] [--sweep] [--quick]
+[--try FIELD=VALUE,...] | --real [--space SPACE]``
 """
 
 from __future__ import annotations
@@ -63,8 +67,23 @@ def _code_hash(*rel) -> str:
 # --------------------------------------------------------------------------------------
 # Assets, TSDFs, the benchmark's space
 # --------------------------------------------------------------------------------------
-def test_assets():
-    """[(AssetRecord, canonical mesh)] of the 12 test cars."""
+def apollo_split():
+    """ApolloScape CAD cars (``../shared``; research use, never written outside the cache):
+    (55 training records, 12 held-out records), a fixed split; ([], []) when absent."""
+    from augkit.shape import assets
+
+    recs = sorted(assets.apolloscape_manifest(), key=lambda r: r.name)
+    test = recs[2::5][:12]
+    names = {r.name for r in test}
+    return [r for r in recs if r.name not in names], test
+
+
+def test_assets(which: str = "bundled"):
+    """[(AssetRecord, canonical mesh)] of the 12 test cars of a set."""
+    if which == "apollo":
+        from augkit.shape import assets
+
+        return [(r, assets.load_asset(r)) for r in apollo_split()[1]]
     from augkit.shape import assets
     from augkit.shape.parametric import parametric_asset
 
@@ -90,8 +109,9 @@ def tsdf_cached(rec, mesh, grid, use_cache: bool) -> np.ndarray:
     return t
 
 
-def bench_space(use_cache: bool):
-    """The space built from the bundled assets minus the held-out CC0 cars (cached)."""
+def bench_space(use_cache: bool, which: str = "bundled"):
+    """The space built without the test cars (cached): the bundled assets minus the held-out
+    CC0 cars, or (``which="apollo"``) the 55 training ApolloScape cars only."""
     from augkit.shape import assets
     from augkit.shape.ae_config import AutoencoderConfig
     from augkit.shape.grid import GridSpec
@@ -101,7 +121,10 @@ def bench_space(use_cache: bool):
     # 2-core machine), mini-batches of 16 and 700 steps: ~10 min once, then cached.
     grid = GridSpec()
     cfg = replace(AutoencoderConfig(), threads=1, batch_size=16, steps=700)
-    recs = [r for r in assets.bundled_manifest() if r.name not in HELD_OUT_CC0]
+    if which == "apollo":
+        recs = apollo_split()[0]
+    else:
+        recs = [r for r in assets.bundled_manifest() if r.name not in HELD_OUT_CC0]
     # Keyed by the assets, grid and config; a cached space the current code cannot decode is rebuilt.
     key = hashlib.sha1(f"{[r.name for r in recs]}|{grid}|{cfg}|{_code_hash('augkit/shape/parametric.py')}".encode()).hexdigest()[:12]
     path = CACHE / f"space_{key}.npz"
@@ -248,6 +271,9 @@ def main() -> None:
                     help="instead: the bundled real frames with --space (default: the bundled space), the README "
                          "table and the docs/ previews")
     ap.add_argument("--space", default=None, help="shape space for --real")
+    ap.add_argument("--set", dest="which", choices=("bundled", "apollo"), default="bundled",
+                    help="test cars: 3 CC0 + 9 parametric left out of a bundled-asset space (default), or 12 "
+                         "ApolloScape CAD cars left out of a space of the other 55 (needs ../shared)")
     args = ap.parse_args()
     use_cache = not args.no_cache
     if args.real:
@@ -259,10 +285,13 @@ def main() -> None:
     from augkit.shape.mesh import chamfer_distance, tsdf_iou, tsdf_to_mesh
 
     t0 = time.perf_counter()
-    space_path, space, t_build = bench_space(use_cache)
-    cars = test_assets()
+    space_path, space, t_build = bench_space(use_cache, args.which)
+    cars = test_assets(args.which)
+    if not cars:
+        print("no ApolloScape models under ../shared: nothing to do")
+        return
     true_tsdf = [tsdf_cached(r, m, space.grid, use_cache) for r, m in cars]
-    root = CACHE / "scenes"
+    root = CACHE / ("scenes" if args.which == "bundled" else f"scenes_{args.which}")
     import inspect
 
     key = (_code_hash("augkit/sim/lidar.py") + hashlib.sha1(inspect.getsource(make_scenes).encode()).hexdigest()[:10]
@@ -318,7 +347,7 @@ def main() -> None:
         variants[t] = with_weights(base, **kv)
     secs = {}
     for name, cfg in variants.items():
-        out = CACHE / "runs" / (hashlib.sha1(name.encode()).hexdigest()[:8] + ".jsonl")
+        out = CACHE / "runs" / (hashlib.sha1((args.which + name).encode()).hexdigest()[:8] + ".jsonl")
         for p in (out, out.with_name(out.name + ".partial")):
             p.unlink(missing_ok=True)
         t = time.perf_counter()
@@ -359,7 +388,7 @@ def main() -> None:
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; torch threads 2 (workers {args.workers})")
     summary = {c: {"chamfer_cm": float(100 * np.mean([r[c][0] for r in rows])),
                    "iou": float(np.mean([r[c][1] for r in rows]))} for c in cols}
-    (CACHE / "summary.json").write_text(json.dumps(summary, indent=1))
+    (CACHE / f"summary_{args.which}.json").write_text(json.dumps(summary, indent=1))
 
 
 def real_frames(space_path, workers: int) -> None:
