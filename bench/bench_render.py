@@ -147,6 +147,9 @@ def main() -> None:
           f"(x{rates[2] / rates[1]:.2f}; spawn start-up included)")
     print(f"pipeline ratio (--workers 1: reader and writer threads overlap the render) "
           f"{1e3 / rates[1]:.1f} ms/frame = {1 / rates[1] / np.mean(bare):.2f}x the bare render")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
