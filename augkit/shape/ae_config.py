@@ -11,9 +11,9 @@ class AutoencoderConfig:
 
     latent_dim: int = 6
     """Size of the latent vector (the paper: 6)."""
-    steps: int = 1500
+    steps: int = 800
     """Number of Adam steps."""
-    batch_size: int = 32
+    batch_size: int = 16
     """Training TSDFs per step (all of them when there are fewer)."""
     lr: float = 2e-3
     """Adam learning rate (cosine-decayed to 5 % over the steps)."""

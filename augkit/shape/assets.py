@@ -482,14 +482,14 @@ def apolloscape_manifest(folder: str | os.PathLike = APOLLOSCAPE_DIR) -> list[As
 # ----------------------------------------------------------------------------- bundled set
 
 
-def bundled_manifest(n_per_class: int = 13, seed: int = 0) -> list[AssetRecord]:
+def bundled_manifest(n_per_class: int = 25, seed: int = 0) -> list[AssetRecord]:
     """Assets shipped with augkit: the 8 CC0 Quaternius cars, then the parametric family.
 
     Parameters
     ----------
     n_per_class, seed
         Size and seed of the parametric family (:func:`augkit.shape.parametric.sample_family`);
-        the default gives 52 parametric cars.
+        the default gives 100 parametric cars.
 
     Returns
     -------

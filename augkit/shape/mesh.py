@@ -137,7 +137,7 @@ def tsdf_iou(tsdf_a: np.ndarray, tsdf_b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def ground_contact(mesh, dims_lhw, *, touch: float = 0.02) -> dict:
+def ground_contact(mesh, dims_lhw, *, touch: float = 0.02, wheel_touch: float = 0.05) -> dict:
     """How a car mesh stands on the ground of its box: lowest point, four wheels, the gap under the body.
 
     Parameters
@@ -147,17 +147,22 @@ def ground_contact(mesh, dims_lhw, *, touch: float = 0.02) -> dict:
     dims_lhw : (3,) float
         The box (l, h, w), metres.
     touch : float
-        A surface point within this height of the ground touches it, metres.
+        The lowest point must be within this height of the ground, metres.
+    wheel_touch : float
+        A wheel is present in a quadrant when the quadrant's lowest point is within this height
+        of the ground (a decoded tyre is rounded by the grid: 5.8 cm between height samples on
+        a 1.5 m tall car at 64 x 32 x 32), metres.
 
     Returns
     -------
     dict
         ``gap_m``: height of the lowest surface point above the box bottom (negative: below);
-        ``wheels``: how many of the four quadrants (front/rear x left/right, outside the middle
-        30 % of the length) have a surface point touching the ground; ``clearance_m``: height of
-        the lowest surface point over the middle of the underbody (``|x| < 0.15 l``,
-        ``|z| < 0.3 w``), i.e. the gap under the body between the axles (0 when the body sits
-        on the ground there); ``standing``: ``gap_m <= touch``, four wheels and ``clearance_m >= touch``.
+        ``quadrant_low_m``: (4,) lowest point of front-left, front-right, rear-left, rear-right
+        (outside the middle 30 % of the length); ``wheels``: how many are within
+        ``wheel_touch``; ``clearance_m``: height of the lowest surface point over the middle of
+        the underbody (``|x| < 0.15 l``, ``|z| < 0.3 w``), i.e. the gap under the body between
+        the axles; ``standing``: ``gap_m <= touch``, four wheels, and a clearance more than
+        twice ``wheel_touch`` (the wheels stick out below the body).
     """
     l, h, w = np.asarray(dims_lhw, dtype=np.float64)
     v = np.asarray(mesh.vertices, dtype=np.float64)
@@ -165,12 +170,14 @@ def ground_contact(mesh, dims_lhw, *, touch: float = 0.02) -> dict:
         raise ValueError("mesh has no vertices")
     height = -v[:, 1]
     gap = float(height.min())
-    low = height <= touch
     x, z = v[:, 0], v[:, 2]
     outer = np.abs(x) > 0.15 * l
-    wheels = sum(bool((low & outer & (np.sign(x) == sx) & (np.sign(z) == sz)).any())
-                 for sx in (1, -1) for sz in (1, -1))
+    quad = []
+    for sx, sz in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        sel = outer & (np.sign(x) == sx) & (np.sign(z) == sz)
+        quad.append(float(height[sel].min()) if sel.any() else float(h))
+    wheels = int(sum(q <= wheel_touch for q in quad))
     mid = (np.abs(x) < 0.15 * l) & (np.abs(z) < 0.3 * w)
     clearance = float(height[mid].min()) if mid.any() else float(h)
-    return {"gap_m": gap, "wheels": int(wheels), "clearance_m": clearance,
-            "standing": bool(gap <= touch and wheels == 4 and clearance >= touch)}
+    return {"gap_m": gap, "quadrant_low_m": quad, "wheels": wheels, "clearance_m": clearance,
+            "standing": bool(gap <= touch and wheels == 4 and clearance > 2 * wheel_touch)}

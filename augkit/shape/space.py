@@ -16,6 +16,7 @@ key                  value
 ``classes``          (N,) str — their classes (small_car, car, large_car, suv)
 ``dims_lhw``         (N, 3) float — their metric extents (l, h, w), metres
 ``latents``          (N, d) float — their unit latents
+``asset_weights``    (N,) float — their weights in training and in the medians
 ``median_names``     (M,) str — one per class present, then ``"all"``
 ``median_latents``   (M, d) float — the Riemannian Weiszfeld medians on the sphere
 ``encoder/<param>``  float32 — encoder weights (torch ``state_dict`` names)
@@ -42,7 +43,9 @@ from augkit.io import save_npz
 from augkit.shape.grid import GridSpec
 from augkit.shape.median import weiszfeld_sphere
 
-FORMAT_VERSION = 1
+#: Version 2: KITTI boxes without mirrors, resize-then-convolve decoder with a mean-shape
+#: template, per-asset training weights. Version 1 files are refused (rebuild them).
+FORMAT_VERSION = 2
 CLASSES = ("small_car", "car", "large_car", "suv")
 
 
@@ -93,14 +96,18 @@ def sample_sphere(d: int, n: int, rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def class_medians(latents: np.ndarray, classes) -> dict[str, np.ndarray]:
-    """Riemannian Weiszfeld median of each class present (in :data:`CLASSES` order) and of ``"all"``."""
+def class_medians(latents: np.ndarray, classes, weights=None) -> dict[str, np.ndarray]:
+    """Riemannian Weiszfeld median of each class present (in :data:`CLASSES` order) and of ``"all"``.
+
+    ``weights`` (N,): per-latent weights (e.g. real CAD cars above generated ones); None = equal.
+    """
     classes = np.asarray(classes)
+    w = np.ones(len(latents)) if weights is None else np.asarray(weights, dtype=np.float64)
     out = {}
     for c in list(CLASSES) + sorted(set(classes) - set(CLASSES)):
         if (classes == c).any():
-            out[c] = weiszfeld_sphere(latents[classes == c])
-    out["all"] = weiszfeld_sphere(latents)
+            out[c] = weiszfeld_sphere(latents[classes == c], w[classes == c])
+    out["all"] = weiszfeld_sphere(latents, w)
     return out
 
 
@@ -121,6 +128,8 @@ class ShapeSpace:
     weights: dict[str, np.ndarray] = field(repr=False)
     """``encoder/...`` and ``decoder/...`` float32 weight arrays."""
     meta: dict = field(default_factory=dict)
+    asset_weights: np.ndarray | None = None
+    """(N,) float64 weight of each training asset in training and in the medians (None: all 1)."""
 
     @property
     def latent_dim(self) -> int:
@@ -215,6 +224,8 @@ class ShapeSpace:
             "classes": np.array(self.classes, dtype=str),
             "dims_lhw": np.asarray(self.dims_lhw, dtype=np.float64),
             "latents": np.asarray(self.latents, dtype=np.float64),
+            "asset_weights": (np.ones(len(self.latents)) if self.asset_weights is None
+                              else np.asarray(self.asset_weights, dtype=np.float64)),
             "median_names": np.array(list(self.medians), dtype=str),
             "median_latents": np.stack(list(self.medians.values())),
             **self.weights,
@@ -243,7 +254,11 @@ class ShapeSpace:
         if missing:
             raise ShapeSpaceError(f"{path}: not a shape space file, missing {', '.join(missing)}")
         if int(a["format_version"]) != FORMAT_VERSION:
-            raise ShapeSpaceError(f"{path}: format version {int(a['format_version'])}, this augkit reads {FORMAT_VERSION}")
+            why = (" (version 1 spaces were trained on boxes that include the side mirrors, with a "
+                   "transposed-convolution decoder)") if int(a["format_version"]) == 1 else ""
+            raise ShapeSpaceError(f"{path}: shape space format version {int(a['format_version'])}, this augkit reads "
+                                  f"only version {FORMAT_VERSION}{why}; rebuild it with `augkit shape-space build` "
+                                  f"(the bundled one: `make shape-space`)")
         try:
             grid = GridSpec(tuple(int(s) for s in a["grid_shape"]), float(a["grid_pad"]), float(a["grid_truncation"]))
             config = AutoencoderConfig(**json.loads(str(a["config_json"])))
@@ -258,12 +273,15 @@ class ShapeSpace:
         if "all" not in medians:
             raise ShapeSpaceError(f"{path}: has no 'all' median")
         weights = {k: v for k, v in a.items() if k.startswith(("encoder/", "decoder/"))}
+        aw = a["asset_weights"].astype(np.float64) if "asset_weights" in a else np.ones(n)
+        if aw.shape != (n,):
+            raise ShapeSpaceError(f"{path}: asset_weights do not match {n} latents")
         return cls(grid, config, tuple(map(str, a["names"])), tuple(map(str, a["classes"])),
-                   a["dims_lhw"].astype(np.float64), latents, medians, weights, meta)
+                   a["dims_lhw"].astype(np.float64), latents, medians, weights, meta, aw)
 
 
 def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg=None, *, seed: int = 0,
-                progress: bool = True) -> ShapeSpace:
+                progress: bool = True, weights=None) -> ShapeSpace:
     """Train the autoencoder on TSDFs and compute the latents and medians of the training assets.
 
     Parameters
@@ -273,6 +291,8 @@ def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg
     dims_lhw : (N, 3) float — asset extents (l, h, w), metres.
     cfg : :class:`AutoencoderConfig` (default config when None).
     seed : training seed; the same inputs and seed give the same weights and latents (bytes).
+    weights : (N,) positive float, optional — per-asset weight in the reconstruction loss and in
+        the class medians (real CAD cars above generated ones); None = all 1.
     """
 
     import torch
@@ -290,10 +310,14 @@ def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg
         ae.check_grid_shape(grid.shape)
     except ValueError as e:
         raise ShapeSpaceError(str(e)) from e
-    trained = ae.train_autoencoder(tsdfs, cfg, seed=seed, progress=progress)
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,) or not np.isfinite(w).all() or (w <= 0).any():
+        raise ShapeSpaceError(f"need one positive finite weight per TSDF ({n}), got shape {w.shape}")
+    trained = ae.train_autoencoder(tsdfs, cfg, seed=seed, progress=progress, weights=w)
     latents = ae.encode(trained.encoder, tsdfs, cfg.threads)
-    weights = {**ae.state_to_arrays(trained.encoder, "encoder/"), **ae.state_to_arrays(trained.decoder, "decoder/")}
+    weights_nn = {**ae.state_to_arrays(trained.encoder, "encoder/"), **ae.state_to_arrays(trained.decoder, "decoder/")}
     meta = {"seed": seed, "n_assets": n, "final_loss": float(trained.losses[-1]),
             "final_terms": trained.final_terms, "torch": torch.__version__}
     return ShapeSpace(grid, cfg, tuple(map(str, names)), tuple(map(str, classes)),
-                      np.asarray(dims_lhw, dtype=np.float64), latents, class_medians(latents, classes), weights, meta)
+                      np.asarray(dims_lhw, dtype=np.float64), latents, class_medians(latents, classes, w), weights_nn,
+                      meta, w)

@@ -118,3 +118,95 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
     finally:
         plt.close(fig)
     return {"n_meshes": len(cells), "n_empty": n_empty}
+
+
+def _draw_side(ax, mesh, rgb, dims, contact=None) -> None:
+    """Side view (from the car's left, +z) of a canonical mesh with its box and the ground line."""
+    from matplotlib.collections import PolyCollection
+
+    v = np.asarray(mesh.vertices)
+    faces = np.asarray(mesh.faces)
+    n = np.asarray(mesh.face_normals)
+    keep = n[:, 2] > 0  # faces turned towards the viewer
+    order = np.argsort(v[faces[keep]][:, :, 2].mean(axis=1))
+    tris = v[faces[keep]][order][:, :, :2] * np.array([1.0, -1.0])  # (x, height)
+    shade = 0.45 + 0.55 * np.clip(n[keep][order] @ np.array([0.25, -0.45, 0.86]), 0, 1)
+    colors = np.clip(np.asarray(rgb)[None] * shade[:, None] + 0.06, 0, 1)
+    ax.add_collection(PolyCollection(tris, facecolors=colors, edgecolors="none"))
+    l, h, _ = dims
+    ax.plot([-l / 2, l / 2, l / 2, -l / 2, -l / 2], [0, 0, h, h, 0], color="0.35", lw=0.6, ls="--")
+    ax.axhline(0.0, color=(0.8, 0.1, 0.1), lw=1.0)
+    ax.set_xlim(-l / 2 - 0.15, l / 2 + 0.15)
+    ax.set_ylim(-0.12, h + 0.1)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for s in ax.spines.values():
+        s.set_visible(False)
+
+
+def render_medians_side(space, out_png, *, dpi: int = 90) -> dict:
+    """PNG of every median from the side at its class's median size, with its box (dashed) and the
+    ground line (red); the title gives the lowest point's gap to the ground, the wheels found on
+    it and the clearance under the body between the axles (:func:`augkit.shape.mesh.ground_contact`).
+
+    Returns ``{median name: ground_contact dict}``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from augkit.io import atomic_path
+    from augkit.shape.mesh import ground_contact
+
+    names = list(space.medians)
+    fig, axs = plt.subplots(1, len(names), figsize=(3.1 * len(names), 1.55))
+    out = {}
+    for ax, name in zip(np.atleast_1d(axs), names):
+        dims = space.class_dims(name)
+        mesh = space.decode_mesh(space.medians[name], dims)
+        gc = ground_contact(mesh, dims)
+        out[name] = gc
+        _draw_side(ax, mesh, CLASS_RGB.get(name, CLASS_RGB["all"]), dims)
+        ax.set_title(f"{name.replace('_', ' ')}: gap {100 * gc['gap_m']:.1f} cm, {gc['wheels']} wheels,\n"
+                     f"clearance {100 * gc['clearance_m']:.0f} cm", fontsize=8)
+    fig.subplots_adjust(left=0.005, right=0.995, bottom=0.02, top=0.72, wspace=0.04)
+    try:
+        with atomic_path(out_png) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
+    return out
+
+
+def render_reconstructions(rows, out_png, *, dpi: int = 80) -> None:
+    """PNG with one row per car: raw CAD mesh, the mesh of its TSDF, and its decode from the space.
+
+    Parameters
+    ----------
+    rows : list of ``(title, raw_mesh, tsdf_mesh, decoded_mesh, caption)`` — meshes in the
+        canonical frame, metres; ``caption`` goes under the decode (e.g. its IoU).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from augkit.io import atomic_path
+
+    fig = plt.figure(figsize=(3 * 2.6, 1.9 * len(rows) + 0.3))
+    extent = max(float(r[1].extents[0]) for r in rows) * 1.05
+    for i, (title, raw, tsdf_mesh, dec, caption) in enumerate(rows):
+        for j, (m, label, rgb) in enumerate([(raw, f"{title}: raw CAD", (0.55, 0.55, 0.6)),
+                                             (tsdf_mesh, "its TSDF (input)", (0.35, 0.6, 0.85)),
+                                             (dec, f"decode: {caption}", (0.9, 0.5, 0.25))]):
+            ax = fig.add_subplot(len(rows), 3, 3 * i + j + 1, projection="3d")
+            _draw_mesh(ax, m, rgb, extent)
+            ax.set_title(label.replace("_", " "), fontsize=8, pad=-4)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.97, wspace=0.0, hspace=0.08)
+    try:
+        with atomic_path(out_png) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)

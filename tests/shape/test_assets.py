@@ -22,6 +22,7 @@ from augkit.shape.assets import (
     REPO_ROOT,
     AssetRecord,
     apolloscape_manifest,
+    body_box,
     bundled_manifest,
     front_score,
     load_apolloscape_json,
@@ -69,24 +70,65 @@ def test_bundled_manifest_round_trip(tmp_path):
 @pytest.mark.parametrize(
     "bad_row,line_msg",
     [
-        (["x", "s", "l", "truck", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""], r":3: .*car_class.*'truck'"),
-        (["x", "s", "l", "car", "4m", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""], r":3: length_m must be a number, got '4m'"),
-        (["x", "s", "l", "car", "4", "-1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""], r":3: height_m must be > 0"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "ft", "-y", "x", "+1", ""], r":3: .*units.*'ft'"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "up", "x", "+1", ""], r":3: .*up_axis.*'up'"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "y", "+1", ""], r":3: .*cannot be the up axis"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "0", ""], r":3: forward_sign must be \+1 or -1, got '0'"),
-        (["x", "s", "l", "car", "4", "1.5"], r":3: expected 13 fields, got 6"),
-        (["a1", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""], r":3: duplicate name 'a1' \(first on line 2\)"),
-        (["bad name", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""], r":3: bad name 'bad name'"),
+        (["x", "s", "l", "truck", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: .*car_class.*'truck'"),
+        (["x", "s", "l", "car", "4m", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: length_m must be a number, got '4m'"),
+        (["x", "s", "l", "car", "4", "-1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: height_m must be > 0"),
+        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "ft", "-y", "x", "+1", ""], r":3: .*units.*'ft'"),
+        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "up", "x", "+1", ""], r":3: .*up_axis.*'up'"),
+        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "y", "+1", ""], r":3: .*cannot be the up axis"),
+        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "0", ""], r":3: forward_sign must be \+1 or -1, got '0'"),
+        (["x", "s", "l", "car", "4", "1.5"], r":3: expected 14 fields, got 6"),
+        (["a1", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: duplicate name 'a1' \(first on line 2\)"),
+        (["bad name", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: bad name 'bad name'"),
     ],
 )
 def test_bad_manifest_names_file_and_line(tmp_path, bad_row, line_msg):
     p = tmp_path / "bad.csv"
-    good = ["a1", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""]
+    good = ["a1", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""]
     _write_rows(p, [list(MANIFEST_COLUMNS), good, bad_row])
     with pytest.raises(ShapeSpaceError, match=str(p).replace(".", r"\.") + line_msg):
         read_manifest(p)
+
+
+def test_manifest_mirror_width(tmp_path):
+    p = tmp_path / "m.csv"
+    bad = ["a1", "s", "l", "car", "4", "1.5", "1.8", "1.7", "p.obj", "m", "-y", "x", "+1", ""]
+    _write_rows(p, [list(MANIFEST_COLUMNS), bad])
+    with pytest.raises(ShapeSpaceError, match=r"m\.csv:2: width_mirrors_m '1.7' < width_m '1.8'"):
+        read_manifest(p)
+    # The header without width_mirrors_m (before mirrors were split off) still reads: no mirrors.
+    old_cols = [c for c in MANIFEST_COLUMNS if c != "width_mirrors_m"]
+    _write_rows(p, [old_cols, ["a1", "s", "l", "car", "4", "1.5", "1.8", "p.obj", "m", "-y", "x", "+1", ""]])
+    (rec,) = read_manifest(p)
+    assert rec.dims_lhw == (4.0, 1.5, 1.8) and rec.width_mirrors == 1.8
+
+
+def test_body_box_excludes_mirrors():
+    # A box body 4.5 x 1.5 x 1.8 with two mirror blocks at 70 % of the height sticking out 0.12 m a side.
+    body = trimesh.creation.box(extents=[4.5, 1.5, 1.8])
+    body.apply_translation([0.0, -0.75, 0.0])
+    parts = [body]
+    for side in (1, -1):
+        m = trimesh.creation.box(extents=[0.1, 0.1, 0.12])
+        m.apply_translation([0.6, -1.05, side * 0.96])
+        parts.append(m)
+    car = to_canonical(trimesh.util.concatenate(parts))
+    shifted, dims, wm = body_box(car)
+    assert np.allclose(dims, (4.5, 1.5, 1.8)) and np.isclose(wm, 2.04)
+    # Without mirrors the body box is the AABB.
+    assert np.allclose(body_box(to_canonical(body))[1], (4.5, 1.5, 1.8))
+    # A shoulder along the whole length is body, not mirror.
+    wide = trimesh.creation.box(extents=[4.5, 0.3, 2.0])
+    wide.apply_translation([0.0, -1.0, 0.0])
+    assert np.isclose(body_box(to_canonical(trimesh.util.concatenate([body, wide])))[1][2], 2.0)
+
+
+@pytest.mark.skipif(not APOLLOSCAPE_DIR.is_dir(), reason="ApolloScape models not present")
+def test_apolloscape_mirrors_found():
+    recs = apolloscape_manifest()
+    extra = np.array([r.width_mirrors - r.dims_lhw[2] for r in recs])
+    # Mirrors add 0.1-0.36 m to most real cars (KITTI widths exclude them); a few models have none.
+    assert np.median(extra) > 0.15 and (extra > 0.05).mean() > 0.8 and extra.max() < 0.4
 
 
 def test_bad_manifest_header_and_missing_file(tmp_path):
@@ -180,8 +222,12 @@ def test_quaternius_bundle_and_licence():
         assert f.is_file() and f.stat().st_size < 500_000, rec.path
         assert rec.licence.startswith("CC0-1.0")
         mesh = load_asset(rec)
-        assert np.allclose(mesh.extents, rec.dims_lhw, atol=2e-3), rec.name
-        assert np.isclose(mesh.bounds[1, 1], 0.0) and np.allclose(mesh.bounds[:, [0, 2]].sum(axis=0), 0.0)
+        # The box is the body's: l and h are the mesh's, w leaves out the mirrors.
+        l, h, w = rec.dims_lhw
+        assert np.allclose(mesh.extents, (l, h, rec.width_mirrors), atol=2e-3), rec.name
+        assert 0.05 < rec.width_mirrors - w < 0.2, rec.name  # all 8 have mirrors (measured 0.07-0.15 m)
+        assert np.isclose(mesh.bounds[1, 1], 0.0) and np.isclose(mesh.bounds[:, 0].sum(), 0.0)
+        assert abs(mesh.bounds[:, 2].sum()) < 0.02  # centred on the body; mirrors nearly symmetric
         assert 3.0 < rec.dims_lhw[0] < 4.6 and 1.0 < rec.dims_lhw[1] < 1.8, rec.name
 
 
@@ -210,11 +256,11 @@ def test_quaternius_front_is_plus_x():
 
 def test_bundled_manifest_lists_cc0_and_parametric():
     recs = bundled_manifest()
-    assert len(recs) == 8 + 52
+    assert len(recs) == 8 + 100
     assert len({r.name for r in recs}) == len(recs)
     assert {r.car_class for r in recs} == set(CAR_CLASSES)
     par = [r for r in recs if r.path.startswith("parametric:")]
-    assert len(par) == 52
+    assert len(par) == 100
     rec, mesh = parametric_asset("large_car", 5)
     assert rec in par and load_asset(rec).vertices.tobytes() == mesh.vertices.tobytes()
     with pytest.raises(ShapeSpaceError, match="bad parametric path"):
@@ -281,4 +327,6 @@ def test_apolloscape_manifest_when_present():
     assert by_type["car_type=SUV"] == {"suv"}
     assert "suv" not in by_type.get("car_type=3x", set())
     mesh = load_asset(recs[0])
-    assert np.allclose(mesh.extents, recs[0].dims_lhw, atol=1e-3)
+    l, h, w = recs[0].dims_lhw
+    assert np.allclose(mesh.extents, (l, h, recs[0].width_mirrors), atol=1e-3)
+    assert all(r.width_mirrors >= r.dims_lhw[2] for r in recs)

@@ -67,3 +67,40 @@ def test_bad_input():
     bad[0, 0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         ae.train_autoencoder(bad, CFG, seed=0, progress=False)
+
+
+def test_decoder_starts_from_the_mean_shape(tsdfs):
+    """The upconv decoder's template: before any step, every latent decodes to about the mean TSDF
+    (so parts every car has in the same place, such as wheels, are there from the start)."""
+    torch.manual_seed(0)
+    dec = ae.Decoder(SMALL_GRID.shape, 6)
+    dec.init_template(torch.from_numpy(tsdfs).unsqueeze(1))
+    out = ae.decode(dec, np.random.default_rng(0).standard_normal((4, 6)))
+    mean = np.clip(tsdfs.mean(axis=0), -0.95, 0.95)
+    assert np.abs(out - mean).max() < 0.25
+    assert ((out < 0) == (mean < 0)).mean() > 0.97
+    # The legacy decoder has no template.
+    assert ae.Decoder(SMALL_GRID.shape, 6, "deconv").template is None
+    with pytest.raises(ValueError, match="decoder kind"):
+        ae.Decoder(SMALL_GRID.shape, 6, "pixelshuffle")
+
+
+def test_band_weight_counts_the_surface_more(tsdfs):
+    torch.manual_seed(0)
+    enc, dec = ae.Encoder(SMALL_GRID.shape, 6), ae.Decoder(SMALL_GRID.shape, 6)
+    phi = torch.from_numpy(tsdfs[:2]).unsqueeze(1)
+    plain = ae.tsdf_loss(enc, dec, phi, ae.AutoencoderConfig(w_band=0.0, w_tv=0.0, w_norm=0.0))[1]["rec"]
+    with torch.no_grad():
+        err = (dec(ae.project_to_sphere(enc(phi))) - phi).abs()
+    band = phi.abs() < 0.999
+    w = 1 + 4.0 * band.float()
+    expect = (err * w / w.mean(dim=(1, 2, 3, 4), keepdim=True)).mean().item()
+    got = ae.tsdf_loss(enc, dec, phi, ae.AutoencoderConfig(w_band=4.0, w_tv=0.0, w_norm=0.0))[1]["rec"]
+    assert got == pytest.approx(expect, rel=1e-5) and got != pytest.approx(plain, rel=1e-3)
+
+
+def test_sample_weights_are_checked(tsdfs):
+    with pytest.raises(ValueError, match="weights must be"):
+        ae.train_autoencoder(tsdfs, CFG, seed=0, progress=False, weights=np.ones(3))
+    with pytest.raises(ValueError, match="weights must be"):
+        ae.train_autoencoder(tsdfs, CFG, seed=0, progress=False, weights=-np.ones(len(tsdfs)))

@@ -20,7 +20,7 @@ from augkit.shape.parametric import (
 )
 
 #: Plausible metric extents (l, h, w) per class, a little wider than the spec's ranges
-#: (the AABB includes the wheels; the width is the body's).
+#: (the AABB includes the wheels; the width is the body's, without mirrors).
 PLAUSIBLE = {
     "small_car": ((3.5, 4.35), (1.38, 1.60), (1.60, 1.80)),
     "car": ((4.25, 5.0), (1.36, 1.55), (1.74, 1.88)),
@@ -46,19 +46,22 @@ def test_family_has_at_least_50_distinct_watertight_metric_cars(family):
         assert mesh.is_watertight, rec.name
         assert mesh.volume > 0, rec.name
         assert len(mesh.faces) <= 20000, rec.name
-        # Five closed parts: body and four wheels, each watertight and outward wound.
+        # Seven closed parts: body, four wheels and two mirrors, each watertight and outward wound.
         parts = mesh.split(only_watertight=False)
-        assert len(parts) == 5 and all(p.is_watertight and p.volume > 0 for p in parts), rec.name
-        # A car fills 55-80 % of its bounding box.
-        assert 0.55 < mesh.volume / np.prod(mesh.extents) < 0.8, rec.name
+        assert len(parts) == 7 and all(p.is_watertight and p.volume > 0 for p in parts), rec.name
+        # A car fills 50-80 % of its (mirror-free) box.
+        assert 0.5 < mesh.volume / np.prod(rec.dims_lhw) < 0.8, rec.name
 
 
 def test_family_dims_are_class_plausible(family):
     counts = {c: 0 for c in CAR_CLASSES}
     for rec, mesh in family:
         counts[rec.car_class] += 1
-        l, h, w = mesh.extents[0], mesh.extents[1], mesh.extents[2]
+        l, h, w = mesh.extents[0], mesh.extents[1], mesh.metadata["body_width"]
         assert np.allclose(rec.dims_lhw, (l, h, w), atol=1e-4)
+        # Mirrors stick out 5-16 cm a side past the body (KITTI widths leave them out).
+        assert np.isclose(rec.width_mirrors, mesh.extents[2], atol=1e-4)
+        assert 0.1 < rec.width_mirrors - w < 0.32, rec.name
         (l0, l1), (h0, h1), (w0, w1) = PLAUSIBLE[rec.car_class]
         assert l0 <= l <= l1 and h0 <= h <= h1 and w0 <= w <= w1, (rec.name, l, h, w)
     assert counts == {c: 13 for c in CAR_CLASSES}

@@ -8,8 +8,16 @@ import pytest
 from ._space_helpers import SMALL_GRID, car_family
 from augkit.errors import EmptyIsosurfaceError, ShapeSpaceError
 from augkit.shape.autoencoder import AutoencoderConfig
-from augkit.shape.mesh import largest_component_fraction
-from augkit.shape.space import ShapeSpace, build_space, bundled_space_path, sample_cap, sample_sphere, slerp
+from augkit.shape.mesh import ground_contact, largest_component_fraction
+from augkit.shape.space import (
+    FORMAT_VERSION,
+    ShapeSpace,
+    build_space,
+    bundled_space_path,
+    sample_cap,
+    sample_sphere,
+    slerp,
+)
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +41,7 @@ def test_save_load_round_trip_without_pickle(tiny_space, tmp_path):
     assert not list(tmp_path.glob(".*"))  # no temporary left behind
     with np.load(p, allow_pickle=False) as z:  # would raise on any object array
         assert all(z[k].dtype != object for k in z.files)
-        assert int(z["format_version"]) == 1
+        assert int(z["format_version"]) == FORMAT_VERSION == 2
     s = ShapeSpace.load(p)
     assert s.names == tiny_space.names and s.classes == tiny_space.classes and s.grid == tiny_space.grid
     assert s.config == tiny_space.config
@@ -57,6 +65,9 @@ def test_load_errors_name_the_problem(tiny_space, tmp_path):
     np.savez(tmp_path / "v9.npz", **{**a, "format_version": np.array(9)})
     with pytest.raises(ShapeSpaceError, match="format version 9"):
         ShapeSpace.load(tmp_path / "v9.npz")
+    np.savez(tmp_path / "v1.npz", **{**a, "format_version": np.array(1)})
+    with pytest.raises(ShapeSpaceError, match=r"v1\.npz: shape space format version 1, .*only version 2.*mirrors.*rebuild it"):
+        ShapeSpace.load(tmp_path / "v1.npz")
     np.savez(tmp_path / "nolat.npz", **{k: v for k, v in a.items() if k != "latents"})
     with pytest.raises(ShapeSpaceError, match="missing latents"):
         ShapeSpace.load(tmp_path / "nolat.npz")
@@ -112,15 +123,30 @@ def test_bundled_space_medians_decode_to_cars():
     s = ShapeSpace.load()  # shipped in the repository; rebuilt by `make shape-space`
     assert s.grid.shape == (64, 32, 32) and s.latent_dim == 6
     assert {"small_car", "car", "large_car", "suv", "all"} <= set(s.medians)
-    assert len(s.names) == 60 and sum(n.startswith("quaternius_") for n in s.names) == 8
+    assert len(s.names) == 108 and sum(n.startswith("quaternius_") for n in s.names) == 8
+    # Real CAD cars weigh more than generated ones (they would be drowned out 8 to 100).
+    assert s.asset_weights is not None and s.asset_weights[:8].min() > s.asset_weights[8:].max()
     assert not any("apollo" in n.lower() for n in s.names)  # never trained on licence-unclear models
     assert bundled_space_path().stat().st_size < 5_000_000
     with zipfile.ZipFile(bundled_space_path()) as z:
         assert all(not n.endswith(".pkl") for n in z.namelist())
     for name, z in s.medians.items():
-        mesh = s.decode_mesh(z, s.class_dims(name))
+        dims = s.class_dims(name)
+        mesh = s.decode_mesh(z, dims)
         assert largest_component_fraction(mesh) >= 0.95, name
-        np.testing.assert_allclose(mesh.extents, s.class_dims(name)[[0, 1, 2]], rtol=0.15)
+        np.testing.assert_allclose(mesh.extents[:2], dims[:2], rtol=0.05)
+        # The width is the body's: mirrors may stick out of the box, by at most the grid's margin.
+        assert dims[2] * 0.9 < mesh.extents[2] < dims[2] * (1 + 2 * s.grid.pad), name
+        # Standing on the ground: the wheels reach the box bottom, with a gap under the body.
+        gc = ground_contact(mesh, dims)
+        assert gc["standing"] and gc["gap_m"] <= 0.02 and gc["clearance_m"] > 0.12, (name, gc)
+
+
+def test_bundled_space_training_cars_stand_on_their_wheels():
+    s = ShapeSpace.load()
+    standing = [ground_contact(s.decode_mesh(z, dims), dims) for z, dims in zip(s.latents, s.dims_lhw)]
+    assert all(g["standing"] for g in standing), [n for n, g in zip(s.names, standing) if not g["standing"]]
+    assert max(g["gap_m"] for g in standing) <= 0.02
 
 
 def test_fit_improves_on_the_encoder_and_is_deterministic(tiny_space):
