@@ -67,7 +67,7 @@ class TextureConfig:
     """If > 0, pixels this close to the car's visible outline (background, occluders) — which blend
     the car with its surroundings — are used only for triangles nothing else can texture. Off by
     default: on the bundled frames ``rim_px=1`` lowers the re-render PSNR at the source pose from
-    37.1 to 31.1 dB (all pixels pooled; ``bench_meshes.py --rim-px 1``), the mirrored colour being
+    37.9 to 31.6 dB (all pixels pooled; ``bench_meshes.py --rim-px 1``), the mirrored colour being
     further from the outline pixel than the blend is."""
     use_lidar: bool = True
     """Test against the scene's LIDAR (besides the other labelled objects)."""
