@@ -2,7 +2,8 @@
 
 Prints, from one run on the bundled frames:
 
-* frames/s end to end (load, depth completion, placement, render, composite, PNG writing),
+* frames/s end to end (load, depth completion, scene preparation, placement, render,
+  composite, PNG writing),
   per-stage time, and the **bare pyrender** time of the same cars at the same poses (stock
   ``OffscreenRenderer``, full frame, one flat colour + depth pass with its default 4x MSAA),
   rendered in the same process right after each frame: the overhead ratio is end-to-end time
@@ -124,9 +125,15 @@ def main() -> None:
     print(f"render stage (every GL pass of the frame: joint, re-renders, alone) {stages.get('render', 0.0) / n * 1e3:.1f} ms "
           f"= {stages.get('render', 0.0) / n / np.mean(bare):.2f}x the bare render")
     print("where the time goes (ms/frame):")
-    order = ["load", "depth_completion", "placement", "render", "composite", "write"]
-    for k in order:
-        print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}")
+    order = [("load", "load: image PNG decode, labels, calib, velodyne read + to the rectified frame"),
+             ("depth_completion", "depth completion from LIDAR (augkit.depth)"),
+             ("scene", "scene: road plane RANSAC, labelled objects' regions, occluder map, point sort"),
+             ("placement", "placement: ray sampling and rejection tests (tries), exact tests"),
+             ("render", "render: every GL pass"),
+             ("composite", "composite: depth test, soft-edge blend, depth / mask / labels"),
+             ("write", "write: 3 PNG encodes, label, calib + velodyne copies, record")]
+    for k, what in order:
+        print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}   {what}")
     print(f"renders per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
           f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps)")
 

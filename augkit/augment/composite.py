@@ -101,6 +101,31 @@ def blend(image, color, alpha) -> np.ndarray:
     return out
 
 
+def blend_window(image, color, mask, window) -> np.ndarray:
+    """``blend(image, color, soft_alpha(mask, window))`` computed on ``window`` grown by one
+    pixel only (the rest of the image is copied): the same bytes, no full-frame float pass.
+
+    Parameters
+    ----------
+    image, color : (H, W, 3) uint8.
+    mask : (H, W) bool — the cars' visible pixels, False outside ``window``.
+    window : (rows, cols) slices.
+    """
+    import cv2
+
+    out = image.copy()
+    win = grow_window(window, mask.shape, 1)
+    m = mask[win]
+    if not m.any():
+        return out
+    a = cv2.blur(m.astype(np.float32), (3, 3), borderType=cv2.BORDER_REPLICATE)
+    sel = m  # alpha is 0 outside the mask (soft_alpha)
+    aw = a[sel][:, None]
+    ow = out[win]
+    ow[sel] = np.clip(np.rint(image[win][sel] * (1.0 - aw) + color[win][sel] * aw), 0, 255).astype(np.uint8)
+    return out
+
+
 def occlusion_level(occluded_fraction: float, thresholds=(0.05, 0.5)) -> int:
     """KITTI occlusion level from the occluded fraction of an object's (in-image) silhouette:
     0 fully visible (``<= thresholds[0]``), 1 partly (``<= thresholds[1]``), 2 largely occluded."""

@@ -35,7 +35,7 @@ import numpy as np
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
 from augkit.errors import KittiFormatError, RenderError
-from augkit.io import atomic_path, atomic_write_text
+from augkit.io import atomic_path, atomic_write_bytes, atomic_write_text
 
 _RECORDS = ".render"
 
@@ -131,8 +131,33 @@ def _clean_temporaries(out: Path) -> int:
 
 
 def _copy(src: Path, dst: Path) -> None:
+    """``dst`` gets the bytes of ``src`` (not decoded), atomically. A copy, never a hard link:
+    a user writing into an output file in place would change the input dataset."""
     with atomic_path(dst) as tmp:
         shutil.copyfile(src, tmp)
+
+
+def _png_bytes(array: np.ndarray, what: str) -> bytes:
+    """PNG bytes of a uint8 / uint16 array (OpenCV's default settings: zlib level 1 with the
+    'sub' filter and run-length strategy, the fastest of its settings measured here)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", array)
+    if not ok:
+        raise OSError(f"cannot encode the {what} PNG")
+    return buf.tobytes()
+
+
+def _depth_u16(depth_m: np.ndarray) -> np.ndarray:
+    """``round(depth * 256)`` as uint16 in float32 (exact: a power-of-two scale), the same
+    values as ``augkit.kitti.depth_to_png_u16`` without its float64 copies."""
+    from augkit.kitti.images import MAX_DEPTH_M
+
+    d = np.asarray(depth_m, dtype=np.float32)
+    lo, hi = float(d.min()), float(d.max())
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0 or hi > MAX_DEPTH_M:
+        raise ValueError(f"depth must lie in [0, {MAX_DEPTH_M:.2f}] m without NaN, got [{lo:.3f}, {hi:.3f}]")
+    return np.rint(d * np.float32(256.0)).astype(np.uint16)
 
 
 # -- per-frame work (runs in the workers) -----------------------------------------------------
@@ -211,7 +236,6 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
     last, after its other files. ``prepared``: :func:`prepare_frame`'s result (or a future
     of it) when the caller read the frame ahead.
     """
-    from augkit.kitti import write_depth, write_image, write_mask
     from augkit.render import get_renderer
 
     st = _STATE
@@ -234,13 +258,15 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
         tw = time.perf_counter()
         tr = out / "training"
         if res.changed:
-            write_image(tr / "image_2" / f"{frame_id}.png", res.image)
+            atomic_write_bytes(tr / "image_2" / f"{frame_id}.png", _png_bytes(np.ascontiguousarray(res.image[:, :, ::-1]), "image"))
             atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
         else:  # written unchanged: the input's bytes
             _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
             _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
-        write_depth(tr / "depth_2" / f"{frame_id}.png", res.depth)
-        write_mask(tr / "mask_2" / f"{frame_id}.png", res.mask)
+        atomic_write_bytes(tr / "depth_2" / f"{frame_id}.png", _png_bytes(_depth_u16(res.depth), "depth"))
+        m = res.mask
+        atomic_write_bytes(tr / "mask_2" / f"{frame_id}.png",
+                           _png_bytes(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16), "mask"))
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
         if frame.path("velodyne").is_file():
             _copy(frame.path("velodyne"), tr / "velodyne" / f"{frame_id}.bin")

@@ -16,13 +16,12 @@ import numpy as np
 from augkit.augment.composite import (
     Region,
     add_object_occluders,
-    blend,
+    blend_window,
     instance_stats,
     occluder_map,
     occlusion_level,
     real_object_region,
     rect_slices,
-    soft_alpha,
     visible_instances,
 )
 from augkit.placement import (
@@ -214,8 +213,9 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
     if occ is not None:
         add_object_occluders(occ, regions, lab.boxes, P2)
-    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg)
-    t0 = tick("composite", t0)
+    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
+                                                                 max_radius_m=library.max_bev_radius())
+    t0 = tick("scene", t0)
     accepted: list[Placement] = []
     accepted_try: list[int] = []
     used: set[int] = set()
@@ -286,8 +286,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
                 image[sl] = g_noise.integers(0, 256, size=shape, dtype=np.uint8)
     covered = vis > 0
     win = layers.window
-    out = blend(image, layers.color, soft_alpha(covered, win))
-    depth = np.zeros((H, W), np.float32) if scene_depth is None else scene_depth.astype(np.float32).copy()
+    out = blend_window(image, layers.color, covered, win)
+    depth = np.zeros((H, W), np.float32) if scene_depth is None else np.array(scene_depth, np.float32)
     cw = covered[win]
     depth[win][cw] = layers.depth[win][cw]
 

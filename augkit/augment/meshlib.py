@@ -137,6 +137,15 @@ class MeshLibrary:
                 f"bottom-face centre, metres)")
         return m
 
+    def max_bev_radius(self) -> float:
+        """Largest bird's-eye circumradius (m) of any mesh's tight box, 1 % grown for the
+        rounding of placed dimensions (loads every mesh)."""
+        r = 0.0
+        for i in range(len(self)):
+            lo, hi = np.asarray(self.mesh(i).bounds)
+            r = max(r, 0.5 * float(np.hypot(hi[0] - lo[0], hi[2] - lo[2])))
+        return 1.01 * r + 0.01
+
     def validate(self, progress=None) -> None:
         """Load every mesh once (raises on the first bad one); ``progress`` wraps the iteration."""
         it = range(len(self))

@@ -224,18 +224,6 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         ov = bev_iou(mine, _grow(np.stack([q.box for q in placed]), cfg.bev_margin_m))[0]
         if (ov > 0).any():
             return f"overlaps new car {int(np.argmax(ov))} in BEV"
-    if points_rect is not None and len(points_rect):
-        lifted = p.box.copy()
-        lifted[1] -= cfg.ground_clearance_m
-        lifted[3] = max(lifted[3] - cfg.ground_clearance_m, 0.01)
-        # Only points within the box's BEV circumcircle can be inside: a slice of the points
-        # sorted by x (see sort_points), then a test on z.
-        r = 0.5 * np.hypot(lifted[4], lifted[5]) + 0.2
-        cand = _x_slice(points_rect, lifted[0] - r, lifted[0] + r)
-        near_pts = cand[np.abs(cand[:, 2] - lifted[2]) < r]
-        n = int(points_in_boxes(near_pts, lifted, margin=0.1).sum()) if len(near_pts) else 0
-        if n > cfg.max_points_inside:
-            return f"{n} scene LIDAR points inside the box"
     _, corner_depth = project(box_to_corners(p.box), P2)
     near = float(corner_depth.min())
     if cfg.occlusion == "avoid":
@@ -261,16 +249,45 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
             area = max((b[2] - b[0]) * (b[3] - b[1]), 1e-9)
             if ix * iy / area > cfg.max_cover_labelled and near < float(labelled_boxes[k][2]):
                 return f"would hide {ix * iy / area:.0%} of labelled object {k}'s 2D box"
+    # Last: the costliest test runs only for tries that passed every other one.
+    if points_rect is not None and len(points_rect):
+        lifted = p.box.copy()
+        lifted[1] -= cfg.ground_clearance_m
+        lifted[3] = max(lifted[3] - cfg.ground_clearance_m, 0.01)
+        # Only points within the box's BEV circumcircle can be inside: a slice of the points
+        # sorted by x (see sort_points), then a test on z.
+        r = 0.5 * np.hypot(lifted[4], lifted[5]) + 0.2
+        cand = _x_slice(points_rect, lifted[0] - r, lifted[0] + r)
+        near_pts = cand[np.abs(cand[:, 2] - lifted[2]) < r]
+        n = int(points_in_boxes(near_pts, lifted, margin=0.1).sum()) if len(near_pts) else 0
+        if n > cfg.max_points_inside:
+            return f"{n} scene LIDAR points inside the box"
     return ""
 
 
-def sort_points(points_rect, cfg: "PlacementConfig | None" = None) -> np.ndarray:
-    """The points a placed car could contain (in front of the camera, within the depth range
-    grown by 5 m), sorted by x: the form :func:`check_placement` reads fastest (once per frame)."""
+def sort_points(points_rect, cfg: "PlacementConfig | None" = None, *, ground: GroundPlane | None = None,
+                max_radius_m: float | None = None) -> np.ndarray:
+    """The points a placed car could contain, sorted by x: the form :func:`check_placement`
+    reads fastest (computed once per frame).
+
+    Kept: points in front of the camera within the depth range grown by 5 m and, given the
+    ``ground`` the cars stand on and ``max_radius_m`` (the largest bird's-eye circumradius of
+    a car's box, m), only points that can lie in a box lifted ``cfg.ground_clearance_m`` off
+    the road: their height above the plane (vertical, at their own ``x, z``) is at least
+    ``clearance - 0.1 (test margin) - slope * (radius + 0.15) - 0.01 (label rounding)``; a
+    conservative bound, so :func:`check_placement` counts exactly the same points (the road's
+    own returns, about half of a scan, are dropped before the sort).
+    """
     p = np.asarray(points_rect, dtype=np.float64)
     if cfg is not None:
         lo, hi = cfg.depth_range
-        p = p[(p[:, 2] > lo - 5.0) & (p[:, 2] < hi + 5.0)]
+        keep = (p[:, 2] > lo - 5.0) & (p[:, 2] < hi + 5.0)
+        if ground is not None and max_radius_m is not None:
+            n = np.asarray(ground.normal, dtype=np.float64)
+            slope = float(np.hypot(n[0], n[2]) / -n[1])
+            v = (p @ n + ground.offset) / -n[1]  # vertical height above the road, m
+            keep &= v >= cfg.ground_clearance_m - 0.1 - slope * (max_radius_m + 0.15) - 0.01
+        p = p[keep]
     return p[np.argsort(p[:, 0], kind="stable")]
 
 
