@@ -111,8 +111,17 @@ def fit_ground_plane(points_rect, *, rng: np.random.Generator, exclude_boxes=Non
             & (p[:, 1] >= cfg.y_range[0]) & (p[:, 1] <= cfg.y_range[1]))
     cand = p[keep]
     if exclude_boxes is not None and len(exclude_boxes) and len(cand):
-        inside = np.atleast_2d(points_in_boxes(cand, np.atleast_2d(exclude_boxes), margin=0.3)).any(0)
-        cand = cand[~inside]
+        b = np.atleast_2d(np.asarray(exclude_boxes, dtype=np.float64))
+        # The in-box test only for points within a box's bird's-eye circumcircle (grown by
+        # the margin): the same points, a fraction of the work.
+        r = 0.5 * np.hypot(b[:, 4] + 0.6, b[:, 5] + 0.6) + 1e-6
+        near = ((cand[:, None, 0] - b[None, :, 0]) ** 2 + (cand[:, None, 2] - b[None, :, 2]) ** 2 <= r ** 2).any(1)
+        if near.any():
+            idx = np.nonzero(near)[0]
+            inside = np.atleast_2d(points_in_boxes(cand[idx], b, margin=0.3)).any(0)
+            drop = np.zeros(len(cand), bool)
+            drop[idx[inside]] = True
+            cand = cand[~drop]
     if len(cand) < cfg.min_points:
         raise GroundPlaneError(f"{len(cand)} LIDAR points in the road region (need {cfg.min_points})")
     score = cand if len(cand) <= cfg.max_score_points else cand[rng.choice(len(cand), cfg.max_score_points, replace=False)]
