@@ -54,7 +54,7 @@ class FitConfig:
     """Weight of the free-space term."""
     w_mask: float = 1.0
     """Weight of the mask term."""
-    w_prior: float = 0.5
+    w_prior: float = 0.25
     """Weight of the prior (per rad^2)."""
     robust_scale: float = 0.25
     """Geman-McClure scale c of the LIDAR term, in TSDF units (truncation = 1)."""
