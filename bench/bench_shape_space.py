@@ -406,8 +406,14 @@ def _cc0_picture(space, grid, out_png, fit_steps):
         dec = space.decode_tsdf(z)[0]
         rows.append((f[:-4].replace("quaternius_", ""), raw, tsdf_to_mesh(tsdf, grid, dims), tsdf_to_mesh(dec, grid, dims),
                      f"IoU {tsdf_iou(tsdf, dec):.3f}"))
-    if rows:
-        render_reconstructions(rows, out_png)
+    # One of the bundled CC0 cars beside them, for comparison (a training car: its latent is fitted the same way).
+    rec = next(r for r in assets.bundled_manifest() if r.name == "quaternius_SUV")
+    raw = assets.load_asset(rec)
+    tsdf = mesh_to_tsdf(raw, grid, np.array(rec.dims_lhw))
+    dec = space.decode_tsdf(space.fit(tsdf[None], steps=fit_steps))[0]
+    rows.append(("realistic_SUV (training car)", raw, tsdf_to_mesh(tsdf, grid, rec.dims_lhw),
+                 tsdf_to_mesh(dec, grid, rec.dims_lhw), f"IoU {tsdf_iou(tsdf, dec):.3f}"))
+    render_reconstructions(rows, out_png)
 
 
 def _apollo_picture(recs, tsdfs, decoded, ious, grid):
