@@ -137,17 +137,6 @@ def _copy(src: Path, dst: Path) -> None:
         shutil.copyfile(src, tmp)
 
 
-def _png_bytes(array: np.ndarray, what: str) -> bytes:
-    """PNG bytes of a uint8 / uint16 array (OpenCV's default settings: zlib level 1 with the
-    'sub' filter and run-length strategy, the fastest of its settings measured here)."""
-    import cv2
-
-    ok, buf = cv2.imencode(".png", array)
-    if not ok:
-        raise OSError(f"cannot encode the {what} PNG")
-    return buf.tobytes()
-
-
 def _depth_u16(depth_m: np.ndarray) -> np.ndarray:
     """``round(depth * 256)`` as uint16 in float32 (exact: a power-of-two scale), the same
     values as ``augkit.kitti.depth_to_png_u16`` without its float64 copies."""
@@ -236,6 +225,7 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
     last, after its other files. ``prepared``: :func:`prepare_frame`'s result (or a future
     of it) when the caller read the frame ahead.
     """
+    from augkit.augment.png import encode_png
     from augkit.render import get_renderer
 
     st = _STATE
@@ -258,15 +248,15 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
         tw = time.perf_counter()
         tr = out / "training"
         if res.changed:
-            atomic_write_bytes(tr / "image_2" / f"{frame_id}.png", _png_bytes(np.ascontiguousarray(res.image[:, :, ::-1]), "image"))
+            atomic_write_bytes(tr / "image_2" / f"{frame_id}.png", encode_png(res.image))
             atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
         else:  # written unchanged: the input's bytes
             _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
             _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
-        atomic_write_bytes(tr / "depth_2" / f"{frame_id}.png", _png_bytes(_depth_u16(res.depth), "depth"))
+        atomic_write_bytes(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
         m = res.mask
         atomic_write_bytes(tr / "mask_2" / f"{frame_id}.png",
-                           _png_bytes(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16), "mask"))
+                           encode_png(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16)))
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
         if frame.path("velodyne").is_file():
             _copy(frame.path("velodyne"), tr / "velodyne" / f"{frame_id}.bin")

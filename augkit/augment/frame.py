@@ -266,10 +266,11 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
         layers = renderer.render(items, P2)
         vis = visible_instances(layers.instance, layers.depth, occ, layers.window)
+    t0 = tick("placement", t0)
     if accepted and full is None:
         full = _full_counts(accepted, items, layers, renderer, P2, clock)
+        t0 = tick("render", t0)  # renders of single cars (full silhouettes) are GL passes too
     record["tries"] = tries
-    t0 = tick("placement", t0)
     if not accepted:
         why = "num_cars is 0" if cfg.num_cars == 0 else f"no car fits after {tries} tries"
         record.update(status="unchanged", reason=why)

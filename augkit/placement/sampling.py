@@ -22,12 +22,12 @@ One try (:func:`sample_placement`):
    dimensions to cm) **before** rendering, and the mesh is scaled by ``rounded / true``
    dimensions (< 0.3 %) so that the written label describes the rendered pixels exactly.
 
-Rejection tests (:func:`check_placement`, cheap, before rendering; the exact visibility tests
-run after rendering in :mod:`augkit.augment`): depth range, outside the image / truncated,
-projected box too small, overlap in bird's-eye view with labelled boxes or cars placed
-before, scene LIDAR points inside the box, and for ``occlusion="avoid"`` any overlap of the
-projected box with a labelled object's or another new car's 2D box or with nearer scene
-depth.
+Rejection tests (:func:`check_placement`, cheap, before rendering, cheapest first; the exact
+visibility tests run after rendering in :mod:`augkit.augment`): depth range, outside the
+image / truncated, projected box too small, overlap in bird's-eye view with labelled boxes or
+cars placed before, nearer scene depth over the projected box (``avoid``: also any overlap
+with a labelled object's or another new car's 2D box), and last, for the survivors only,
+scene LIDAR points inside the box (on the points :func:`sort_points` kept once per frame).
 """
 
 from __future__ import annotations
