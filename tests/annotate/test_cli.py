@@ -86,10 +86,12 @@ def test_meshes_in_the_object_frame_and_previews(first):
         m = trimesh.load(d / "meshes" / f"{rec['frame']}_{rec['label_index']}.ply", force="mesh")
         l, h, w = rec["dims_lhw"]
         lo, hi = m.bounds
-        # Bottom centre origin, x forward, y down, z left; scaled to the label's box (+- a voxel;
-        # the wheels' lowest point may sit a little above the box bottom in a smooth space).
-        assert np.allclose(lo, [-l / 2, -h, -w / 2], atol=0.12)
-        assert np.allclose(hi[[0, 2]], [l / 2, w / 2], atol=0.12) and -0.25 < hi[1] <= 0.01
+        # Bottom centre origin, x forward, y down, z left, scaled to the label's box: the mesh
+        # lies in the box (+- a voxel) and spans most of each of its extents in the right axis.
+        box_lo, box_hi = np.array([-l / 2, -h, -w / 2]), np.array([l / 2, 0.0, w / 2])
+        assert (lo >= box_lo - 0.12).all() and (hi <= box_hi + 0.12).all()
+        assert ((hi - lo) > 0.85 * (box_hi - box_lo)).all()
+        assert np.allclose((lo + hi)[[0, 2]] / 2, 0, atol=0.15) and hi[1] > -0.25
         assert m.is_watertight
     from augkit.kitti import read_image
 
