@@ -350,6 +350,7 @@ def test_build_dataset_real_pipeline(tmp_path):
     assert (out / "MESHLIB" / "index.jsonl").is_file() and s.complete
     rec = _records(out)[0]
     assert rec["cars"], rec["rejected"][:5]
+    index = [json.loads(line) for line in (out / "MESHLIB" / "index.jsonl").read_text().splitlines()]
     for rec, f, lab, mask, depth in _new_cars(out):
         for c in rec["cars"]:
             k = c["label_index"]
@@ -359,6 +360,21 @@ def test_build_dataset_real_pipeline(tmp_path):
                 T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
                 uv, _ = project(mesh.vertices @ T[:3, :3].T + T[:3, 3], f.calib.P2)
                 assert np.abs(np.r_[uv.min(0), uv.max(0)] - lab.bbox[k]).max() <= 1.01
+                # The label box (the mesh's tight box) fits the car's mask box at least as well
+                # as the source label's box placed at the same pose would; IoU > 0.9 does not
+                # hold for real decoded cars (measured 0.70-0.94, median 0.80: their rounded
+                # plan-view corners leave the box's corners empty; docs/readme/render.md).
+                from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
+
+                P2, size = f.calib.P2, f.image_size
+                l, h, w = index[c["mesh_index"]]["dims_lhw"]
+                src = np.array([[x, y, z] for x in (-l / 2, l / 2) for y in (-h, 0.0) for z in (-w / 2, w / 2)])
+                R = T[:3, :3] / np.linalg.norm(T[:3, :3], axis=0)
+                src_2d = corners_to_box2d(src @ R.T + T[:3, 3], P2, size)[0]
+                lab_2d = corners_to_box2d(box_to_corners(lab.boxes[k]), P2, size)[0]
+                iou_label = iou_2d(lab_2d[None], lab.bbox[k][None])[0, 0]
+                iou_src = iou_2d(src_2d[None], lab.bbox[k][None])[0, 0]
+                assert iou_label >= iou_src - 1e-9 and iou_label > 0.65, (c["mesh"], iou_label, iou_src)
     before = _tree(out)
     s2 = build_dataset(KITTI_ROOT, out, frames=["000004"], progress=False, echo=lambda m: None)
     assert s2.n_done_before == 1
