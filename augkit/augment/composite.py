@@ -281,18 +281,34 @@ def box_entry_depth(box, us, vs, P2) -> np.ndarray:
     return np.where(hit, 1.0 + np.maximum(tn, 0.0), np.nan)
 
 
-def add_object_occluders(occ, regions: dict, boxes, P2) -> None:
-    """Make labelled objects hide what is behind them through their windows: on the pixels
-    closed in between seen ones (``Region.filled``), ``occ`` (H, W) becomes
-    ``min(occ, depth where the pixel's ray enters the box)`` (the seen pixels hide already
-    through the scene depth)."""
+def add_object_occluders(occ, regions: dict, boxes, P2, box2d=None) -> None:
+    """Make every labelled object hide what is behind it on its whole 2D box.
+
+    LIDAR misses much of a real car: it sees through the glass (returns from behind the
+    windows) and gets few or no returns from dark paint, and depth completion leaves holes
+    there. So on every pixel of an object's 2D label box whose ray enters its 3D box, ``occ``
+    (H, W) becomes ``min(occ, depth where the ray enters the box)``. A new car behind a real
+    one is then never drawn through it; the price is that the box's empty corners (above a
+    hood, beside the wheels) hide a little more than the car would. ``box2d`` (N, 4) are the
+    label 2D boxes; without them, only the pixels closed in between seen ones
+    (``Region.filled``) are used.
+    """
+    H, W = occ.shape
     for k, reg in regions.items():
-        if reg.filled is None:
-            continue
-        vs, us = np.nonzero(reg.filled)
+        if box2d is not None:
+            sl = rect_slices(box2d[k], (W, H))
+            if sl is None:
+                continue
+            rs, cs = sl
+            vs, us = np.mgrid[rs, cs]
+            vs, us = vs.ravel(), us.ravel()
+        else:
+            if reg.filled is None:
+                continue
+            vs, us = np.nonzero(reg.filled)
+            vs, us = vs + reg.rs.start, us + reg.cs.start
         if not len(vs):
             continue
-        vs, us = vs + reg.rs.start, us + reg.cs.start
         z = box_entry_depth(np.asarray(boxes[k], dtype=np.float64), us, vs, P2)
         ok = np.isfinite(z)
         occ[vs[ok], us[ok]] = np.minimum(occ[vs[ok], us[ok]], z[ok].astype(np.float32))

@@ -212,7 +212,7 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
                    for k in real}
     occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
     if occ is not None:
-        add_object_occluders(occ, regions, lab.boxes, P2)
+        add_object_occluders(occ, regions, lab.boxes, P2, box2d=lab.bbox)
     points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
                                                                  max_radius_m=library.max_bev_radius())
     t0 = tick("scene", t0)
