@@ -436,3 +436,37 @@ def test_bad_frame_in_a_worker_is_one_line(meshlib, tmp_path):
     assert r.returncode == 2, r.stderr
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("augkit:")]  # (the rest is the progress bar)
     assert len(err) == 1 and "000002.bin" in err[0] and "truncated" in err[0] and "Traceback" not in r.stderr
+
+
+def test_car_behind_dark_real_car_is_hidden_on_its_whole_box(meshlib, renderer):
+    """Car 2 of 000008 is a black car 6 m away: LIDAR gets few returns from its paint and sees
+    through its windows, so its depth has holes. A car behind it must still not show through
+    anywhere in its 2D box where the pixel's ray meets its 3D box."""
+    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment.composite import box_entry_depth, rect_slices
+    from augkit.augment.dataset import frame_rng, scene_depth_of
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.kitti import load_frame
+    from augkit.placement import fit_ground_plane
+
+    f = load_frame(KITTI_ROOT, "000008")
+    lib = MeshLibrary(meshlib)
+    depth, src = scene_depth_of(f, None)
+    g = fit_ground_plane(f.calib.velo_to_rect(f.points_velo), rng=np.random.default_rng(0))
+    k = 2
+    assert f.labels.type[k] == "Car" and f.labels.location[k][2] < 7
+    rs, cs = rect_slices(f.labels.bbox[k], f.image_size)
+    vs, us = np.mgrid[rs, cs]
+    inside = np.isfinite(box_entry_depth(f.labels.boxes[k], us.ravel(), vs.ravel(), f.calib.P2)).reshape(vs.shape)
+    assert (depth[rs, cs][inside] == 0).mean() > 0.05  # the holes this test is about
+    from augkit.placement import make_placement
+
+    p = make_placement(lib.choice(0), 5.72, 10.03, 0.3, g, f.calib.P2, f.image_size)  # seen in a demo run
+    renderer.resize(*f.image_size)
+    full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
+    assert (full[rs, cs] & inside).sum() > 500  # the new car is behind the real one in the image
+    res = augment_frame(f, lib, AugmentConfig(), rng=frame_rng(0, "000008"), renderer=renderer, scene_depth=depth,
+                        depth_source=src, placements=[p])
+    new_id = res.record["cars"][0]["label_index"] + 1
+    assert not (res.mask[rs, cs] == new_id)[inside].any()
+    assert (res.image[rs, cs][inside] == f.image[rs, cs][inside]).all()
