@@ -199,9 +199,10 @@ def scene_depth_of(frame, depth_dir: Path | None, points_rect=None):
 
 
 def prepare_frame(frame_id: str) -> tuple:
-    """Read one frame and complete its depth (no GL): ``(frame, input_mask, points_rect,
-    depth, source, seconds_load, seconds_depth)``. Runs on a reader thread for the next frame
-    while the current one is rendered."""
+    """Read one frame, complete its depth and prepare its scene (no GL): ``(frame,
+    input_mask, depth, source, scene, seconds_load, seconds_depth, seconds_scene)``. Runs on
+    a reader thread for the next frame while the current one is rendered."""
+    from augkit.augment.frame import prepare_scene
     from augkit.kitti import load_frame, read_mask
 
     st = _STATE
@@ -213,7 +214,10 @@ def prepare_frame(frame_id: str) -> tuple:
     points_rect = None if frame.points_velo is None else frame.calib.velo_to_rect(frame.points_velo)
     t1 = time.perf_counter()
     depth, source = scene_depth_of(frame, st["depth_dir"], points_rect)
-    return frame, input_mask, points_rect, depth, source, t1 - t0, time.perf_counter() - t1
+    t2 = time.perf_counter()
+    scene = prepare_scene(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id), scene_depth=depth,
+                          depth_source=source, input_mask=input_mask, points_rect=points_rect)
+    return frame, input_mask, depth, source, scene, t1 - t0, t2 - t1, time.perf_counter() - t2
 
 
 def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, prepared=None) -> dict:
@@ -235,12 +239,12 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
         prepared = prepare_frame(frame_id)
     elif hasattr(prepared, "result"):
         prepared = prepared.result()
-    frame, input_mask, points_rect, depth, source, dt_load, dt_depth = prepared
+    frame, input_mask, depth, source, scene, dt_load, dt_depth, dt_scene = prepared
     t2 = time.perf_counter()
     renderer = get_renderer(*frame.image_size)
-    res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id),
-                                        renderer=renderer, scene_depth=depth, depth_source=source,
-                                        input_mask=input_mask, timings=t, points_rect=points_rect)
+    res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=None, renderer=renderer,
+                                        scene_depth=depth, depth_source=source, input_mask=input_mask,
+                                        timings=t, scene=scene)
     t3 = time.perf_counter()
     rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
 
@@ -270,6 +274,7 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
 
     t["load"] = t.get("load", 0.0) + dt_load
     t["depth_completion"] = t.get("depth_completion", 0.0) + dt_depth
+    t["scene"] = t.get("scene", 0.0) + dt_scene
     t["augment_total"] = t.get("augment_total", 0.0) + t3 - t2
     if writer is None:
         write()

@@ -146,10 +146,73 @@ def _real_masks(frame, scene_depth, ground, covered, input_mask, regions=None):
     return mask
 
 
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """What augmenting a frame needs before any car is tried (no GL; :func:`prepare_scene`)."""
+
+    #: Placement and noise streams of the frame's generator.
+    g_place: np.random.Generator
+    g_noise: np.random.Generator
+    #: Indices of the labelled (non-DontCare) objects.
+    real: np.ndarray
+    #: The manifest record so far (frame, depth source, ground plane or why there is none).
+    record: dict
+    #: The road plane, or None (the frame is written unchanged).
+    ground: GroundPlane | None
+    #: Estimated (or given) visible pixels of each labelled object, by label index.
+    regions: dict = field(default_factory=dict)
+    #: (H, W) float32 occluder depth (see ``occluder_map``) or None.
+    occ: np.ndarray | None = None
+    #: (N, 3) the scan's points a car could contain, sorted by x (``sort_points``), or None.
+    points_sorted: np.ndarray | None = None
+
+
+def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, scene_depth=None,
+                  depth_source: str = "none", input_mask=None, points_rect=None) -> Scene:
+    """Split ``rng`` into the frame's streams and compute what every try reads: the road
+    plane (RANSAC on the ground stream), the labelled objects' regions, the occluder map and
+    the sorted scan (same arguments as :func:`augment_frame`). numpy only: it can run on a
+    reader thread while the previous frame renders."""
+    W, H = frame.image_size
+    P2 = frame.calib.P2
+    pcfg = cfg.placement
+    g_ground, g_place, g_noise = rng.spawn(3)
+    lab = frame.labels
+    real = np.nonzero(lab.type != "DontCare")[0]
+    record = {"frame": frame.frame_id, "depth_source": depth_source, "cars": [], "rejected": [],
+              "updated_labels": [], "ground": None}
+    if points_rect is None and frame.points_velo is not None:
+        points_rect = frame.calib.velo_to_rect(frame.points_velo)
+    ground = None
+    if points_rect is not None:
+        try:
+            ground = fit_ground_plane(points_rect, rng=g_ground, exclude_boxes=lab.boxes[real], cfg=cfg.ground)
+        except GroundPlaneError as e:
+            record["ground_error"] = str(e)
+    if ground is None and cfg.ground_height is not None:
+        ground = GroundPlane.from_height(cfg.ground_height)
+    if ground is None:
+        why = record.get("ground_error") or "no velodyne scan"
+        record.update(status="unchanged", reason=f"no ground plane ({why}; use --ground-height)", tries=0)
+        return Scene(g_place, g_noise, real, record, None)
+    record["ground"] = ground.to_json()
+    if input_mask is not None:
+        regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
+    else:
+        regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
+                   for k in real}
+    occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
+    if occ is not None:
+        add_object_occluders(occ, regions, lab.boxes, P2, box2d=lab.bbox)
+    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
+                                                                 max_radius_m=library.max_bev_radius())
+    return Scene(g_place, g_noise, real, record, ground, regions, occ, points_sorted)
+
+
 def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, renderer,
                   scene_depth=None, depth_source: str = "none", input_mask=None,
                   timings: dict | None = None, placements: list[Placement] | None = None,
-                  points_rect=None) -> AugmentedFrame:
+                  points_rect=None, scene: "Scene | None" = None) -> AugmentedFrame:
     """Augment one frame with up to ``cfg.num_cars`` library cars.
 
     Parameters
@@ -166,6 +229,8 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     placements : use these cars instead of sampling (no rejection tests; for tests and for
         re-creating a recorded frame).
     points_rect : (N, 3) the scan in the rectified frame if the caller has it already.
+    scene : :func:`prepare_scene` of this frame with this ``rng`` if the caller ran it
+        already (e.g. on a reader thread); ``rng`` is then not used again.
     """
     import time
 
@@ -180,41 +245,18 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     W, H = frame.image_size
     P2 = frame.calib.P2
     pcfg = cfg.placement
-    g_ground, g_place, g_noise = rng.spawn(3)
+    if scene is None:
+        scene = prepare_scene(frame, library, cfg, rng=rng, scene_depth=scene_depth, depth_source=depth_source,
+                              input_mask=input_mask, points_rect=points_rect)
+    g_place, g_noise = scene.g_place, scene.g_noise
     lab = frame.labels
-    real = np.nonzero(lab.type != "DontCare")[0]
+    real = scene.real
     lab_boxes, lab_2d = lab.boxes[real], lab.bbox[real]
-    record = {"frame": frame.frame_id, "depth_source": depth_source, "cars": [], "rejected": [],
-              "updated_labels": [], "ground": None}
-    if points_rect is None and frame.points_velo is not None:
-        points_rect = frame.calib.velo_to_rect(frame.points_velo)
-
-    ground = None
-    if points_rect is not None:
-        try:
-            ground = fit_ground_plane(points_rect, rng=g_ground, exclude_boxes=lab_boxes, cfg=cfg.ground)
-        except GroundPlaneError as e:
-            record["ground_error"] = str(e)
-    if ground is None and cfg.ground_height is not None:
-        ground = GroundPlane.from_height(cfg.ground_height)
+    record = dict(scene.record, cars=[], rejected=[], updated_labels=[])
+    ground = scene.ground
     if ground is None:
-        why = record.get("ground_error") or "no velodyne scan"
-        record.update(status="unchanged", reason=f"no ground plane ({why}; use --ground-height)", tries=0)
         return unchanged_frame(frame, scene_depth, record, input_mask)
-    record["ground"] = ground.to_json()
-
-    # -- cheap geometric tries, then exact tests on the render; a car failing those is dropped
-    # and its slot tried again while tries remain.
-    if input_mask is not None:
-        regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
-    else:
-        regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
-                   for k in real}
-    occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
-    if occ is not None:
-        add_object_occluders(occ, regions, lab.boxes, P2, box2d=lab.bbox)
-    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
-                                                                 max_radius_m=library.max_bev_radius())
+    regions, occ, points_sorted = scene.regions, scene.occ, scene.points_sorted
     t0 = tick("scene", t0)
     accepted: list[Placement] = []
     accepted_try: list[int] = []

@@ -139,12 +139,15 @@ class MeshLibrary:
 
     def max_bev_radius(self) -> float:
         """Largest bird's-eye circumradius (m) of any mesh's tight box, 1 % grown for the
-        rounding of placed dimensions (loads every mesh)."""
+        rounding of placed dimensions (loads every mesh once; cached)."""
+        if getattr(self, "_max_bev_radius", None) is not None:
+            return self._max_bev_radius
         r = 0.0
         for i in range(len(self)):
             lo, hi = np.asarray(self.mesh(i).bounds)
             r = max(r, 0.5 * float(np.hypot(hi[0] - lo[0], hi[2] - lo[2])))
-        return 1.01 * r + 0.01
+        self._max_bev_radius = 1.01 * r + 0.01
+        return self._max_bev_radius
 
     def validate(self, progress=None) -> None:
         """Load every mesh once (raises on the first bad one); ``progress`` wraps the iteration."""
