@@ -295,7 +295,7 @@ def main() -> None:
     import inspect
 
     key = (_code_hash("augkit/sim/lidar.py") + hashlib.sha1(inspect.getsource(make_scenes).encode()).hexdigest()[:10]
-           + str([r.name for r, _ in cars]))
+           + str([(r.name, r.dims_lhw) for r, _ in cars]))
     stamp = root / "scenes.json"
     if use_cache and stamp.is_file() and json.loads(stamp.read_text())["key"] == key:
         scenes = [(f, [tuple(p) for p in pairs]) for f, pairs in json.loads(stamp.read_text())["scenes"]]
