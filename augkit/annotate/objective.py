@@ -20,8 +20,9 @@ Terms (each a mean, so their size does not depend on the number of points):
     ``1 - soft IoU`` of the silhouette and the mask on a cell grid over the 2D box (plus
     10 %): each voxel centre of the grid is projected once with ``P2`` at the label pose;
     a cell's occupancy is ``sigmoid(-min v / tau)`` over the voxels landing in it; the
-    target is the mask's pixel fraction in the cell; cells mostly covered by nearer
-    objects (or outside the image) are left out.
+    target is the mask's pixel fraction in the cell divided by :attr:`FitConfig.mask_cover`
+    (clipped to 1: the occupancy means "some of the shape lands here"); cells mostly
+    covered by nearer objects (or outside the image) are left out.
 ``prior``
     squared geodesic angle (rad^2) between the latent and the median the search started from.
 
