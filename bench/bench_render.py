@@ -115,6 +115,10 @@ def main() -> None:
             for k, v in t.items():
                 stages[k] = stages.get(k, 0.0) + v
             (out / ".render" / f"{fid}.json").unlink()
+            # As in a fresh run, the next rep writes new files (renaming over an existing file
+            # makes ext4 flush it first: 1-3 ms a file that a real run does not pay).
+            for sub, ext in D._OUTPUTS:
+                (out / "training" / sub / f"{fid}.{ext}").unlink(missing_ok=True)
     n = len(e2e)
     load = os.getloadavg()[0]
     print(f"meshes: {len(lib)} ({min(faces)}-{max(faces)} faces); {n} augmented frames at 1242x375 "

@@ -35,7 +35,7 @@ import numpy as np
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
 from augkit.errors import KittiFormatError, RenderError
-from augkit.io import atomic_path, atomic_write_bytes, atomic_write_text
+from augkit.io import atomic_path, atomic_write_text
 
 _RECORDS = ".render"
 
@@ -135,6 +135,14 @@ def _copy(src: Path, dst: Path) -> None:
     a user writing into an output file in place would change the input dataset."""
     with atomic_path(dst) as tmp:
         shutil.copyfile(src, tmp)
+
+
+def _write_png(path: Path, data: bytes) -> None:
+    """Write PNG bytes atomically (a temporary file renamed over ``path``; no fsync, as
+    ``cv2.imwrite`` into ``atomic_path`` before: a killed run leaves the complete file or none)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
 
 
 def _depth_u16(depth_m: np.ndarray) -> np.ndarray:
@@ -252,14 +260,14 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
         tw = time.perf_counter()
         tr = out / "training"
         if res.changed:
-            atomic_write_bytes(tr / "image_2" / f"{frame_id}.png", encode_png(res.image))
+            _write_png(tr / "image_2" / f"{frame_id}.png", encode_png(res.image))
             atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
         else:  # written unchanged: the input's bytes
             _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
             _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
-        atomic_write_bytes(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
+        _write_png(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
         m = res.mask
-        atomic_write_bytes(tr / "mask_2" / f"{frame_id}.png",
+        _write_png(tr / "mask_2" / f"{frame_id}.png",
                            encode_png(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16)))
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
         if frame.path("velodyne").is_file():
