@@ -73,7 +73,7 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) out build .pytest_cache
 
-# The bundled shape space: 8 CC0 cars (weight 3) + 100 parametric cars -> TSDFs -> autoencoder, 800 steps of 16
+# The bundled shape space: 8 CC0 cars (weight 3) + 100 parametric cars -> TSDFs -> autoencoder, 1600 steps of 16
 # (minutes on 2 free cores; same seed, same bytes).
 SHAPE_SPACE ?= data/shape_space/default.npz
 shape-space: $(STAMP)

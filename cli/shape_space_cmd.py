@@ -61,7 +61,7 @@ def _records(models):
 @click.option("--grid", "grid_text", default="64x32x32", show_default=True,
               help="TSDF samples along x (length) x y (height) x z (width); multiples of 16.")
 @click.option("--latent-dim", type=click.IntRange(min=1), default=6, show_default=True)
-@click.option("--steps", type=click.IntRange(min=1), default=800, show_default=True, help="Adam steps.")
+@click.option("--steps", type=click.IntRange(min=1), default=1600, show_default=True, help="Adam steps.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,

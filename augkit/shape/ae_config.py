@@ -11,7 +11,7 @@ class AutoencoderConfig:
 
     latent_dim: int = 6
     """Size of the latent vector (the paper: 6)."""
-    steps: int = 800
+    steps: int = 1600
     """Number of Adam steps."""
     batch_size: int = 16
     """Training TSDFs per step (all of them when there are fewer)."""
