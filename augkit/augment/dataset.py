@@ -137,9 +137,10 @@ def _copy(src: Path, dst: Path) -> None:
         shutil.copyfile(src, tmp)
 
 
-def _write_png(path: Path, data: bytes) -> None:
-    """Write PNG bytes atomically (a temporary file renamed over ``path``; no fsync, as
-    ``cv2.imwrite`` into ``atomic_path`` before: a killed run leaves the complete file or none)."""
+def _write_file(path: Path, data: bytes) -> None:
+    """Write a frame's file (PNG or label bytes) atomically: a temporary file renamed over
+    ``path``, without fsync (a killed run leaves the complete file or none; the frame's record,
+    written last, is the one file synced)."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
@@ -260,14 +261,14 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
         tw = time.perf_counter()
         tr = out / "training"
         if res.changed:
-            _write_png(tr / "image_2" / f"{frame_id}.png", encode_png(res.image))
-            atomic_write_text(tr / "label_2" / f"{frame_id}.txt", res.label_text)
+            _write_file(tr / "image_2" / f"{frame_id}.png", encode_png(res.image))
+            _write_file(tr / "label_2" / f"{frame_id}.txt", res.label_text.encode("utf-8"))
         else:  # written unchanged: the input's bytes
             _copy(frame.path("image_2"), tr / "image_2" / f"{frame_id}.png")
             _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
-        _write_png(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
+        _write_file(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
         m = res.mask
-        _write_png(tr / "mask_2" / f"{frame_id}.png",
+        _write_file(tr / "mask_2" / f"{frame_id}.png",
                            encode_png(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16)))
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
         if frame.path("velodyne").is_file():

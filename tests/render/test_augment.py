@@ -362,7 +362,7 @@ def test_build_dataset_real_pipeline(tmp_path):
                 assert np.abs(np.r_[uv.min(0), uv.max(0)] - lab.bbox[k]).max() <= 1.01
                 # The label box (the mesh's tight box) fits the car's mask box at least as well
                 # as the source label's box placed at the same pose would; IoU > 0.9 does not
-                # hold for real decoded cars (measured 0.70-0.94, median 0.80: their rounded
+                # hold for real decoded cars (measured min 0.72, median 0.80: their rounded
                 # plan-view corners leave the box's corners empty; docs/readme/render.md).
                 from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
 
