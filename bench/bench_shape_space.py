@@ -299,6 +299,13 @@ def main(argv=None) -> int:
         from_real = sum(not by_name[space.names[i]].path.startswith("parametric:") for i in nn if space.names[i] in by_name)
         print(f"  nearest training latent of each real car (after the fit): {from_real} CC0 CAD, {n_a - from_real} parametric")
         gcs = ground_table("decodes of the 67 (encoder + fit)", decode_meshes(fit_dec, grid, a_dims))
+        # How close the training set itself is to real cars (no autoencoder involved).
+        par = np.array([r.path.startswith("parametric:") for r in train_recs])
+        nn_par = iou_matrix(apollo, train[par]).max(axis=1)
+        nn_cc0 = iou_matrix(apollo, train[~par]).max(axis=1) if (~par).any() else np.zeros(n_a)
+        fam_mean = np.mean([tsdf_iou(train[par].mean(axis=0), a) for a in apollo])
+        print(f"  training set vs the real cars: nearest parametric car IoU mean {nn_par.mean():.3f}, nearest CC0 car "
+              f"{nn_cc0.mean():.3f}; mean TSDF of the parametric family {fam_mean:.3f}")
         if pic_dir is not None:
             _apollo_picture(apollo_recs, apollo, fit_dec, fit_iou2, grid)
 

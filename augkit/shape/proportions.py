@@ -11,8 +11,8 @@ the bottom centre of its body box: :func:`augkit.shape.assets.body_box`), metres
 * wheels: vertices within 3 % of the height of the ground on the outer quarters of the width,
   split at ``x = 0``; their x mid-ranges are the axles -> ``wheelbase_frac`` and
   ``front_overhang_share``; the chord of the tyre 10 cm above the ground gives its radius.
-* ``ground_clearance``: the lowest vertex on the outer sides (``|z| > 0.4 w``) over the middle
-  30 % of the wheelbase — the sills, the body's lower edge the TSDF sees.
+* ``ground_clearance``: the lowest vertex on the outer sides (``|z| > 0.4 w``) within 15 % of
+  the length of the middle between the axles — the sills, the body's lower edge the TSDF sees.
 * side profile: the highest of 40,000 area-uniform surface samples in each of 60 slices along
   x, fitted (least squares, 7 starts) with the family's own profile model (``_profiles``),
   which gives hood / windscreen / rear window / deck lengths and nose / hood / cowl / deck /
@@ -64,7 +64,7 @@ def measure_car(mesh, dims_lhw, width_mirrors: float | None = None) -> dict[str,
         s = (hgt < h0) & (np.abs(x - xc) < 0.5) & (np.abs(z) > 0.25 * W)
         c = 0.5 * np.ptp(x[s])
         radii.append((c * c + h0 * h0) / (2 * h0))
-    sill = (np.abs(x - 0.5 * (xfc + xrc)) < 0.15 * wb) & (np.abs(z) > 0.4 * W)
+    sill = (np.abs(x - 0.5 * (xfc + xrc)) < 0.15 * L) & (np.abs(z) > 0.4 * W)
     out = {"wheelbase_frac": wb / L, "front_overhang_share": (L / 2 - xfc) / (L - wb),
            "wheel_radius": float(np.mean(radii)), "ground_clearance": float(hgt[sill].min()) if sill.any() else np.nan}
 
