@@ -8,7 +8,9 @@ Every asset is brought to the frame of :mod:`augkit.shape.grid` (the KITTI objec
 * **y down** — up is ``-y``; the car spans ``y in [-h, 0]``;
 * **z left** — ``z = x cross y`` (right-handed), ``+z`` is the car's left;
 * **origin** at the centre of the bottom face of the mesh's axis-aligned bounding box
-  (x and z centred, lowest point at ``y = 0``), **metres**.
+  (x and z centred, lowest point at ``y = 0``), **metres**; :func:`load_asset` then centres
+  file meshes on their *body* box (:func:`body_box`: side mirrors excluded, as KITTI's
+  label widths exclude them), the box a record's ``dims_lhw`` describes.
 
 A source frame is described by ``units`` (``m``, ``cm``, ``mm``, ``in``), ``up_axis`` (a signed
 axis, e.g. ``+z``), ``length_axis`` (``x``, ``y`` or ``z``) and ``forward_sign`` (``+1`` when the

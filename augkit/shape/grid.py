@@ -3,11 +3,13 @@ r"""The TSDF grid: how voxel indices map to the canonical car frame.
 Canonical car frame (every asset is brought to it): the KITTI *object frame* of
 :mod:`augkit.geometry.conventions` — x forward (the car's heading, along its length),
 y down, z to the car's left; origin at the centre of the bottom face of the car's
-axis-aligned bounding box; metres. A car whose canonical mesh is moved by
+box; metres. The box is KITTI's: length and height of the whole car, width of the body
+*without* side mirrors (:func:`augkit.shape.assets.body_box`); mirrors stick out of it in z,
+into the grid's margin. A car whose canonical mesh is moved by
 ``X_cam = R_y(ry) @ X + (x, y, z)`` sits exactly in the KITTI label box
-``(x, y, z, h, w, l, ry)`` with ``(l, h, w)`` its bounding-box extents.
+``(x, y, z, h, w, l, ry)`` with ``(l, h, w)`` its box extents.
 
-Normalised frame (what the TSDF sees): the bounding box is mapped *anisotropically* onto
+Normalised frame (what the TSDF sees): the box is mapped *anisotropically* onto
 the unit cube centred at the origin, ``n = (X - c) / (l, h, w)`` with ``c = (0, -h/2, 0)``,
 so every car fills the same cube and the shape space models shape, not size; metric size
 comes back at decode time from the label (or predicted) dimensions.
