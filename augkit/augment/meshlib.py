@@ -94,9 +94,25 @@ class MeshLibrary:
         return len(self.records)
 
     def choice(self, index: int) -> MeshChoice:
-        """Placement's view of record ``index`` (with the mesh's tight bounds; loads it)."""
+        """Placement's view of record ``index`` (with the mesh's tight bounds and its body's
+        z range without side mirrors; loads it)."""
         rec = self.records[index]
-        return MeshChoice(index, rec.file, rec.dims_lhw, rec.alpha, np.asarray(self.mesh(index).bounds))
+        return MeshChoice(index, rec.file, rec.dims_lhw, rec.alpha, np.asarray(self.mesh(index).bounds),
+                          self.body_z(index))
+
+    def body_z(self, index: int) -> tuple[float, float]:
+        """(z_min, z_max) of mesh ``index``'s body without side mirrors, m: KITTI label widths
+        exclude mirrors (``augkit.shape.assets.body_box``, the rule the shape space's training
+        cars were measured with; cached)."""
+        cache = self.__dict__.setdefault("_body_z", {})
+        if index not in cache:
+            from augkit.shape.assets import body_box
+
+            m = self.mesh(index)
+            body, (_, _, w), _ = body_box(m)
+            zc = float(m.vertices[0, 2] - body.vertices[0, 2])  # body_box shifts the mesh along z only
+            cache[index] = (zc - w / 2, zc + w / 2)
+        return cache[index]
 
     def mesh(self, index: int):
         """The trimesh of record ``index`` (loaded once per process).

@@ -17,8 +17,8 @@ One try (:func:`sample_placement`):
    label box and the rendered car are the same rigid pose; the car stands upright, as KITTI
    labels do).
 3. The label box is the mesh's **tight** box (its bounds in the object frame, which can be
-   smaller than the source label box the mesh was fitted in), so the label describes the
-   rendered car. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad,
+   smaller than the source label box the mesh was fitted in; its width that of the body
+   without side mirrors, KITTI's convention), so the label describes the rendered car. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad,
    dimensions to cm) **before** rendering, and the mesh is scaled by ``rounded / true``
    dimensions (< 0.3 %) so that the written label describes the rendered pixels exactly.
 
@@ -98,15 +98,20 @@ class MeshChoice:
     #: (2, 3) tight bounds of the mesh in its object frame (min, max), or None for the box of
     #: ``dims_lhw``. The new label is the tight box, so it describes the rendered pixels.
     bounds: np.ndarray | None = None
+    #: (z_min, z_max) of the body without side mirrors (KITTI's width convention), or None
+    #: for the tight bounds' z range.
+    body_z: tuple[float, float] | None = None
 
     def tight_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """(l, h, w) of the tight bounds and their bottom-face centre in the object frame."""
+        """(l, h, w) of the tight bounds and their bottom-face centre in the object frame; the
+        width (and z centre) is the body's without mirrors when ``body_z`` is known."""
         if self.bounds is None:
             l, h, w = (float(v) for v in self.dims_lhw)
             return np.array([l, h, w]), np.zeros(3)
         lo, hi = np.asarray(self.bounds, dtype=np.float64)
-        ext = hi - lo
-        return np.array([ext[0], ext[1], ext[2]]), np.array([(lo[0] + hi[0]) / 2, hi[1], (lo[2] + hi[2]) / 2])
+        zlo, zhi = (lo[2], hi[2]) if self.body_z is None else self.body_z
+        return (np.array([hi[0] - lo[0], hi[1] - lo[1], zhi - zlo]),
+                np.array([(lo[0] + hi[0]) / 2, hi[1], (zlo + zhi) / 2]))
 
 
 @dataclass(frozen=True, eq=False)
