@@ -18,8 +18,9 @@ One try (:func:`sample_placement`):
    labels do).
 3. The label box is the mesh's **tight** box (its bounds in the object frame, which can be
    smaller than the source label box the mesh was fitted in; its width that of the body
-   without side mirrors, KITTI's convention), so the label describes the rendered car. The pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad,
-   dimensions to cm) **before** rendering, and the mesh is scaled by ``rounded / true``
+   without side mirrors, KITTI's convention), so the label describes the rendered car. The
+   pose is rounded to what a KITTI label stores (``%.2f``: cm and 0.01 rad, dimensions to
+   cm) **before** rendering, and the mesh is scaled by ``rounded / true``
    dimensions (< 0.3 %) so that the written label describes the rendered pixels exactly.
 
 Rejection tests (:func:`check_placement`, cheap, before rendering, cheapest first; the exact
