@@ -215,6 +215,16 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
         d = scene_depth[rs, cs]
         vs, us = np.nonzero(d > 0)
         if len(vs):
+            # Only pixels whose point lies within the grown box's z range can be inside it
+            # (most of a 2D box is background): the same points, a fraction of the work.
+            grown = np.asarray(box, dtype=np.float64).copy()
+            grown[1] += margin_m
+            grown[3:6] += 2 * margin_m
+            zc = box_to_corners(grown)[:, 2]
+            zz = d[vs, us].astype(np.float64) - float(np.asarray(P2, dtype=np.float64)[2, 3])  # X_z = d - t2_z
+            sel = (zz >= zc.min() - 1e-3) & (zz <= zc.max() + 1e-3)
+            vs, us = vs[sel], us[sel]
+        if len(vs):
             X = pixels_to_points(us + cs.start, vs + rs.start, d[vs, us], P2)
             ok = points_in_boxes(X, box, margin=margin_m)
             if ground is not None:
