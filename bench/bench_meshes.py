@@ -135,6 +135,14 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     shapes = work / "SHAPES.jsonl"
     frames = args.frames.split(",")
+    # SHAPES.jsonl of an earlier run is reused only when it was made with the same space.
+    from augkit.resources import bundled_space_path
+    import hashlib
+    if shapes.exists():
+        want = hashlib.sha256(bundled_space_path().read_bytes()).hexdigest()[:16]
+        first = shapes.read_text().split("\n", 1)[0]
+        if want not in first:
+            shapes.unlink()
     t0 = time.perf_counter()
     annotate_frames(root, frames, shapes, progress=True)
     t_ann = time.perf_counter() - t0
