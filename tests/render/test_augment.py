@@ -363,7 +363,7 @@ def test_build_dataset_real_pipeline(tmp_path):
                 # The label box (the mesh's tight box) fits the car's mask box at least as well
                 # as the source label's box placed at the same pose would; IoU > 0.9 does not
                 # hold for real decoded cars (measured min 0.72, median 0.80: their rounded
-                # plan-view corners leave the box's corners empty; docs/readme/render.md).
+                # plan-view corners leave the box's corners empty; README, "Label dims").
                 from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
 
                 P2, size = f.calib.P2, f.image_size
