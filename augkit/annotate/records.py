@@ -9,25 +9,16 @@ to ``<out>`` atomically, in order, and the journal is removed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 
 from augkit.errors import AnnotateError
+from augkit.io import sha256_16 as space_sha256  # noqa: F401  (re-exported: the record field's definition)
 
 #: Keys every record carries (docs/pipeline_formats.md), plus ``mean_shape`` (extra, readers ignore it).
 FIELDS = ("frame", "label_index", "class", "box", "dims_lhw", "latent", "space_sha256", "start_median",
           "objective", "terms", "n_points", "mask_source", "mask_iou", "points_to_surface_m", "quality", "seconds")
-
-
-def space_sha256(path: str | os.PathLike) -> str:
-    """First 16 hex digits of the SHA-256 of a shape-space file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
 
 
 def record_line(rec: dict) -> str:

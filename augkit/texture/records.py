@@ -9,7 +9,6 @@ one bad record never costs the rest of the library. A file that cannot be read a
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import MeshLibraryError
+from augkit.io import sha256_16 as file_sha256_16  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,15 +66,6 @@ class RecordError:
         who = "" if self.frame is None else f" (frame {self.frame}" + (
             "" if self.label_index is None else f", label {self.label_index}") + ")"
         return f"{self.where}{who}: {self.reason}"
-
-
-def file_sha256_16(path: str | os.PathLike) -> str:
-    """First 16 hex digits of the SHA-256 of a file (the ``space_sha256`` of a shape space)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
 
 
 def _floats(v, n: int | None, name: str) -> np.ndarray:
