@@ -35,7 +35,7 @@ import numpy as np
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
 from augkit.errors import KittiFormatError, RenderError
-from augkit.io import atomic_path, atomic_write_text
+from augkit.io import atomic_path, atomic_write_text, sha256_16
 
 _RECORDS = ".render"
 
@@ -69,16 +69,12 @@ def check_out_dir(root: Path, out: Path) -> None:
         raise RenderError(f"--out {out} contains the input dataset {r}; choose a folder beside it")
 
 
-def _sha256_file(p: Path) -> str:
-    return hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-
-
 def run_settings(cfg: AugmentConfig, seed: int, library, depth_dir, frames: list[str]) -> dict:
     """What the bytes of the output depend on (besides the inputs): compared on every start."""
     return {
         "config": json.loads(json.dumps(asdict(cfg))),
         "seed": int(seed),
-        "meshlib_index_sha256": _sha256_file(library.index_path),
+        "meshlib_index_sha256": sha256_16(library.index_path),
         "depth_dir": None if depth_dir is None else str(Path(depth_dir).resolve()),
         "frames_sha256": hashlib.sha256(",".join(sorted(frames)).encode()).hexdigest()[:16],
         "n_frames": len(frames),
