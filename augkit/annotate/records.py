@@ -45,8 +45,10 @@ def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -
             rec = json.loads(line)
         except json.JSONDecodeError as e:
             raise AnnotateError(f"{path}:{i}: not a JSON record ({e.msg})") from None
+        if not isinstance(rec, dict):
+            raise AnnotateError(f"{path}:{i}: not a SHAPES record (a JSON {type(rec).__name__}, not an object)")
         missing = [k for k in ("frame", "label_index", "latent", "space_sha256") if k not in rec]
-        if not isinstance(rec, dict) or missing:
+        if missing:
             raise AnnotateError(f"{path}:{i}: not a SHAPES record (missing {', '.join(missing)})")
         out.append(rec)
     return out

@@ -183,6 +183,14 @@ def test_space_of_another_latent_size_fails_with_one_line(first, tmp_path, space
     assert d == a["latents"].shape[1]
 
 
+def test_out_holding_a_non_object_line_fails_with_one_line(tmp_path, space_path):
+    out = tmp_path / "S.jsonl"
+    out.write_text("5\n")
+    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000002", "--shape-space", str(space_path))
+    _bad(r, "S.jsonl:1", "not a SHAPES record")
+    assert out.read_text() == "5\n" and not list(tmp_path.glob("*.partial"))
+
+
 def test_frame_without_velodyne_is_fitted_from_the_mask_or_flagged(tmp_path, space_path):
     from augkit.kitti import load_frame, write_mask
 
