@@ -65,13 +65,14 @@ def project_points_to_pixels(points_rect, P2, image_size) -> tuple[np.ndarray, n
     depth_m : (M,) float64 — third row of ``P2 @ [X, 1]``; ``M <= N`` points kept (those with
         depth >= :data:`MIN_DEPTH_M` whose rounded pixel lies inside the image).
     """
+    from augkit.geometry import project
+
     p, P, W, H = _check_inputs(points_rect, P2, image_size)
-    h = p @ P[:, :3].T + P[:, 3]
-    z = h[:, 2]
+    uv, z = project(p, P)
     front = z >= MIN_DEPTH_M
-    h, z = h[front], z[front]
-    cols = np.rint(h[:, 0] / z).astype(np.int64)
-    rows = np.rint(h[:, 1] / z).astype(np.int64)
+    uv, z = uv[front], z[front]
+    cols = np.rint(uv[:, 0]).astype(np.int64)
+    rows = np.rint(uv[:, 1]).astype(np.int64)
     inside = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
     return rows[inside], cols[inside], z[inside]
 
