@@ -95,9 +95,8 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> None:
     :class:`KittiFormatError` of the first bad frame.
     """
     from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label
-    from augkit.kitti.labels import parse_labels
 
-    empty = parse_labels("", None, with_score=False)
+    empty = Labels.empty(with_score=False)
     for ref in refs:
         calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
         lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
@@ -263,18 +262,14 @@ def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, sour
 def _read_frame(ref: FrameRef, cfg, *, train: bool, need_labels: bool):
     """(image, calib, labels or None, depth or None) of a frame, cross-checked."""
     from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label, read_velodyne
-    from augkit.kitti.labels import parse_labels
 
     calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
     image_path = ref.root / "image_2" / f"{ref.frame_id}.png"
     image = read_image(image_path)
     H0, W0 = image.shape[:2]
-    if need_labels:
-        labels = read_label(ref.root / "label_2" / f"{ref.frame_id}.txt", with_score=False)
-    else:
-        lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
-        labels = read_label(lp, with_score=False) if lp.is_file() else None
-    check_frame_consistency((W0, H0), calib, labels if labels is not None else parse_labels("", None, with_score=False), image_path)
+    lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
+    labels = read_label(lp, with_score=False) if (need_labels or lp.is_file()) else None
+    check_frame_consistency((W0, H0), calib, labels if labels is not None else Labels.empty(with_score=False), image_path)
     depth = None
     if train:
         vpath = ref.root / "velodyne" / f"{ref.frame_id}.bin"
