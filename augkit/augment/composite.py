@@ -75,35 +75,12 @@ def grow_window(window, shape, px: int = 1) -> tuple[slice, slice]:
     return slice(max(0, r0 - px), min(H, r1 + px)), slice(max(0, c0 - px), min(W, c1 + px))
 
 
-def soft_alpha(mask, window=(slice(None), slice(None))) -> np.ndarray:
-    """(H, W) float32 alpha: 1 inside ``mask``, the 3 x 3 mean of ``mask`` on its border pixels
-    (4/9 .. 8/9), 0 outside — so no pixel outside the mask changes. ``window``: where the
-    mask can be non-zero (the rest of the image is not looked at)."""
-    import cv2
-
-    alpha = np.zeros(mask.shape, np.float32)
-    # One pixel of margin: the blur then sees the zeros around the mask; at the image border
-    # it replicates the edge (a car cut by the border stays opaque there).
-    win = grow_window(window, mask.shape, 1)
-    m = mask[win].astype(np.float32)
-    if m.size:
-        a = cv2.blur(m, (3, 3), borderType=cv2.BORDER_REPLICATE)
-        alpha[win] = np.where(mask[win], a, 0.0)
-    return alpha
-
-
-def blend(image, color, alpha) -> np.ndarray:
-    """``round(image (1 - alpha) + color alpha)`` as uint8; pixels with alpha 0 are copied."""
-    out = image.copy()
-    ys, xs = np.nonzero(alpha)
-    a = alpha[ys, xs][:, None]
-    out[ys, xs] = np.clip(np.rint(image[ys, xs] * (1.0 - a) + color[ys, xs] * a), 0, 255).astype(np.uint8)
-    return out
-
-
 def blend_window(image, color, mask, window) -> np.ndarray:
-    """``blend(image, color, soft_alpha(mask, window))`` computed on ``window`` grown by one
-    pixel only (the rest of the image is copied): the same bytes, no full-frame float pass.
+    """``round(image (1 - alpha) + color alpha)`` as uint8 with a 1-pixel soft edge: alpha is 1
+    inside ``mask``, the 3 x 3 mean of ``mask`` on its border pixels (4/9 .. 8/9), 0 outside —
+    so no pixel outside the mask changes; at the image border the mask's edge is replicated (a
+    car cut by the border stays opaque there). Computed on ``window`` grown by one pixel only
+    (the rest of the image is copied).
 
     Parameters
     ----------
@@ -119,7 +96,7 @@ def blend_window(image, color, mask, window) -> np.ndarray:
     if not m.any():
         return out
     a = cv2.blur(m.astype(np.float32), (3, 3), borderType=cv2.BORDER_REPLICATE)
-    sel = m  # alpha is 0 outside the mask (soft_alpha)
+    sel = m  # alpha is 0 outside the mask
     aw = a[sel][:, None]
     ow = out[win]
     ow[sel] = np.clip(np.rint(image[win][sel] * (1.0 - aw) + color[win][sel] * aw), 0, 255).astype(np.uint8)
@@ -132,18 +109,6 @@ def occlusion_level(occluded_fraction: float, thresholds=(0.05, 0.5)) -> int:
     if occluded_fraction <= thresholds[0]:
         return 0
     return 1 if occluded_fraction <= thresholds[1] else 2
-
-
-def mask_box(mask, image_size) -> np.ndarray:
-    """(4,) ``x1 y1 x2 y2`` of a pixel mask: the outer edges of its pixels (``min - 0.5``,
-    ``max + 0.5``, the unbiased estimate of the continuous silhouette's extent, since a pixel is
-    drawn when its centre is covered), clipped to ``[0, W-1] x [0, H-1]`` as KITTI boxes are."""
-    ys, xs = np.nonzero(mask)
-    if not len(xs):
-        return np.full(4, np.nan)
-    W, H = image_size
-    return np.array([max(0.0, xs.min() - 0.5), max(0.0, ys.min() - 0.5),
-                     min(W - 1.0, xs.max() + 0.5), min(H - 1.0, ys.max() + 0.5)])
 
 
 def rect_slices(box2d, image_size) -> tuple[slice, slice] | None:
@@ -185,11 +150,6 @@ class Region:
     def hidden(self, covered) -> np.ndarray:
         """(h, w) bool — the region's pixels that ``covered`` (H, W) bool covers."""
         return self.sub & covered[self.rs, self.cs]
-
-    def full(self, shape) -> np.ndarray:
-        out = np.zeros(shape, bool)
-        out[self.rs, self.cs] = self.sub
-        return out
 
 
 def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margin_m=0.3, clearance_m=0.1) -> Region:
@@ -325,8 +285,11 @@ def add_object_occluders(occ, regions: dict, boxes, P2, box2d=None) -> None:
 
 
 def instance_stats(vis, n: int, image_size, window=(slice(None), slice(None))) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel counts (n,) and :func:`mask_box` boxes (n, 4) of ids 1..n of ``vis`` in one sweep
-    (``vis`` is 0 outside ``window``)."""
+    """Pixel counts (n,) and boxes (n, 4) of ids 1..n of ``vis`` in one sweep (``vis`` is 0
+    outside ``window``). A box is ``x1 y1 x2 y2``, the outer edges of the id's pixels (``min -
+    0.5``, ``max + 0.5``: the unbiased estimate of the continuous silhouette's extent, since a
+    pixel is drawn when its centre is covered), clipped to ``[0, W-1] x [0, H-1]`` as KITTI
+    boxes are; NaN for an id with no pixel."""
     rs, cs = window
     r0 = rs.indices(vis.shape[0])[0]
     c0 = cs.indices(vis.shape[1])[0]
