@@ -32,7 +32,10 @@ def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -
     ``allow_partial_tail``: a last line without its newline (a killed writer) is dropped.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise AnnotateError(f"{path}: not a SHAPES file (not UTF-8 text: {e.reason} at byte {e.start})") from None
     lines = text.split("\n")
     tail = lines.pop()  # "" when the file ends with a newline
     if tail and not allow_partial_tail:
@@ -50,6 +53,11 @@ def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -
         missing = [k for k in ("frame", "label_index", "latent", "space_sha256") if k not in rec]
         if missing:
             raise AnnotateError(f"{path}:{i}: not a SHAPES record (missing {', '.join(missing)})")
+        k, z = rec["label_index"], rec["latent"]
+        if not (isinstance(rec["frame"], str) and isinstance(rec["space_sha256"], str)
+                and isinstance(k, int) and not isinstance(k, bool) and k >= 0 and isinstance(z, list)):
+            raise AnnotateError(f"{path}:{i}: not a SHAPES record (frame and space_sha256 must be strings, "
+                                "label_index an integer >= 0, latent a list)")
         out.append(rec)
     return out
 

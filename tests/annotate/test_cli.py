@@ -189,6 +189,14 @@ def test_out_holding_a_non_object_line_fails_with_one_line(tmp_path, space_path)
     r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000002", "--shape-space", str(space_path))
     _bad(r, "S.jsonl:1", "not a SHAPES record")
     assert out.read_text() == "5\n" and not list(tmp_path.glob("*.partial"))
+    bad = '{"frame": "000002", "label_index": "x", "latent": 5, "space_sha256": "%s"}\n' % space_sha256(space_path)
+    out.write_text(bad)
+    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000002", "--shape-space", str(space_path))
+    _bad(r, "S.jsonl:1", "label_index an integer")
+    assert out.read_text() == bad and not list(tmp_path.glob("*.partial"))
+    out.write_bytes(b"\xff\xfe\n")
+    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000002", "--shape-space", str(space_path))
+    _bad(r, "S.jsonl", "not UTF-8")
 
 
 def test_frame_without_velodyne_is_fitted_from_the_mask_or_flagged(tmp_path, space_path):
