@@ -22,6 +22,11 @@ from augkit.errors import TrainConfigError
 __all__ = ["PRESETS", "TrainConfig", "TrainConfigError", "cpu_smoke", "load_config", "override", "paper_gpu"]
 
 
+#: The fields that decide the shapes of the weights (:meth:`TrainConfig.model_signature`).
+MODEL_KEYS = ("widths", "blocks", "fpn_channels", "head_convs", "anchor_sizes", "anchor_scales", "anchor_ratios",
+              "depth_widths", "fusion_channels", "roi_size", "lift_hidden", "shape_dim", "classes")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything that decides a training run (the data roots and the output folder excepted)."""
@@ -126,9 +131,7 @@ class TrainConfig:
 
     def model_signature(self) -> str:
         """Hash of the fields that decide the shapes of the weights (a checkpoint must match it)."""
-        keys = ("widths", "blocks", "fpn_channels", "head_convs", "anchor_sizes", "anchor_scales", "anchor_ratios",
-                "depth_widths", "fusion_channels", "roi_size", "lift_hidden", "shape_dim", "classes")
-        text = json.dumps({k: getattr(self, k) for k in keys}, sort_keys=True)
+        text = json.dumps({k: getattr(self, k) for k in MODEL_KEYS}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:

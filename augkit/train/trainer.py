@@ -26,7 +26,7 @@ import numpy as np
 
 from augkit.errors import TrainConfigError, TrainingDataError
 from augkit.io import atomic_path, atomic_write_text
-from augkit.train.config import TrainConfig
+from augkit.train.config import MODEL_KEYS, TrainConfig
 
 
 @dataclass(frozen=True)
@@ -78,9 +78,7 @@ def load_checkpoint(path: str | os.PathLike, cfg: TrainConfig | None = None, dev
         raise TrainConfigError(f"{path}: not an augkit train checkpoint (keys model/config/signature missing)")
     if cfg is not None and ck["signature"] != cfg.model_signature():
         theirs = config_from_dict(ck["config"])
-        diff = [k for k in ("widths", "blocks", "fpn_channels", "head_convs", "anchor_sizes", "anchor_scales", "anchor_ratios",
-                            "depth_widths", "fusion_channels", "roi_size", "lift_hidden", "shape_dim", "classes")
-                if getattr(theirs, k) != getattr(cfg, k)]
+        diff = [k for k in MODEL_KEYS if getattr(theirs, k) != getattr(cfg, k)]
         raise TrainConfigError(
             f"{path}: checkpoint is from another model config (differs in {', '.join(diff) or 'signature'}: "
             + "; ".join(f"{k} {getattr(theirs, k)} vs {getattr(cfg, k)}" for k in diff[:3]) + ")"
