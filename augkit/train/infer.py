@@ -53,9 +53,11 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
     from augkit.geometry import wrap_angle
     from augkit.train.data import collate
     from augkit.train.detection import decode, nms
-    from augkit.train.lifting import corners_to_kitti_box, lift_allocentric
-    from augkit.train.losses import anchors_for
+    from augkit.train.lifting import corners_to_kitti_box
+    from augkit.train.losses import anchors_for, lift_rois
 
+    if sample.flipped:
+        raise ValueError("detect expects an unflipped test sample")
     cfg = model.cfg
     images, P2, _ = (t.to(device) for t in collate([sample]))
     with torch.no_grad():
@@ -83,11 +85,7 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
             return empty
         rois = torch.cat([torch.zeros(len(boxes), 1, device=device), boxes], 1)
         res = model.lift(out, rois)
-        size = boxes[:, 2:] - boxes[:, :2]
-        uv = (boxes[:, :2] + boxes[:, 2:]) / 2 + res["centroid"] * size
-        z = (res["roi_log_depth"] + res["depth"][:, 0]).exp()
-        whl = torch.tensor(cfg.class_mean_whl, device=device) * res["extents"].exp()
-        corners = lift_allocentric(res["quat"], uv, z, whl, P2.expand(len(boxes), 3, 4))
+        corners = lift_rois(cfg, res, rois, P2.expand(len(boxes), 3, 4))["corners"]
         conf = torch.sigmoid(res["conf3d"][:, 0])
     b7 = corners_to_kitti_box(corners.double().cpu().numpy())
     s2 = sc.double().cpu().numpy()
@@ -99,8 +97,6 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
     sx, sy = sample.scale
     W0, H0 = sample.original_size
     bx = bx[keep]
-    if sample.flipped:
-        raise ValueError("detect expects an unflipped test sample")
     bb = np.stack([(bx[:, 0] + 0.5) / sx - 0.5, (bx[:, 1] + 0.5) / sy - 0.5, (bx[:, 2] + 0.5) / sx - 0.5, (bx[:, 3] + 0.5) / sy - 0.5], 1)
     bb[:, 0::2] = bb[:, 0::2].clip(0, W0 - 1)
     bb[:, 1::2] = bb[:, 1::2].clip(0, H0 - 1)

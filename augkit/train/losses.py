@@ -23,6 +23,31 @@ def anchors_for(model, out) -> torch.Tensor:
     return make_anchors(out["feat_shapes"], STRIDES, c.anchor_sizes, c.anchor_scales, c.anchor_ratios, device=out["logits"].device)
 
 
+def lift_rois(cfg, res: dict, rois: torch.Tensor, P: torch.Tensor) -> dict:
+    """The lifted boxes of RoIs from the lifting heads' outputs (eq. 1).
+
+    ``uv = RoI centre + centroid x RoI size``, ``log_z = roi_log_depth + depth``,
+    ``whl = cfg.class_mean_whl x exp(extents)``.
+
+    Parameters
+    ----------
+    res : :meth:`augkit.train.model.ROI10D.lift`'s output for ``rois``.
+    rois : (R, 5) ``batch, x1, y1, x2, y2`` input pixels. P : (R, 3, 4) each RoI's ``P2``.
+
+    Returns
+    -------
+    dict with ``centre``, ``size``, ``uv`` (R, 2) px, ``log_z`` (R,) log metres, ``whl`` (R, 3) m,
+    ``corners`` (R, 8, 3) m (camera frame).
+    """
+    size = rois[:, 3:5] - rois[:, 1:3]
+    centre = (rois[:, 1:3] + rois[:, 3:5]) / 2
+    uv = centre + res["centroid"] * size
+    log_z = res["roi_log_depth"] + res["depth"][:, 0]
+    whl = torch.tensor(cfg.class_mean_whl, device=rois.device) * res["extents"].exp()
+    corners = lift_allocentric(res["quat"], uv, log_z.exp(), whl, P)
+    return {"centre": centre, "size": size, "uv": uv, "log_z": log_z, "whl": whl, "corners": corners}
+
+
 def sample_rois(samples, cfg, rng: np.random.Generator):
     """Training RoIs around the GT cars: every GT once as is, the rest jittered copies.
 
@@ -83,15 +108,9 @@ def compute_losses(model, samples, batch, it: int, rng: np.random.Generator) -> 
         res = model.lift(out, rois)
         cat = lambda k: torch.as_tensor(np.stack([samples[b].targets[k][j] for b, j in owner]), device=dev)
         q_gt, uv_gt, z_gt, whl_gt, corners_gt = cat("q_allo"), cat("uv"), cat("depth"), cat("dims_whl"), cat("corners")
-        size = (rois[:, 3:5] - rois[:, 1:3])
-        centre = (rois[:, 1:3] + rois[:, 3:5]) / 2
-        uv = centre + res["centroid"] * size
-        log_z = res["roi_log_depth"] + res["depth"][:, 0]
-        mean = torch.tensor(cfg.class_mean_whl, device=dev)
-        whl = mean * res["extents"].exp()
-        P = P2[rois[:, 0].long()]
-        corners = lift_allocentric(res["quat"], uv, log_z.exp(), whl, P)
-        err = lifting_loss(corners, corners_gt)
+        lifted = lift_rois(cfg, res, rois, P2[rois[:, 0].long()])
+        centre, size, log_z, whl = lifted["centre"], lifted["size"], lifted["log_z"], lifted["whl"]
+        err = lifting_loss(lifted["corners"], corners_gt)
         terms["lift_m"] = err.mean().detach()  # always logged: metres
         if it < cfg.lift_warmup_iters:
             terms["quat"] = quat_distance(res["quat"], q_gt).mean()
