@@ -29,10 +29,11 @@ from typing import Literal
 import numpy as np
 import torch
 
+from augkit.train.config import TrainConfig
 from augkit.train.lifting import box_to_allo_targets, lift_allocentric, lifting_loss, quat_distance
 
-#: KITTI car mean extents (w, h, l), metres: the base the extent head deviates from.
-CAR_MEAN_WHL = (1.63, 1.53, 3.88)
+#: KITTI car mean extents (w, h, l), metres: the base the extent head deviates from (the trainer's).
+CAR_MEAN_WHL = TrainConfig.class_mean_whl
 
 Objective = Literal["lifting", "separate", "weighted"]
 COMPONENTS = ("quaternion", "centroid", "depth", "extents")
@@ -66,7 +67,7 @@ class LiftingExperimentResult:
     grad_norm: dict
 
 
-def _roi_params(roi, uv):
+def _roi_params(roi):
     x1, y1, x2, y2 = roi
     return np.array([(x1 + x2) / 2, (y1 + y2) / 2]), np.array([x2 - x1, y2 - y1])
 
@@ -83,7 +84,7 @@ def run_lifting_experiment(box, P2, roi, objective: Objective, seeds, cfg: Lifti
     weights : per-component weights for ``weighted`` (default :func:`jacobian_weights`).
     """
     tg = box_to_allo_targets(np.asarray(box)[None], P2)
-    centre, size = _roi_params(roi, tg["uv"][0])
+    centre, size = _roi_params(roi)
     mean = np.asarray(CAR_MEAN_WHL)
     starts = []
     for s in seeds:
@@ -151,7 +152,7 @@ def jacobian_weights(box, P2, roi) -> dict:
     component's coordinates: the metric weight of an L1 term on that component.
     """
     tg = box_to_allo_targets(np.asarray(box)[None], P2)
-    centre, size = _roi_params(roi, tg["uv"][0])
+    centre, size = _roi_params(roi)
     x = np.concatenate([tg["q_allo"][0], (tg["uv"][0] - centre) / size, tg["depth"], tg["dims_whl"][0] - CAR_MEAN_WHL])
     t = lambda a: torch.tensor(a, dtype=torch.float64)
     P = t(np.asarray(P2))
@@ -214,7 +215,7 @@ def run_competing_experiment(boxes, P2s, rois, objective: Objective, seed: int, 
     """
     tg = [box_to_allo_targets(np.asarray(b)[None], P) for b, P in zip(boxes, P2s)]
     N = len(tg)
-    cs, ss = zip(*[_roi_params(r, t["uv"][0]) for r, t in zip(rois, tg)])
+    cs, ss = zip(*[_roi_params(r) for r in rois])
     t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float64)
     centre, size, P = t(np.stack(cs)), t(np.stack(ss)), t(np.stack(P2s))
     mean = t(CAR_MEAN_WHL)
