@@ -120,7 +120,7 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
     return {"n_meshes": len(cells), "n_empty": n_empty}
 
 
-def _draw_side(ax, mesh, rgb, dims, contact=None) -> None:
+def _draw_side(ax, mesh, rgb, dims) -> None:
     """Side view (from the car's left, +z) of a canonical mesh with its box and the ground line."""
     from matplotlib.collections import PolyCollection
 
