@@ -113,8 +113,14 @@ class ShapeFit:
 
 
 def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: str, ignore, P2, image_size,
-                 has_scan: bool, cfg: AnnotateConfig, rng: np.random.Generator, sha: str) -> ShapeFit:
-    """Fit one labelled instance and build its SHAPES record."""
+                 has_scan: bool, cfg: AnnotateConfig, rng: np.random.Generator, sha: str,
+                 mean_tsdf: np.ndarray | None = None) -> ShapeFit:
+    """Fit one labelled instance and build its SHAPES record.
+
+    ``mean_tsdf``: (X, Y, Z) float32 ``space.decode_tsdf(space.medians["all"])[0]``, the mean
+    shape every record is compared with (the same for every instance: pass it to decode it
+    once; None decodes it here).
+    """
     t0 = time.perf_counter()
     box = labels.boxes[k]
     dims = np.array([box[5], box[3], box[4]])
@@ -142,7 +148,8 @@ def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: st
         obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
         start, obj, terms, mean_obj = "all", float(obj_a[0]), {t: float(v[0]) for t, v in terms_a.items()}, float(obj_a[0])
     p2s, iou, mesh = _measures(space, tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
-    mean_tsdf = space.decode_tsdf(starts["all"])[0]
+    if mean_tsdf is None:
+        mean_tsdf = space.decode_tsdf(starts["all"])[0]
     m_p2s, m_iou, _ = _measures(space, mean_tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
     if 0 < n_pts < cfg.min_points:
         reasons.append(f"too few points ({n_pts} < {cfg.min_points})")
@@ -213,6 +220,7 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
     real = [i for i in range(len(labels)) if labels.type[i] != "DontCare"]
     evidence = extract_instances(frame.points_velo, frame.calib, labels, frame.image_size, real, cfg.extract)
     masks, order = frame_masks(frame, evidence, cfg, masks_dir)
+    mean_tsdf = space.decode_tsdf(space.medians["all"])[0] if set(sel) - set(skip) else None
     fits = []
     for k in sel:
         if k in skip:
@@ -221,7 +229,7 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
         ignore = occluder_pixels(masks, order, k, frame.image.shape[:2])
         fits.append(fit_instance(space, frame.frame_id, k, labels, evidence[k], mask, src, ignore, frame.calib.P2,
                                  frame.image_size, frame.points_velo is not None, cfg,
-                                 instance_rng(seed, frame.frame_id, k), sha))
+                                 instance_rng(seed, frame.frame_id, k), sha, mean_tsdf=mean_tsdf))
     return fits
 
 
