@@ -244,8 +244,11 @@ def box_entry_depth(box, us, vs, P2) -> np.ndarray:
     lo, hi = np.array([-l / 2, -h, -w / 2]), np.array([l / 2, 0.0, w / 2])
     with np.errstate(divide="ignore", invalid="ignore"):
         t1, t2 = (lo - o) / d, (hi - o) / d
-    tn = np.nanmax(np.minimum(t1, t2), 1)
-    tf = np.nanmin(np.maximum(t1, t2), 1)
+    # NaN-ignoring max / min over the 3 slabs (the values of np.nanmax / np.nanmin, without
+    # their copies: this runs on every pixel of every labelled object's 2D box).
+    a, b = np.minimum(t1, t2), np.maximum(t1, t2)
+    tn = np.fmax(np.fmax(a[:, 0], a[:, 1]), a[:, 2])
+    tf = np.fmin(np.fmin(b[:, 0], b[:, 1]), b[:, 2])
     hit = (tn <= tf) & (tf > 0)
     # depth is linear along the ray: 1 at t = 0, 2 at t = 1
     return np.where(hit, 1.0 + np.maximum(tn, 0.0), np.nan)
@@ -270,13 +273,16 @@ def add_object_occluders(occ, regions: dict, boxes, P2, box2d=None) -> None:
             if sl is None:
                 continue
             rs, cs = sl
-            vs, us = np.mgrid[rs, cs]
-            vs, us = vs.ravel(), us.ravel()
-        else:
-            if reg.filled is None:
-                continue
-            vs, us = np.nonzero(reg.filled)
-            vs, us = vs + reg.rs.start, us + reg.cs.start
+            h, w = rs.stop - rs.start, cs.stop - cs.start
+            vs, us = np.repeat(np.arange(rs.start, rs.stop), w), np.tile(np.arange(cs.start, cs.stop), h)
+            z = box_entry_depth(np.asarray(boxes[k], dtype=np.float64), us, vs, P2).astype(np.float32)
+            win = occ[rs, cs]
+            np.fmin(win, z.reshape(h, w), out=win)  # NaN (a miss) leaves occ as it is
+            continue
+        if reg.filled is None:
+            continue
+        vs, us = np.nonzero(reg.filled)
+        vs, us = vs + reg.rs.start, us + reg.cs.start
         if not len(vs):
             continue
         z = box_entry_depth(np.asarray(boxes[k], dtype=np.float64), us, vs, P2)
