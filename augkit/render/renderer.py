@@ -173,7 +173,7 @@ class Renderer:
             if T.shape != (4, 4) or not np.isfinite(T).all():
                 raise ValueError(f"item {k}: T_cam_from_obj must be a finite (4, 4) matrix, got {T.shape}")
             poses.append(T)
-        crop = self._crop(items, poses, K, t2)
+        crop = self._crop(items, poses, P2)
         if crop is None:
             return RenderLayers(color, depth, instance, (slice(0, 0), slice(0, 0)))
         x0, y0, cw, ch = crop
@@ -229,11 +229,13 @@ class Renderer:
         self.last_passes = 1 if one_pass else 2
         return RenderLayers(color, depth, instance, (slice(y0, y0 + ch), slice(x0, x0 + cw)))
 
-    def _crop(self, items, poses, K, t2):
+    def _crop(self, items, poses, P2):
         """Viewport ``(x0, y0, w, h)`` covering every item's projected bounding box, or None
         when nothing can be seen. Rendering only this window gives the same pixels as the
         full image (same camera, shifted principal point) at a fraction of the fill and
         read-back cost. Sizes are rounded up to 64 px so the framebuffer is rarely rebuilt."""
+        from augkit.geometry import project
+
         H, W = self.height, self.width
         if not self._use_crop:
             return 0, 0, W, H
@@ -241,13 +243,12 @@ class Renderer:
         for (mesh, _), T in zip(items, poses):
             b = np.asarray(mesh.bounds, dtype=np.float64)
             corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-            cam = corners @ T[:3, :3].T + T[:3, 3] + t2
-            if (cam[:, 2] <= self.znear).any():
+            # depth: the camera's z (P2 = K [I | t2], K's last row 0 0 1)
+            uv, z = project(corners @ T[:3, :3].T + T[:3, 3], P2)
+            if (z <= self.znear).any():
                 return 0, 0, W, H  # reaches the near plane: its projection is unbounded
-            if (cam[:, 2] >= self.zfar).all():
+            if (z >= self.zfar).all():
                 continue
-            uv = cam @ K.T
-            uv = uv[:, :2] / uv[:, 2:3]
             lo, hi = np.minimum(lo, uv.min(0)), np.maximum(hi, uv.max(0))
         if not np.isfinite(lo).all():
             return None
