@@ -88,15 +88,17 @@ def _png_size(path: Path) -> tuple[int, int] | None:
     return int(w), int(h)
 
 
-def check_frames(refs: list[FrameRef], *, need_labels: bool) -> None:
+def check_frames(refs: list[FrameRef], *, need_labels: bool) -> list[Labels]:
     """Validate every frame before any work (calib, labels, image size vs. calib and boxes).
 
     Reads only the PNG headers, so a large set is checked in seconds; raises the
-    :class:`KittiFormatError` of the first bad frame.
+    :class:`KittiFormatError` of the first bad frame. Returns the labels read, one per ref
+    (empty for a frame without a label file).
     """
     from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label
 
     empty = Labels.empty(with_score=False)
+    out = []
     for ref in refs:
         calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
         lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
@@ -107,6 +109,8 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> None:
             img = read_image(ip)  # raises the decode error
             size = (img.shape[1], img.shape[0])
         check_frame_consistency(size, calib, labels, ip)
+        out.append(labels)
+    return out
 
 
 def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:

@@ -135,7 +135,6 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     import torch
     from tqdm import tqdm
 
-    from augkit.kitti import read_label
     from augkit.train.data import (check_frames, collate, list_frame_refs, load_sample, read_render_shapes, read_shapes,
                                    resolve_image_root)
     from augkit.train.losses import compute_losses
@@ -147,8 +146,7 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
         cv2.setNumThreads(threads)
     out = Path(out_dir)
     refs = list_frame_refs(data_roots, need_labels=True)
-    check_frames(refs, need_labels=True)
-    n_cars = sum(int(np.isin(read_label(r.root / "label_2" / f"{r.frame_id}.txt").type, cfg.classes).sum()) for r in refs)
+    n_cars = sum(int(np.isin(labels.type, cfg.classes).sum()) for labels in check_frames(refs, need_labels=True))
     if n_cars == 0:
         raise TrainingDataError(f"no {'/'.join(cfg.classes)} label in the {len(refs)} frames of {', '.join(map(str, data_roots))}: nothing to train")
     # Shape latents per root: --shapes files (every root, by frame id and label line),
@@ -205,8 +203,8 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     bar = tqdm(range(start, cfg.max_iters), initial=start, total=cfg.max_iters, disable=not progress, unit="it", desc="train")
     for it in bar:
         rng = np.random.default_rng([cfg.seed, it])
-        samples = [load_sample(ref_at(it * cfg.batch_size + b), cfg, rng, train=True,
-                               shapes=shapes_by_root.get(ref_at(it * cfg.batch_size + b).root), cache=cache) for b in range(cfg.batch_size)]
+        batch_refs = [ref_at(it * cfg.batch_size + b) for b in range(cfg.batch_size)]
+        samples = [load_sample(r, cfg, rng, train=True, shapes=shapes_by_root.get(r.root), cache=cache) for r in batch_refs]
         batch = [t.to(device) for t in collate(samples)]
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)
