@@ -17,7 +17,7 @@ import click
 @click.option("--shapes", "shapes_files", multiple=True, type=click.Path(dir_okay=False),
               help="SHAPES.jsonl with shape latents for every --data root (ROOT/SHAPES.jsonl and a build-dataset root's inserted cars apply to their own root).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint (same config).")
 def train(data_roots, out_dir, config_file, preset, max_iters, seed, shapes_files, device, threads, resume) -> None:
     """Train the ROI-10D detector on one or more KITTI-layout roots."""
@@ -39,7 +39,7 @@ def train(data_roots, out_dir, config_file, preset, max_iters, seed, shapes_file
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder for NNNNNN.txt predictions (16 columns).")
 @click.option("--frames", default=None, help="Comma-separated frame ids (default: all).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
 @click.option("--oracle-lidar-depth", is_flag=True,
               help="ABLATION: replace the predicted depth by the frame's completed LIDAR (not a monocular result).")
 def predict(checkpoint, data_root, out_dir, frames, device, threads, oracle_lidar_depth) -> None:
