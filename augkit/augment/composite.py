@@ -207,7 +207,11 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
 def pixels_to_points(us, vs, depth, P2) -> np.ndarray:
     """(N, 3) rectified-frame points of pixels ``(us, vs)`` at ``depth`` (third row of ``P2 X``):
     ``X = depth K^-1 [u, v, 1] - t2``, without a linear solve per call (same as
-    ``augkit.geometry.backproject`` for ``P2 = K [I | t2]``)."""
+    ``augkit.geometry.backproject`` for ``P2 = K [I | t2]``, to 1e-13 m).
+
+    A measured fast path, kept beside ``backproject`` on purpose: 200k pixels of 000008,
+    4.9 ms here against 16 ms (min of 7 on the shared 2 cores). Its last bits differ from
+    ``backproject``'s, so swapping one for the other changes the occluder and mask bytes."""
     P2 = np.asarray(P2, dtype=np.float64)
     K = P2[:, :3]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
