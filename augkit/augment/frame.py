@@ -432,9 +432,10 @@ def _full_counts(accepted, items, layers, renderer, P2, clock=None) -> list[int]
                          and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3 and depths[j].min() < depths[k].max())
                     for j, b in enumerate(boxes) if j != k)
         if alone:
-            out.append(int((layers.instance == k + 1).sum()))
+            out.append(int((layers.instance[layers.window] == k + 1).sum()))  # 0 outside the window
         else:
-            out.append(int(renderer.render([items[k]], P2).instance.astype(bool).sum()))
+            one = renderer.render([items[k]], P2)
+            out.append(int(np.count_nonzero(one.instance[one.window])))
             if clock is not None:
                 clock["renders_alone"] = clock.get("renders_alone", 0) + 1
     return out
