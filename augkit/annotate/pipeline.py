@@ -246,11 +246,9 @@ count everywhere keeps the bytes the same for any number of workers."""
 
 def decoding_space(space):
     """The space with its decoder set to :data:`DECODE_THREADS` threads (same weights)."""
-    from dataclasses import replace as _replace
-
     if space.config.threads == DECODE_THREADS:
         return space
-    return _replace(space, config=_replace(space.config, threads=DECODE_THREADS))
+    return replace(space, config=replace(space.config, threads=DECODE_THREADS))
 
 
 def _worker_init(space_path: str):
