@@ -52,16 +52,21 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def sha256_16(path: str | os.PathLike) -> str:
-    """First 16 hex digits of the SHA-256 of a file: the ``space_sha256`` that ties a
-    SHAPES.jsonl / MESHLIB record to its shape-space file (docs/pipeline_formats.md)."""
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
     import hashlib
 
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    return h.hexdigest()[:16]
+    return h.hexdigest()
+
+
+def sha256_16(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the SHA-256 of a file: the ``space_sha256`` that ties a
+    SHAPES.jsonl / MESHLIB record to its shape-space file (docs/pipeline_formats.md)."""
+    return sha256_file(path)[:16]
 
 
 def save_npz(path: str | os.PathLike, arrays: dict, *, compress: bool = True) -> None:

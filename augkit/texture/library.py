@@ -32,6 +32,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from augkit.errors import AugkitError, MeshLibraryError
+from augkit.io import sha256_file
 from augkit.texture.records import RecordError, ShapeRecord, file_sha256_16, read_shapes
 from augkit.texture.texturing import TextureConfig
 
@@ -60,22 +61,14 @@ def _json_line(obj: dict) -> str:
     return json.dumps(obj, sort_keys=True, ensure_ascii=False, allow_nan=False)
 
 
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _frame_files(kitti_dir: Path, frame: str, masks_dir: Path | None) -> dict:
     out = {}
     for sub, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt"), ("velodyne", "bin")):
         p = kitti_dir / sub / f"{frame}.{ext}"
-        out[sub] = _sha256_file(p) if p.is_file() else None
+        out[sub] = sha256_file(p) if p.is_file() else None
     if masks_dir is not None:
         p = masks_dir / f"{frame}.png"
-        out["mask"] = _sha256_file(p) if p.is_file() else None
+        out["mask"] = sha256_file(p) if p.is_file() else None
     return out
 
 
@@ -239,7 +232,7 @@ def _reusable(out_dir: Path, rec: ShapeRecord, key: str) -> dict | None:
         if state.get("key") != key:
             return None
         glb = out_dir / state["entry"]["file"]
-        if not glb.is_file() or _sha256_file(glb) != state["glb_sha256"]:
+        if not glb.is_file() or sha256_file(glb) != state["glb_sha256"]:
             return None
         return state["entry"]
     except (OSError, ValueError, KeyError, TypeError):
