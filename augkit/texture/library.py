@@ -112,10 +112,14 @@ _SPACES: dict = {}
 
 
 def _space(path: str):
+    from augkit.annotate.pipeline import decoding_space
     from augkit.shape.space import ShapeSpace
 
     if path not in _SPACES:
-        _SPACES[path] = ShapeSpace.load(path)
+        # One decode thread in every process, as annotate-shapes does: with two torch threads
+        # the decoded TSDF differed in its last bits between runs (vertices by ~1e-6 m), so
+        # --workers 1 and 2 did not always give the same GLB bytes.
+        _SPACES[path] = decoding_space(ShapeSpace.load(path))
     return _SPACES[path]
 
 
