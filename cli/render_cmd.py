@@ -22,13 +22,13 @@ def _depth_range(s: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range):
+def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d):
     from augkit.augment import AugmentConfig
     from augkit.errors import RenderError
     from augkit.placement import PlacementConfig
 
     try:
-        return AugmentConfig(num_cars=num_cars, ground_height=ground_height, dontcare_noise=dontcare_noise,
+        return AugmentConfig(num_cars=num_cars, ground_height=ground_height, dontcare_noise=dontcare_noise, bbox2d=bbox2d,
                              placement=PlacementConfig(occlusion=occlusion, max_tries=max_tries,
                                                        depth_range=_depth_range(depth_range)))
     except (ValueError, click.BadParameter) as e:
@@ -57,6 +57,9 @@ _common = [
     click.option("--dontcare-noise", is_flag=True, help="Fill DontCare regions with noise (the paper's supplement)."),
     click.option("--max-tries", type=click.IntRange(min=1), default=60, show_default=True, help="Placement tries per frame."),
     click.option("--depth-range", default="5,45", show_default=True, help="NEAR,FAR depth of placed cars, m."),
+    click.option("--bbox2d", type=click.Choice(["mask", "projected"]), default="mask", show_default=True,
+                 help="Label 2D boxes: of the visible mask, or the projected 3D box clipped to the image "
+                      "(KITTI's own convention; hidden real objects keep theirs)."),
 ]
 
 
@@ -77,7 +80,7 @@ def _with_common(f):
               help="Scene depth maps (KITTI depth PNGs NNNNNN.png) instead of LIDAR completion.")
 @_with_common
 def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, workers, frames, occlusion, preview,
-           ground_height, dontcare_noise, max_tries, depth_range) -> None:
+           ground_height, dontcare_noise, max_tries, depth_range, bbox2d) -> None:
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
     _quiet_blas()
     from augkit.annotate.pipeline import parse_frame_ids
@@ -85,7 +88,7 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
     from augkit.kitti import resolve_root
 
     k, n = parse_shard(shard)
-    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range)
+    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d)
     ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
     s = render_dataset(kitti_root, meshlib, out_dir, cfg=cfg, seed=seed, workers=workers, shard=(k, n), frames=ids,
                        depth_dir=depth_dir, preview=preview)
@@ -101,14 +104,14 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
               help="Shape space (default: the bundled one).")
 @_with_common
 def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, frames, occlusion, preview,
-                      ground_height, dontcare_noise, max_tries, depth_range) -> None:
+                      ground_height, dontcare_noise, max_tries, depth_range, bbox2d) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
     _quiet_blas()
     from augkit.annotate.pipeline import parse_frame_ids
     from augkit.augment.build import build_dataset
     from augkit.kitti import resolve_root
 
-    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range)
+    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d)
     ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
     s = build_dataset(kitti_root, out_dir, cfg=cfg, seed=seed, workers=workers, frames=ids, space_path=space_path,
                       preview=preview, echo=lambda m: click.echo(m, err=True))

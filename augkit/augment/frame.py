@@ -57,10 +57,20 @@ class AugmentConfig:
     max_hide_labelled: float = 0.8
     #: Fill DontCare regions with uniform noise (supplement of the paper), outside the new cars.
     dontcare_noise: bool = False
+    #: 2D box written into the label lines. ``"mask"``: the box of the car's visible pixels
+    #: (mask_2), and a real object a new car hides gets the box of what is left of it.
+    #: ``"projected"``: KITTI's own convention, the projected 3D box clipped to the image
+    #: (KITTI's 2D boxes are the projections of its 3D boxes, also for occluded objects: IoU
+    #: 0.965-0.98 on the bundled frames, where the cars' pixels fill only about 0.88 of them,
+    #: bench/bench_render_labels.py); hidden real objects then keep their 2D box and only their
+    #: occlusion level changes. The manifest records the visible box either way.
+    bbox2d: str = "mask"
 
     def __post_init__(self):
         if self.num_cars < 0:
             raise ValueError(f"num_cars must be >= 0, got {self.num_cars}")
+        if self.bbox2d not in ("mask", "projected"):
+            raise ValueError(f"bbox2d must be 'mask' or 'projected', got {self.bbox2d!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,10 +98,11 @@ def _label_lines(frame) -> list[str]:
 
 
 def _edit_line(line: str, occluded: int, bbox) -> str:
-    """The label line with its occlusion and 2D box replaced; every other token kept as written."""
+    """The label line with its occlusion and 2D box (unless None) replaced; every other token kept as written."""
     t = line.split()
     t[2] = str(int(occluded))
-    t[4:8] = [f"{v:.2f}" for v in bbox]
+    if bbox is not None:
+        t[4:8] = [f"{v:.2f}" for v in bbox]
     return " ".join(t)
 
 
@@ -348,8 +359,12 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         if before_occ in _LEVEL_FRACTION:
             combined = 1.0 - (1.0 - _LEVEL_FRACTION[before_occ]) * (1.0 - frac)
             after_occ = max(before_occ, occlusion_level(combined, cfg.occlusion_thresholds))
-        after_box = _box_after_hiding(before_box, covered, (W, H))
-        lines[j] = _edit_line(lines[j], after_occ, after_box)
+        if cfg.bbox2d == "projected":  # KITTI keeps the projected box of an occluded object
+            after_box = before_box
+            lines[j] = _edit_line(lines[j], after_occ, None)
+        else:
+            after_box = _box_after_hiding(before_box, covered, (W, H))
+            lines[j] = _edit_line(lines[j], after_occ, after_box)
         record["updated_labels"].append({
             "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": reg.count,
             "occluded": [before_occ, after_occ],
@@ -371,7 +386,14 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
                                "truncated": round(float(trunc[k]), 2),
                                "bbox": [float(f"{v:.2f}") for v in boxes2d[k]]})
     boxes = np.stack([p.box for p in accepted])
-    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in accepted]), boxes2d,
+    label_2d = boxes2d
+    if cfg.bbox2d == "projected":
+        from augkit.geometry import box_to_corners, corners_to_box2d
+
+        # The box as the label stores it (p.box is rounded already), so a reader re-projecting
+        # the written 3D box gets the written 2D box.
+        label_2d = np.stack([corners_to_box2d(box_to_corners(p.box), P2, (W, H))[0] for p in accepted])
+    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in accepted]), label_2d,
                  boxes[:, 3:6], boxes[:, 0:3], boxes[:, 6])
     text = "".join(ln + "\n" for ln in lines) + format_labels(new)
 

@@ -243,6 +243,51 @@ def test_real_object_hidden_by_new_car_gets_new_occlusion_same_3d(meshlib, rende
     assert not ((res.mask == k + 1) & (res.mask == res.record["cars"][0]["label_index"] + 1)).any()
 
 
+def test_projected_bbox_convention_is_kittis(meshlib, renderer):
+    """--bbox2d projected: new cars' 2D boxes are their written 3D boxes projected and clipped
+    (as KITTI's labels are), they contain the visible mask; a real object a new car hides keeps
+    its 2D box tokens and gets the same occlusion level as in mask mode; everything else of the
+    frame (image, depth, mask, manifest) equals the mask-mode result."""
+    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment.dataset import frame_rng, scene_depth_of
+    from augkit.augment.meshlib import MeshLibrary
+    from augkit.geometry import box_to_corners, corners_to_box2d
+    from augkit.kitti import load_frame, parse_labels
+    from augkit.placement import fit_ground_plane
+
+    with pytest.raises(ValueError, match="bbox2d"):
+        AugmentConfig(bbox2d="tight")
+    f = load_frame(KITTI_ROOT, "000008")
+    lib = MeshLibrary(meshlib)
+    depth, src = scene_depth_of(f, None)
+    g = fit_ground_plane(f.calib.velo_to_rect(f.points_velo), rng=np.random.default_rng(0))
+    k = 3
+    p = _placement_behind(f, lib, k, -6.0, g)  # in front of real car 3: hides part of it
+    renderer.resize(*f.image_size)
+    runs = {}
+    for mode in ("mask", "projected"):
+        runs[mode] = augment_frame(f, lib, AugmentConfig(bbox2d=mode), rng=frame_rng(0, "000008"), renderer=renderer,
+                                   scene_depth=depth, depth_source=src, placements=[p])
+    a, b = runs["mask"], runs["projected"]
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth) and np.array_equal(a.mask, b.mask)
+    assert json.dumps(a.record["cars"]) == json.dumps(b.record["cars"])  # (NaN fields: compare as text)
+    lines_a, lines_b = a.label_text.splitlines(), b.label_text.splitlines()
+    src_lines = f.path("label_2").read_text().splitlines()
+    lab_b = parse_labels(b.label_text)
+    assert k in {u["label_index"] for u in b.record["updated_labels"]}
+    assert lines_b[k].split()[4:8] == src_lines[k].split()[4:8]  # the real car keeps its 2D box as written
+    assert lines_a[k].split()[4:8] != src_lines[k].split()[4:8]  # (mask mode shrinks it: the test can fail)
+    assert lines_b[k].split()[2] == lines_a[k].split()[2] != src_lines[k].split()[2]
+    for c in b.record["cars"]:
+        j = c["label_index"]
+        proj = corners_to_box2d(box_to_corners(lab_b.boxes[j]), f.calib.P2, f.image_size)[0]
+        assert np.abs(lab_b.bbox[j] - proj).max() <= 0.005 + 1e-9  # %.2f of the written box's projection
+        vis = np.array(c["bbox"])  # the visible mask's box, recorded in either mode
+        assert (vis[:2] >= proj[:2] - 0.51).all() and (vis[2:] <= proj[2:] + 0.51).all(), (vis, proj)
+        ta, tb = lines_a[j].split(), lines_b[j].split()
+        assert ta[:4] == tb[:4] and ta[8:] == tb[8:] and ta[4:8] != tb[4:8]
+
+
 def test_same_bytes_for_workers_and_shards(reference, meshlib, tmp_path):
     from augkit.augment import render_dataset
 
@@ -361,9 +406,9 @@ def test_build_dataset_real_pipeline(tmp_path):
                 uv, _ = project(mesh.vertices @ T[:3, :3].T + T[:3, 3], f.calib.P2)
                 assert np.abs(np.r_[uv.min(0), uv.max(0)] - lab.bbox[k]).max() <= 1.01
                 # The label box (the mesh's tight box) fits the car's mask box at least as well
-                # as the source label's box placed at the same pose would; IoU > 0.9 does not
-                # hold for real decoded cars (measured min 0.72, median 0.80: their rounded
-                # plan-view corners leave the box's corners empty; README, "Label dims").
+                # as the source label's box placed at the same pose would. IoU > 0.9 holds for
+                # no car shape: decoded cars median 0.80, real ApolloScape CAD cars stretched
+                # into the same boxes median 0.85 (bench_render_labels; README, "Label dims").
                 from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
 
                 P2, size = f.calib.P2, f.image_size
