@@ -113,8 +113,13 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> list[Labels]:
     return out
 
 
-def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
-    """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (unknown keys ignored)."""
+def read_shapes(path: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
+    """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (unknown keys ignored).
+
+    ``spaces``: a dict that gets ``space_sha256 -> "path:line"`` of the first record of each
+    shape space met (latents of different spaces are different coordinates: the caller refuses
+    a mix, :func:`check_one_space`).
+    """
     out = {}
     path = Path(path)
     with open(path, encoding="utf-8") as fh:
@@ -125,6 +130,8 @@ def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
                 rec = json.loads(line)
                 key = (str(rec["frame"]), int(rec["label_index"]))
                 lat = np.asarray(rec["latent"], dtype=np.float32)
+                if spaces is not None and "space_sha256" in rec:
+                    spaces.setdefault(str(rec["space_sha256"]), f"{path}:{n}")
             except (ValueError, KeyError, TypeError) as e:
                 raise KittiFormatError(path, f"not a SHAPES.jsonl record ({e.__class__.__name__}: {e})", n) from None
             if lat.ndim != 1 or not np.isfinite(lat).all() or np.linalg.norm(lat) == 0:
@@ -133,11 +140,22 @@ def read_shapes(path: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
     return out
 
 
-def read_render_shapes(root: str | os.PathLike) -> dict[tuple[str, int], np.ndarray]:
+def check_one_space(spaces: dict) -> None:
+    """Raise TrainingDataError when the shape latents come from more than one shape space."""
+    if len(spaces) > 1:
+        from augkit.errors import TrainingDataError
+
+        (a, pa), (b, pb) = list(spaces.items())[:2]
+        raise TrainingDataError(f"shape latents from different shape spaces: {pa} has space_sha256 {a}, {pb} has {b}; "
+                                f"annotate every root with the same --shape-space")
+
+
+def read_render_shapes(root: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
     """Latents of the cars a render stage inserted: ``ROOT/manifest.jsonl`` (per frame, per car
     ``label_index`` and ``mesh``) joined with ``ROOT/MESHLIB/index.jsonl`` (``file`` -> ``latent``).
 
     ``ROOT`` is an ``augkit build-dataset`` output; returns {} when either file is absent.
+    ``spaces`` as in :func:`read_shapes` (from the index's ``space_sha256``).
     """
     root = Path(root)
     man, idx = root / "manifest.jsonl", root / "MESHLIB" / "index.jsonl"
@@ -149,6 +167,8 @@ def read_render_shapes(root: str | os.PathLike) -> dict[tuple[str, int], np.ndar
             try:
                 rec = json.loads(line)
                 lat[rec["file"]] = np.asarray(rec["latent"], dtype=np.float32)
+                if spaces is not None and "space_sha256" in rec:
+                    spaces.setdefault(str(rec["space_sha256"]), f"{idx}:{n}")
             except (ValueError, KeyError, TypeError) as e:
                 raise KittiFormatError(idx, f"not a MESHLIB index record ({e.__class__.__name__}: {e})", n) from None
     out = {}

@@ -135,8 +135,8 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     import torch
     from tqdm import tqdm
 
-    from augkit.train.data import (check_frames, collate, list_frame_refs, load_sample, read_render_shapes, read_shapes,
-                                   resolve_image_root)
+    from augkit.train.data import (check_frames, check_one_space, collate, list_frame_refs, load_sample,
+                                   read_render_shapes, read_shapes, resolve_image_root)
     from augkit.train.losses import compute_losses
 
     if threads:
@@ -153,13 +153,14 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     # ROOT/SHAPES.jsonl (that root: build-dataset's annotation of the originals, whose label
     # lines an augmented copy keeps) and, for build-dataset output, the inserted cars' mesh
     # latents (ROOT/manifest.jsonl + ROOT/MESHLIB/index.jsonl).
-    common = {}
+    common, spaces = {}, {}
     for p in shapes_files:
-        common.update(read_shapes(p))
+        common.update(read_shapes(p, spaces))
     shapes_by_root = {}
     for r in data_roots:
-        own = read_shapes(Path(r) / "SHAPES.jsonl") if (Path(r) / "SHAPES.jsonl").is_file() else {}
-        shapes_by_root[resolve_image_root(r, need_labels=True)] = {**common, **own, **read_render_shapes(r)}
+        own = read_shapes(Path(r) / "SHAPES.jsonl", spaces) if (Path(r) / "SHAPES.jsonl").is_file() else {}
+        shapes_by_root[resolve_image_root(r, need_labels=True)] = {**common, **own, **read_render_shapes(r, spaces)}
+    check_one_space(spaces)
     ck_path = out / "checkpoint.pt"
     if ck_path.exists() and not resume:
         raise TrainConfigError(f"{out}: holds a checkpoint already; pass --resume to continue it or choose another --out")

@@ -102,3 +102,26 @@ def test_bad_roots_one_clear_line(tmp_path, kitti_root):
     ref = D.list_frame_refs([tmp_path / "bad"], frames=["000004"])[0]
     with pytest.raises(KittiFormatError, match=r"000004.png: image is 600x375 but calib"):
         D.load_sample(ref, cpu_smoke(), None, train=False)
+
+
+def test_shape_latents_from_two_spaces_are_refused(tmp_path):
+    """Latents are coordinates of one shape space: records of two spaces (by space_sha256)
+    are one clear error naming a record of each; one space passes."""
+    import json
+
+    from augkit.errors import TrainingDataError
+
+    def shapes(name, sha):
+        p = tmp_path / name
+        p.write_text(json.dumps({"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0],
+                                 "space_sha256": sha}) + "\n")
+        return p
+
+    a, b, c = shapes("a.jsonl", "aaaa"), shapes("b.jsonl", "aaaa"), shapes("c.jsonl", "cccc")
+    spaces = {}
+    D.read_shapes(a, spaces)
+    D.read_shapes(b, spaces)
+    D.check_one_space(spaces)
+    D.read_shapes(c, spaces)
+    with pytest.raises(TrainingDataError, match=r"a\.jsonl:1 has space_sha256 aaaa, .*c\.jsonl:1 has cccc"):
+        D.check_one_space(spaces)
