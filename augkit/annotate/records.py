@@ -26,10 +26,12 @@ def record_line(rec: dict) -> str:
     return json.dumps(rec, sort_keys=True, allow_nan=False) + "\n"
 
 
-def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -> list[dict]:
+def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False, line_numbers: bool = False) -> list:
     """Records of a SHAPES.jsonl (or its journal); raise AnnotateError naming ``path:line`` on a bad line.
 
     ``allow_partial_tail``: a last line without its newline (a killed writer) is dropped.
+    ``line_numbers``: return ``(line, record)`` pairs (1-based file lines), for callers that
+    check more and must name the line.
     """
     path = Path(path)
     try:
@@ -58,7 +60,7 @@ def read_records(path: str | os.PathLike, *, allow_partial_tail: bool = False) -
                 and isinstance(k, int) and not isinstance(k, bool) and k >= 0 and isinstance(z, list)):
             raise AnnotateError(f"{path}:{i}: not a SHAPES record (frame and space_sha256 must be strings, "
                                 "label_index an integer >= 0, latent a list)")
-        out.append(rec)
+        out.append((i, rec) if line_numbers else rec)
     return out
 
 

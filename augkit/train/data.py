@@ -114,29 +114,27 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> list[Labels]:
 
 
 def read_shapes(path: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
-    """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (unknown keys ignored).
+    """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (other keys ignored).
 
-    ``spaces``: a dict that gets ``space_sha256 -> "path:line"`` of the first record of each
-    shape space met (latents of different spaces are different coordinates: the caller refuses
-    a mix, :func:`check_one_space`).
+    Lines are read by the contract's reader (:func:`augkit.annotate.records.read_records`:
+    one line naming ``path:line`` for a bad record). ``spaces``: a dict that gets
+    ``space_sha256 -> "path:line"`` of the first record of each shape space met (latents of
+    different spaces are different coordinates: the caller refuses a mix, :func:`check_one_space`).
     """
-    out = {}
+    from augkit.annotate.records import read_records
+
     path = Path(path)
-    with open(path, encoding="utf-8") as fh:
-        for n, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-                key = (str(rec["frame"]), int(rec["label_index"]))
-                lat = np.asarray(rec["latent"], dtype=np.float32)
-                if spaces is not None and "space_sha256" in rec:
-                    spaces.setdefault(str(rec["space_sha256"]), f"{path}:{n}")
-            except (ValueError, KeyError, TypeError) as e:
-                raise KittiFormatError(path, f"not a SHAPES.jsonl record ({e.__class__.__name__}: {e})", n) from None
-            if lat.ndim != 1 or not np.isfinite(lat).all() or np.linalg.norm(lat) == 0:
-                raise KittiFormatError(path, f"latent must be a finite non-zero vector, got {rec['latent']!r}", n)
-            out[key] = lat / np.linalg.norm(lat)
+    out = {}
+    for n, rec in read_records(path, line_numbers=True):
+        try:
+            lat = np.asarray(rec["latent"], dtype=np.float32)
+        except (ValueError, TypeError):
+            lat = np.zeros(0, np.float32)
+        if lat.ndim != 1 or not lat.size or not np.isfinite(lat).all() or np.linalg.norm(lat) == 0:
+            raise KittiFormatError(path, f"latent must be a finite non-zero vector, got {rec['latent']!r}", n)
+        if spaces is not None:
+            spaces.setdefault(rec["space_sha256"], f"{path}:{n}")
+        out[(rec["frame"], rec["label_index"])] = lat / np.linalg.norm(lat)
     return out
 
 

@@ -125,3 +125,22 @@ def test_shape_latents_from_two_spaces_are_refused(tmp_path):
     D.read_shapes(c, spaces)
     with pytest.raises(TrainingDataError, match=r"a\.jsonl:1 has space_sha256 aaaa, .*c\.jsonl:1 has cccc"):
         D.check_one_space(spaces)
+
+
+def test_bad_shapes_line_names_its_line(tmp_path):
+    """A SHAPES.jsonl with a blank line and a bad latent: the error names the file's line."""
+    import json
+
+    from augkit.errors import AugkitError
+
+    good = {"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0], "space_sha256": "aaaa"}
+    p = tmp_path / "SHAPES.jsonl"
+    p.write_text(json.dumps(good) + "\n\n" + json.dumps({**good, "label_index": 1, "latent": [0, "x"]}) + "\n")
+    with pytest.raises(AugkitError, match=r"SHAPES\.jsonl:3: .*latent"):
+        D.read_shapes(p)
+    p.write_text(json.dumps(good) + "\n" + json.dumps({k: v for k, v in good.items() if k != "space_sha256"}) + "\n")
+    with pytest.raises(AugkitError, match=r"SHAPES\.jsonl:2: .*missing space_sha256"):
+        D.read_shapes(p)
+    p.write_text(json.dumps(good) + "\n")
+    z = D.read_shapes(p)[("000004", 0)]
+    assert z.dtype == np.float32 and abs(float(np.linalg.norm(z)) - 1) < 1e-6
