@@ -112,6 +112,8 @@ class Renderer:
 
     #: pyrender meshes kept uploaded, keyed by the trimesh object they came from.
     CACHE_SIZE = 256
+    #: Renders kept for ``_derive`` (each holds full-frame layers: ~5 MB at 1242 x 375).
+    RECENT = 4
 
     def __init__(self, width: int, height: int, *, znear: float = 0.5, zfar: float = 300.0):
         if int(width) < 1 or int(height) < 1:
@@ -135,6 +137,11 @@ class Renderer:
         self.last_passes = 0
         self._use_crop = True  # tests switch it off to prove the window changes no pixel
         self._one_pass = True  # tests switch it off to compare with the two-pass (SEG) render
+        #: The last renders (items, P2, size, window, layers): a render of a subset of one of
+        #: them is cut out of it where that is exact (see ``_derive``); tests switch it off.
+        self._recent: list = []
+        self._use_cache = True
+        self.n_derived = 0
         if not self._offscreen._platform.supports_framebuffers():
             # OSMesa: pyrender remakes the context whenever the viewport changes size and
             # reads back RGB only, so render the full frame in two passes.
@@ -173,9 +180,14 @@ class Renderer:
             if T.shape != (4, 4) or not np.isfinite(T).all():
                 raise ValueError(f"item {k}: T_cam_from_obj must be a finite (4, 4) matrix, got {T.shape}")
             poses.append(T)
-        crop = self._crop(items, poses, P2)
+        bounds = [self._item_bounds(mesh, T, P2) for (mesh, _), T in zip(items, poses)] if self._use_crop else None
+        crop = self._crop(items, poses, P2, bounds)
         if crop is None:
             return RenderLayers(color, depth, instance, (slice(0, 0), slice(0, 0)))
+        if self._use_cache and self._use_crop:
+            hit = self._derive(items, poses, P2, bounds, crop)
+            if hit is not None:
+                return hit
         x0, y0, cw, ch = crop
         self._set_camera(K, t2, x0, y0)
         self._offscreen.viewport_width, self._offscreen.viewport_height = cw, ch
@@ -227,29 +239,45 @@ class Renderer:
         depth[y0:y0 + ch, x0:x0 + cw] = d
         instance[y0:y0 + ch, x0:x0 + cw] = inst
         self.last_passes = 1 if one_pass else 2
-        return RenderLayers(color, depth, instance, (slice(y0, y0 + ch), slice(x0, x0 + cw)))
+        out = RenderLayers(color, depth, instance, (slice(y0, y0 + ch), slice(x0, x0 + cw)))
+        if self._use_cache:
+            self._remember(items, poses, P2, crop, out)
+        return out
 
-    def _crop(self, items, poses, P2):
+    def _item_bounds(self, mesh, T, P2):
+        """Projected bounding box ``(lo, hi)`` (2,) px of one item's mesh bounds, ``"near"``
+        when it reaches the near plane (its projection is unbounded) or None when it lies
+        wholly beyond the far plane."""
+        from augkit.geometry import project
+
+        b = np.asarray(mesh.bounds, dtype=np.float64)
+        corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        # depth: the camera's z (P2 = K [I | t2], K's last row 0 0 1)
+        uv, z = project(corners @ T[:3, :3].T + T[:3, 3], P2)
+        if (z <= self.znear).any():
+            return "near"
+        if (z >= self.zfar).all():
+            return None
+        return uv.min(0), uv.max(0)
+
+    def _crop(self, items, poses, P2, bounds=None):
         """Viewport ``(x0, y0, w, h)`` covering every item's projected bounding box, or None
         when nothing can be seen. Rendering only this window gives the same pixels as the
         full image (same camera, shifted principal point) at a fraction of the fill and
-        read-back cost. Sizes are rounded up to 64 px so the framebuffer is rarely rebuilt."""
-        from augkit.geometry import project
-
+        read-back cost. Sizes are rounded up to 64 px so the framebuffer is rarely rebuilt.
+        ``bounds``: the items' :meth:`_item_bounds` if the caller has them."""
         H, W = self.height, self.width
         if not self._use_crop:
             return 0, 0, W, H
+        if bounds is None:
+            bounds = [self._item_bounds(mesh, T, P2) for (mesh, _), T in zip(items, poses)]
         lo, hi = np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
-        for (mesh, _), T in zip(items, poses):
-            b = np.asarray(mesh.bounds, dtype=np.float64)
-            corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-            # depth: the camera's z (P2 = K [I | t2], K's last row 0 0 1)
-            uv, z = project(corners @ T[:3, :3].T + T[:3, 3], P2)
-            if (z <= self.znear).any():
+        for bd in bounds:
+            if isinstance(bd, str):
                 return 0, 0, W, H  # reaches the near plane: its projection is unbounded
-            if (z >= self.zfar).all():
+            if bd is None:
                 continue
-            lo, hi = np.minimum(lo, uv.min(0)), np.maximum(hi, uv.max(0))
+            lo, hi = np.minimum(lo, bd[0]), np.maximum(hi, bd[1])
         if not np.isfinite(lo).all():
             return None
         x0, y0 = int(max(0, np.floor(lo[0]) - 1)), int(max(0, np.floor(lo[1]) - 1))
@@ -259,12 +287,78 @@ class Renderer:
         cw, ch = min(W, -(-(x1 - x0) // 64) * 64), min(H, -(-(y1 - y0) // 64) * 64)
         return min(x0, W - cw), min(y0, H - ch), cw, ch
 
+    def _derive(self, items, poses, P2, bounds, crop):
+        """The layers of ``items`` cut out of a cached render of a superset of them, or None.
+
+        Exact: where no dropped item was the front surface every pixel is the one a new
+        render gives (each remaining item's fragments do not depend on the others; the
+        remaining items are drawn in the same order); the dropped items' pixels become
+        background, which is what a new render gives when none of them lies inside a
+        remaining item's projected bounding box (else: None, render). Only renders whose
+        window equals the cached one are derived: another window is another projection
+        matrix, whose 24-bit depth rounds differently (< 0.5 mm), and the bytes must not
+        depend on whether a layer was derived.
+        """
+        H, W = self.height, self.width
+        P2 = np.asarray(P2, dtype=np.float64)
+        for entry in reversed(self._recent):
+            e_items, e_P2, e_size, e_crop, layers = entry
+            if e_size != (W, H) or e_crop != crop or len(e_items) <= len(items) or not np.array_equal(e_P2, P2):
+                continue
+            keep, j = [], 0
+            for (mesh, _), T in zip(items, poses):
+                while j < len(e_items) and not (e_items[j][0] is mesh and np.array_equal(e_items[j][1], T)):
+                    j += 1
+                if j == len(e_items):
+                    break
+                keep.append(j)
+                j += 1
+            if len(keep) != len(items):
+                continue
+            win = layers.window
+            inst = layers.instance[win]
+            lut = np.zeros(len(e_items) + 1, np.int32)
+            lut[np.array(keep) + 1] = np.arange(1, len(items) + 1, dtype=np.int32)
+            new = lut[inst]
+            dropped = (inst > 0) & (new == 0)
+            if dropped.any():
+                r0, c0 = win[0].start, win[1].start
+                for bd in bounds:
+                    if isinstance(bd, str):
+                        return None
+                    if bd is None:
+                        continue
+                    # the pixels a remaining item can cover (as _crop rounds its window)
+                    x0, y0 = int(max(0, np.floor(bd[0][0]) - 1)) - c0, int(max(0, np.floor(bd[0][1]) - 1)) - r0
+                    x1, y1 = int(min(W, np.ceil(bd[1][0]) + 2)) - c0, int(min(H, np.ceil(bd[1][1]) + 2)) - r0
+                    if dropped[max(0, y0):max(0, y1), max(0, x0):max(0, x1)].any():
+                        return None
+            color = np.zeros((H, W, 3), np.uint8)
+            depth = np.zeros((H, W), np.float32)
+            instance = np.zeros((H, W), np.int32)
+            on = new > 0
+            instance[win] = new
+            np.copyto(color[win], layers.color[win], where=on[..., None])
+            np.copyto(depth[win], layers.depth[win], where=on)
+            self.last_passes = 0
+            self.n_derived += 1
+            out = RenderLayers(color, depth, instance, win)
+            self._remember(items, poses, P2, crop, out)
+            return out
+        return None
+
+    def _remember(self, items, poses, P2, crop, layers) -> None:
+        self._recent.append(([(mesh, T.copy()) for (mesh, _), T in zip(items, poses)],
+                             np.array(P2, dtype=np.float64), (self.width, self.height), crop, layers))
+        del self._recent[:-self.RECENT]
+
     def close(self) -> None:
         """Free the GL context (also done when the process ends)."""
         if self._offscreen is not None:
             self._offscreen.delete()
             self._offscreen = None
             self._meshes.clear()
+            self._recent.clear()
 
     def _close_quietly(self) -> None:
         try:

@@ -241,3 +241,34 @@ def test_no_backend_is_one_clear_error():
     )
     r = _run_py(code)
     assert r.returncode == 0 and "no offscreen OpenGL backend works" in r.stdout and "libosmesa6" in r.stdout, r.stderr
+
+
+def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
+    """A render of some of the items of a recent render (a car dropped by an exact test) is
+    cut out of it when no dropped car lies in a remaining car's box and the window is the
+    same; either way the layers are those of a new render, to the bit."""
+    f = frames["000008"]
+    renderer.resize(*f.image_size)
+    P2 = f.calib.P2
+    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
+             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
+    items = [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+
+    def fresh(sub):
+        renderer._use_cache = False
+        try:
+            return renderer.render(sub, P2)
+        finally:
+            renderer._use_cache = True
+
+    for sub, derived in (([0, 2, 3], True), ([0, 1, 2], False), ([1], False)):
+        renderer.render(items, P2)
+        n0 = renderer.n_derived
+        got = renderer.render([items[k] for k in sub], P2)
+        assert (renderer.n_derived > n0) == derived, sub
+        want = fresh([items[k] for k in sub])
+        assert got.window == want.window
+        assert set(np.unique(got.instance)) == set(range(len(sub) + 1))
+        np.testing.assert_array_equal(got.instance, want.instance)
+        np.testing.assert_array_equal(got.color, want.color)
+        np.testing.assert_array_equal(got.depth, want.depth)
