@@ -29,6 +29,9 @@ DIAMOND_KERNEL_5 = np.array(
 #: Points nearer than this (metres of depth) are dropped: behind or at the camera.
 MIN_DEPTH_M = 0.1
 
+#: Rows kept above the highest LIDAR return in complete_depth (> 13, the filters' reach).
+_ROW_PAD = 24
+
 
 def _check_inputs(points_rect, P2, image_size) -> tuple[np.ndarray, np.ndarray, int, int]:
     p = np.asarray(points_rect)
@@ -65,14 +68,14 @@ def project_points_to_pixels(points_rect, P2, image_size) -> tuple[np.ndarray, n
     depth_m : (M,) float64 — third row of ``P2 @ [X, 1]``; ``M <= N`` points kept (those with
         depth >= :data:`MIN_DEPTH_M` whose rounded pixel lies inside the image).
     """
-    from augkit.geometry import project
-
     p, P, W, H = _check_inputs(points_rect, P2, image_size)
-    uv, z = project(p, P)
-    front = z >= MIN_DEPTH_M
-    uv, z = uv[front], z[front]
-    cols = np.rint(uv[:, 0]).astype(np.int64)
-    rows = np.rint(uv[:, 1]).astype(np.int64)
+    # augkit.geometry.project's arithmetic, with the division done only for the points in
+    # front (about half of a scan): the same values.
+    h = p @ P[:, :3].T + P[:, 3]
+    hf = h[h[:, 2] >= MIN_DEPTH_M]
+    z = hf[:, 2]
+    cols = np.rint(hf[:, 0] / z).astype(np.int64)
+    rows = np.rint(hf[:, 1] / z).astype(np.int64)
     inside = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
     return rows[inside], cols[inside], z[inside]
 
@@ -92,11 +95,13 @@ def sparse_depth(points_rect, P2, image_size) -> np.ndarray:
     """
     rows, cols, z = project_points_to_pixels(points_rect, P2, image_size)
     W, H = (int(s) for s in image_size)
-    depth = np.full(H * W, np.inf, dtype=np.float64)
+    depth = np.full(H * W, np.inf, dtype=np.float32)
     # Minimum per pixel: np.minimum.at is unbuffered, so repeated pixels keep the nearest point.
-    np.minimum.at(depth, rows * W + cols, z)
-    depth[~np.isfinite(depth)] = 0.0
-    return depth.reshape(H, W).astype(np.float32)
+    # In float32 from the start: rounding to float32 is monotonic, so the float32 of the
+    # minimum is the minimum of the float32s (the same map as a float64 minimum then a cast).
+    np.minimum.at(depth, rows * W + cols, z.astype(np.float32))
+    depth[depth == np.inf] = 0.0
+    return depth.reshape(H, W)
 
 
 def complete_depth(points_rect, P2, image_size, *, max_depth_m: float = 100.0) -> np.ndarray:
@@ -119,21 +124,29 @@ def complete_depth(points_rect, P2, image_size, *, max_depth_m: float = 100.0) -
     import cv2
 
     sparse = sparse_depth(points_rect, P2, image_size)
+    H = sparse.shape[0]
     sparse[sparse > max_depth_m] = 0.0
-    d = sparse.copy()
-    valid = d > MIN_DEPTH_M
-    d[valid] = max_depth_m - d[valid]
+    # The filters run on the rows from _ROW_PAD above the highest return down: the rows
+    # above hold zeros before and after every filter (their reach is 13 rows in all), so
+    # cropping them changes no value; the row band is the half of the image with LIDAR.
+    rows_with = np.flatnonzero((sparse > 0).any(1))
+    r0 = 0 if not len(rows_with) else max(0, int(rows_with[0]) - _ROW_PAD)
+    out = np.zeros_like(sparse)
+    if not len(rows_with):
+        return out
+    band = sparse[r0:]
+    inv = np.float32(max_depth_m) - band  # float32 arithmetic, as max_depth_m - d was
+    d = np.where(band > MIN_DEPTH_M, inv, band)
     d = cv2.dilate(d, DIAMOND_KERNEL_5)
     d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     empty = d < MIN_DEPTH_M
     dilated = cv2.dilate(d, np.ones((7, 7), np.uint8))
-    d[empty] = dilated[empty]
+    np.copyto(d, dilated, where=empty)
     d = cv2.medianBlur(d, 5)
     d = cv2.bilateralFilter(d, 5, 1.5, 2.0)
-    valid = d > MIN_DEPTH_M
-    out = np.zeros_like(d)
-    out[valid] = max_depth_m - d[valid]
+    back = np.float32(max_depth_m) - d
     # The blurs mix inverted depths with the 0 of unknown pixels at the border of the filled
     # area; such mixtures are neither surface: keep only values inside the range of the data.
-    out[(out < MIN_DEPTH_M) | (out > max_depth_m)] = 0.0
-    return out.astype(np.float32)
+    ok = (d > MIN_DEPTH_M) & (back >= MIN_DEPTH_M) & (back <= max_depth_m)
+    np.copyto(out[r0:], back, where=ok)
+    return out

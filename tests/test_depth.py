@@ -48,3 +48,46 @@ def test_empty_and_bad_input(frames):
         complete_depth(np.array([[0.0, np.nan, 5.0]]), f.calib.P2, f.image_size)
     with pytest.raises(ValueError, match="P2 must be"):
         complete_depth(np.zeros((1, 3)), f.calib.P2[:, :3], f.image_size)
+
+
+def _complete_depth_naive(points_rect, P2, image_size, max_depth_m=100.0):
+    """The recipe on the whole frame in float64-then-float32 steps (the code before the
+    row-band and float32 fast path): the reference the fast path must equal to the bit."""
+    import cv2
+
+    uv, z = project(np.asarray(points_rect, dtype=np.float64), P2)
+    front = z >= 0.1
+    uv, z = uv[front], z[front]
+    cols, rows = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)
+    W, H = image_size
+    inside = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
+    sp = np.full(H * W, np.inf)
+    np.minimum.at(sp, rows[inside] * W + cols[inside], z[inside])
+    sp[~np.isfinite(sp)] = 0.0
+    d = sp.reshape(H, W).astype(np.float32)
+    d[d > max_depth_m] = 0.0
+    valid = d > 0.1
+    d[valid] = max_depth_m - d[valid]
+    d = cv2.dilate(d, np.array([[0, 0, 1, 0, 0], [0, 1, 1, 1, 0], [1, 1, 1, 1, 1], [0, 1, 1, 1, 0], [0, 0, 1, 0, 0]],
+                               np.uint8))
+    d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    empty = d < 0.1
+    dilated = cv2.dilate(d, np.ones((7, 7), np.uint8))
+    d[empty] = dilated[empty]
+    d = cv2.bilateralFilter(cv2.medianBlur(d, 5), 5, 1.5, 2.0)
+    valid = d > 0.1
+    out = np.zeros_like(d)
+    out[valid] = max_depth_m - d[valid]
+    out[(out < 0.1) | (out > max_depth_m)] = 0.0
+    return out
+
+
+@pytest.mark.parametrize("fid", ["000001", "000008"])
+def test_fast_completion_equals_the_naive_recipe_to_the_bit(frames, fid):
+    f = frames[fid]
+    pts = f.calib.velo_to_rect(f.points_velo)
+    for max_d, sub in ((100.0, pts), (30.0, pts), (100.0, pts[pts[:, 1] > 0.5])):  # last: a scan with a low top row
+        got = complete_depth(sub, f.calib.P2, f.image_size, max_depth_m=max_d)
+        want = _complete_depth_naive(sub, f.calib.P2, f.image_size, max_d)
+        assert got.dtype == np.float32 and (got > 0).any()
+        np.testing.assert_array_equal(got, want)
