@@ -26,8 +26,14 @@ def yaw_to_matrix(ry) -> np.ndarray:
     """
     ry = np.asarray(ry, dtype=np.float64)
     c, s = np.cos(ry), np.sin(ry)
-    o, i = np.zeros_like(ry), np.ones_like(ry)
-    R = np.stack([np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2)
+    # Filled in place (one allocation, no stacks: placement calls this thousands of times a
+    # frame); the same values as stacking the rows.
+    R = np.zeros(ry.shape + (3, 3))
+    R[..., 0, 0] = c
+    R[..., 0, 2] = s
+    R[..., 1, 1] = 1.0
+    R[..., 2, 0] = -s
+    R[..., 2, 2] = c
     return R
 
 
