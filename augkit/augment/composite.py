@@ -35,7 +35,7 @@ def occluder_map(scene_depth, ground: GroundPlane | None, P2, *, clearance_m: fl
     if scene_depth is None:
         return None
     d = np.asarray(scene_depth, dtype=np.float32)
-    occ = np.where(d > 0, d, np.inf).astype(np.float32)
+    occ = np.where(d > 0, d, np.float32(np.inf))  # float32 already: no copy
     if ground is None:
         return occ
     H, W = d.shape
@@ -225,6 +225,30 @@ def pixels_to_points(us, vs, depth, P2) -> np.ndarray:
     return np.stack([x * d - t2x, y * d - t2y, d - t2z], 1)
 
 
+def _points_at_depths_1_and_2(us, vs, P2) -> tuple[np.ndarray, np.ndarray]:
+    """``pixels_to_points(us, vs, 1)`` and ``pixels_to_points(us, vs, 2)`` (the same values:
+    ``x * 1 = x`` and ``x * 2`` are exact) from one back-projection of the pixels."""
+    P2 = np.asarray(P2, dtype=np.float64)
+    K = P2[:, :3]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    t2z = P2[2, 3]
+    t2y = (P2[1, 3] - cy * t2z) / fy
+    t2x = (P2[0, 3] - cx * t2z - K[0, 1] * t2y) / fx
+    y = (np.asarray(vs, dtype=np.float64) - cy) / fy
+    x = (np.asarray(us, dtype=np.float64) - cx - K[0, 1] * y) / fx
+    X1 = np.empty((len(x), 3))
+    X2 = np.empty((len(x), 3))
+    np.subtract(x, t2x, out=X1[:, 0])
+    np.subtract(y, t2y, out=X1[:, 1])
+    X1[:, 2] = 1.0 - t2z
+    np.multiply(x, 2.0, out=X2[:, 0])
+    X2[:, 0] -= t2x
+    np.multiply(y, 2.0, out=X2[:, 1])
+    X2[:, 1] -= t2y
+    X2[:, 2] = 2.0 - t2z
+    return X1, X2
+
+
 def _enclosed(m) -> np.ndarray:
     """Pixels lying between pixels of ``m`` both along their row and along their column: the
     windows of a car, which LIDAR sees through (its returns come from behind the glass)."""
@@ -239,8 +263,7 @@ def box_entry_depth(box, us, vs, P2) -> np.ndarray:
     """Depth (third row of ``P2 X``) where the rays of pixels ``(us, vs)`` enter the 3D box, NaN on a miss."""
     from augkit.geometry import yaw_to_matrix
 
-    X1 = pixels_to_points(us, vs, np.ones(len(us)), P2)
-    X2 = pixels_to_points(us, vs, np.full(len(us), 2.0), P2)
+    X1, X2 = _points_at_depths_1_and_2(us, vs, P2)
     R = yaw_to_matrix(box[6])
     o = (X1 - box[:3]) @ R
     d = (X2 - X1) @ R

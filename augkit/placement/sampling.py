@@ -294,7 +294,14 @@ def sort_points(points_rect, cfg: "PlacementConfig | None" = None, *, ground: Gr
             v = (p @ n + ground.offset) / -n[1]  # vertical height above the road, m
             keep &= v >= cfg.ground_clearance_m - 0.1 - slope * (max_radius_m + 0.15) - 0.01
         p = p[keep]
-    return p[np.argsort(p[:, 0], kind="stable")]
+    x = p[:, 0]
+    # The default (SIMD quick) sort is ~4x faster than the stable one; without ties in x its
+    # order is the one sorting order, the stable sort's; with ties, the stable sort.
+    order = np.argsort(x)
+    xs = x[order]
+    if len(xs) > 1 and (xs[1:] == xs[:-1]).any():
+        order = np.argsort(x, kind="stable")
+    return p[order]
 
 
 def _x_slice(points_sorted, lo, hi) -> np.ndarray:
