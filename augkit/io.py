@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -36,6 +37,31 @@ def atomic_path(path: str | os.PathLike):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """Raise the OSError that writing below ``path`` would raise, before any work is done.
+
+    A command whose output folder (or file's folder) cannot be written should say so at once,
+    not after seconds of imports and fitting. ``path``'s nearest existing ancestor must be a
+    folder in which a probe folder can be made (it is removed at once; nothing stays, and no
+    missing folder is created). Callers that must not touch some tree (render's input root)
+    check that first.
+    """
+    p = Path(path).absolute()
+    anc = p
+    while not anc.exists() and anc.parent != anc:
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        if anc != p:
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(anc))
+        anc = p.parent  # an existing file is replaced atomically beside itself
+    try:
+        probe = tempfile.mkdtemp(prefix=".augkit-probe.", dir=anc)
+    except OSError as e:
+        # Name the path the user gave (the probe is ours), with the folder's own error.
+        raise type(e)(e.errno, e.strerror, str(p)) from None
+    os.rmdir(probe)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

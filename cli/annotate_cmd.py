@@ -27,6 +27,12 @@ def annotate_shapes(root, out_path, space_path, masks_dir, frames, classes, work
     """Fit a shape latent to every labelled car (greedy search from every median; LIDAR + mask)."""
     import time
 
+    from augkit.io import check_writable
+
+    for p in (out_path, export_dir, preview_dir):  # before seconds of imports and fitting
+        if p is not None:
+            check_writable(p)
+
     from augkit.annotate.pipeline import AnnotateConfig, annotate_frames, parse_frame_ids
     from augkit.errors import AnnotateError
 

@@ -24,6 +24,11 @@ import click
               help="PNG: every mesh re-rendered at its source viewpoint beside its image crop.")
 def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, masks_dir, workers, sheet_png) -> None:
     """Texture every selected car of SHAPES.jsonl from its image and write the mesh library."""
+    from augkit.io import check_writable
+
+    for p in (out_dir, sheet_png):  # before the torch import and the first decodes
+        if p is not None:
+            check_writable(p)
     from augkit.texture import extract_library
 
     def report(e):

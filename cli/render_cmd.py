@@ -35,6 +35,18 @@ def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth
         raise RenderError(str(e)) from None
 
 
+def _check_out(kitti_root, out_dir) -> None:
+    """OUT outside ROOT and writable, before any frame is read (the input is never touched)."""
+    from pathlib import Path
+
+    from augkit.augment.dataset import check_out_dir
+    from augkit.io import check_writable
+    from augkit.kitti import resolve_root
+
+    check_out_dir(resolve_root(kitti_root), Path(out_dir))
+    check_writable(out_dir)
+
+
 def _summary(s, what: str) -> str:
     n_new = s.n_frames - s.n_done_before
     rate = f" ({n_new / max(s.seconds, 1e-9):.2f} frames/s)" if n_new else ""
@@ -83,6 +95,7 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
            ground_height, dontcare_noise, max_tries, depth_range, bbox2d) -> None:
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
     _quiet_blas()
+    _check_out(kitti_root, out_dir)
     from augkit.annotate.pipeline import parse_frame_ids
     from augkit.augment import parse_shard, render_dataset
     from augkit.kitti import resolve_root
@@ -107,6 +120,7 @@ def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, 
                       ground_height, dontcare_noise, max_tries, depth_range, bbox2d) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
     _quiet_blas()
+    _check_out(kitti_root, out_dir)
     from augkit.annotate.pipeline import parse_frame_ids
     from augkit.augment.build import build_dataset
     from augkit.kitti import resolve_root

@@ -72,6 +72,10 @@ def build(models, out_path, grid_text, latent_dim, steps, batch_size, seed, thre
     """Compute TSDFs of the assets, train the autoencoder, write one .npz shape space."""
     import time
 
+    from augkit.io import check_writable
+
+    check_writable(out_path)  # before minutes of TSDFs and training
+
     import numpy as np
     from tqdm import tqdm
 
@@ -116,6 +120,9 @@ def build(models, out_path, grid_text, latent_dim, steps, batch_size, seed, thre
 @click.option("--steps", type=click.IntRange(min=2), default=7, show_default=True, help="Meshes per slerp row.")
 def show(space_path, out_png, steps) -> None:
     """Render the medians of SPACE (default: the bundled space) and slerps between them."""
+    from augkit.io import check_writable
+
+    check_writable(out_png)
     from augkit.shape.space import ShapeSpace
     from augkit.viz.shape_space import render_shape_space_figure
 

@@ -21,6 +21,9 @@ import click
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint (same config).")
 def train(data_roots, out_dir, config_file, preset, max_iters, seed, shapes_files, device, threads, resume) -> None:
     """Train the ROI-10D detector on one or more KITTI-layout roots."""
+    from augkit.io import check_writable
+
+    check_writable(out_dir)  # before the torch import and the data checks
     from augkit.train.config import load_config, override
     from augkit.train.trainer import train as run
 
@@ -44,6 +47,9 @@ def train(data_roots, out_dir, config_file, preset, max_iters, seed, shapes_file
               help="ABLATION: replace the predicted depth by the frame's completed LIDAR (not a monocular result).")
 def predict(checkpoint, data_root, out_dir, frames, device, threads, oracle_lidar_depth) -> None:
     """Detect cars in 3D from the image alone; write KITTI prediction files for augkit evaluate."""
+    from augkit.io import check_writable
+
+    check_writable(out_dir)
     import torch
 
     from augkit.train.infer import predict as run

@@ -248,3 +248,30 @@ def test_a_bug_keeps_its_traceback():
 
     assert _user_os_error(OSError(5, "Input/output error")) is None  # EIO, no file: not the user's
     assert _user_os_error(PermissionError(13, "Permission denied", "/root/x")) == "/root/x: Permission denied"
+
+
+_PROBE = """
+import sys
+from cli.main import main
+try:
+    main(sys.argv[1:])
+except SystemExit as e:
+    heavy = sorted(m for m in ("torch", "pyrender", "OpenGL", "skimage", "trimesh") if m in sys.modules)
+    print("EXIT", e.code, "HEAVY", ",".join(heavy) or "-")
+"""
+
+
+@pytest.mark.parametrize("argv", [
+    ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/SHAPES.jsonl"],
+    ["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", str(KITTI_ROOT / "README"), "--out", f"{UNWRITABLE}/M"],
+    ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/R"],
+    ["build-dataset", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/B"],
+    ["train", "--data", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/T"],
+    ["shape-space", "build", "--out", f"{UNWRITABLE}/s.npz"],
+], ids=lambda a: a[0] if a[0] != "shape-space" else "shape-space build")
+def test_unwritable_output_fails_before_any_work(argv):
+    """The slow commands probe their output before importing torch / GL or reading data."""
+    r = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.stdout.strip().endswith("EXIT 2 HEAVY -"), (r.stdout, r.stderr)
+    assert r.stderr.strip().splitlines() == [f"augkit: error: {UNWRITABLE}: No such file or directory"] or \
+        r.stderr.strip().startswith(f"augkit: error: {UNWRITABLE}/"), r.stderr
