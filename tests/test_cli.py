@@ -263,7 +263,7 @@ except SystemExit as e:
 
 @pytest.mark.parametrize("argv", [
     ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/SHAPES.jsonl"],
-    ["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", str(KITTI_ROOT / "README"), "--out", f"{UNWRITABLE}/M"],
+    ["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", str(KITTI_ROOT / "PROVENANCE.md"), "--out", f"{UNWRITABLE}/M"],
     ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/R"],
     ["build-dataset", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/B"],
     ["train", "--data", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/T"],
