@@ -9,7 +9,10 @@ Prints, from one run on the bundled frames:
   rendered in the same process right after each frame: the overhead ratio is end-to-end time
   per frame over that bare render time;
 * frames/s of ``render_dataset`` with ``--workers 1`` and ``2`` on a 40-frame root (the 5
-  bundled frames under 8 ids each), spawn start-up included.
+  bundled frames under 8 ids each): with start-up (spawn, imports, mesh library, GL context)
+  and steady (start-up taken out: measured as a 2-frame run's cost beyond its frames), and
+  the CPU time per frame of all threads and processes (core-ms: on 2 cores the reader /
+  writer threads, llvmpipe's rasteriser threads and the workers share them).
 
 The mesh library is ``$AUGKIT_BENCH_MESHLIB`` if set (e.g. an extract-meshes output),
 otherwise a toy library of 4 textured cars of 26k faces each (tests/render/_meshlib.py).
@@ -138,26 +141,47 @@ def main() -> None:
              ("write", "write: 3 PNG encodes, label, calib + velodyne copies, record")]
     for k, what in order:
         print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}   {what}")
-    print(f"renders per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
-          f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps)")
+    from augkit.render import get_renderer
+
+    print(f"GL passes per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
+          f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps); "
+          f"{get_renderer(1242, 375).n_derived / (len(frames) * (reps + 1)):.2f} of them cut out of a recent render "
+          f"instead (no GL pass)")
 
     # -- workers scaling ------------------------------------------------------------------
-    big = tmp / "kitti20" / "training"
+    import resource
+
+    big = tmp / "kitti40" / "training"
     for sub, ext in (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin")):
         (big / sub).mkdir(parents=True)
         for j in range(8):
             for fid in frames:
                 os.symlink(resolve_root(root) / sub / f"{fid}.{ext}", big / sub / f"{j}{fid[1:]}.{ext}")
-    rates = {}
+    few = sorted(p.stem for p in (big / "image_2").glob("*.png"))[:2]
+
+    def cpu() -> float:
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    rows = {}
     for w in (1, 2):
-        o = tmp / f"w{w}"
-        t0 = time.perf_counter()
-        s = D.render_dataset(big.parent, lib_dir, o, cfg=cfg, workers=w, progress=False)
-        rates[w] = s.n_frames / (time.perf_counter() - t0)
-    print(f"render_dataset on 40 frames: --workers 1 {rates[1]:.2f} frames/s, --workers 2 {rates[2]:.2f} frames/s "
-          f"(x{rates[2] / rates[1]:.2f}; spawn start-up included)")
-    print(f"pipeline ratio (--workers 1: reader and writer threads overlap the render) "
-          f"{1e3 / rates[1]:.1f} ms/frame = {1 / rates[1] / np.mean(bare):.2f}x the bare render")
+        t0, c0 = time.perf_counter(), cpu()
+        D.render_dataset(big.parent, lib_dir, tmp / f"few{w}", cfg=cfg, workers=w, progress=False, frames=few)
+        t1, c1 = time.perf_counter(), cpu()
+        s = D.render_dataset(big.parent, lib_dir, tmp / f"w{w}", cfg=cfg, workers=w, progress=False)
+        t2, c2 = time.perf_counter(), cpu()
+        # start-up (spawn, imports, library, GL context) is what a 2-frame run costs beyond
+        # its frames: the steady rate is the 40-frame run's extra time over its 38 extra frames
+        steady = (t2 - t1 - (t1 - t0)) / (s.n_frames - len(few))
+        rows[w] = ((t2 - t1) / s.n_frames, steady, (c2 - c1 - (c1 - c0)) / (s.n_frames - len(few)))
+    load = os.getloadavg()[0]
+    print(f"render_dataset on {s.n_frames} frames (the 5 bundled frames under 8 ids), load average {load:.1f}:")
+    for w, (whole, steady, core) in rows.items():
+        print(f"  --workers {w}: {whole * 1e3:6.1f} ms/frame with start-up ({1 / whole:.2f} frames/s), "
+              f"{steady * 1e3:6.1f} ms/frame steady ({1 / steady:.2f} frames/s), {core * 1e3:6.1f} core-ms/frame steady")
+    print(f"  --workers 2 / --workers 1: x{rows[1][0] / rows[2][0]:.2f} with start-up, x{rows[1][1] / rows[2][1]:.2f} steady")
+    print(f"pipeline ratio (--workers 1, steady: reader and writer threads overlap the render) "
+          f"{rows[1][1] * 1e3:.1f} ms/frame = {rows[1][1] / np.mean(bare):.2f}x the bare render")
     import shutil
 
     shutil.rmtree(tmp, ignore_errors=True)
