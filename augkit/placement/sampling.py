@@ -33,6 +33,7 @@ scene LIDAR points inside the box (on the points :func:`sort_points` kept once p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -212,7 +213,7 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     occluders : (H, W) float32 — depth of scene surfaces standing above the road, ``inf``
         elsewhere (``augkit.augment.composite.occluder_map``), or None (no scene depth).
     """
-    from augkit.geometry import bev_iou, box_to_corners, iou_2d, points_in_boxes, project
+    from augkit.geometry import box_to_corners, iou_2d, points_in_boxes, project
 
     lo, hi = cfg.depth_range
     if not lo <= p.box[2] <= hi:
@@ -223,13 +224,13 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         return f"projected height {p.box2d[3] - p.box2d[1]:.1f} px < {cfg.min_height_px:g}"
     mine = _grow(p.box, cfg.bev_margin_m)
     if len(labelled_boxes):
-        ov = bev_iou(mine, _grow(labelled_boxes, cfg.bev_margin_m))[0]
-        if (ov > 0).any():
-            return f"overlaps labelled object {int(np.argmax(ov))} in BEV"
+        k = _bev_overlap(mine[0], _grow(labelled_boxes, cfg.bev_margin_m))
+        if k >= 0:
+            return f"overlaps labelled object {k} in BEV"
     if placed:
-        ov = bev_iou(mine, _grow(np.stack([q.box for q in placed]), cfg.bev_margin_m))[0]
-        if (ov > 0).any():
-            return f"overlaps new car {int(np.argmax(ov))} in BEV"
+        k = _bev_overlap(mine[0], _grow(np.stack([q.box for q in placed]), cfg.bev_margin_m))
+        if k >= 0:
+            return f"overlaps new car {k} in BEV"
     _, corner_depth = project(box_to_corners(p.box), P2)
     near = float(corner_depth.min())
     if cfg.occlusion == "avoid":
@@ -269,6 +270,52 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
         if n > cfg.max_points_inside:
             return f"{n} scene LIDAR points inside the box"
     return ""
+
+
+#: Separating-axis decisions closer than this (m) are left to the polygon IoU.
+_SAT_EPS_M = 1e-6
+
+
+def _sat_gap(a, b) -> float:
+    """Largest separating-axis gap (m) of two BEV rectangles of boxes ``(x, y, z, h, w, l, ry)``:
+    > 0 they are apart by that much, < 0 they overlap (by at least ``-gap`` on every axis)."""
+    ca, sa, cb, sb = math.cos(a[6]), math.sin(a[6]), math.cos(b[6]), math.sin(b[6])
+    # length axis (cos ry, -sin ry), width axis (sin ry, cos ry) in (x, z) (box_to_corners)
+    axes = ((ca, -sa), (sa, ca), (cb, -sb), (sb, cb))
+    dx, dz = b[0] - a[0], b[2] - a[2]
+    gap = -math.inf
+    for ax, az in axes:
+        ra = 0.5 * a[5] * abs(ca * ax - sa * az) + 0.5 * a[4] * abs(sa * ax + ca * az)
+        rb = 0.5 * b[5] * abs(cb * ax - sb * az) + 0.5 * b[4] * abs(sb * ax + cb * az)
+        gap = max(gap, abs(dx * ax + dz * az) - ra - rb)
+    return gap
+
+
+def _bev_overlap(mine, others) -> int:
+    """``argmax`` of the BEV IoUs of box ``mine`` (7,) with ``others`` (B, 7) when one is > 0,
+    else -1: what ``bev_iou(mine[None], others)[0]`` decides, without its polygon clipping
+    where a separating-axis test settles it (pairs apart, or exactly one overlapping, by more
+    than ``_SAT_EPS_M``); pairs whose circumcircles do not meet are 0, as in ``bev_iou``."""
+    from augkit.geometry import bev_iou
+
+    ra = 0.5 * np.hypot(mine[4], mine[5])
+    rb = 0.5 * np.hypot(others[:, 4], others[:, 5])
+    d = np.hypot(mine[0] - others[:, 0], mine[2] - others[:, 2])
+    cand = np.nonzero(d <= ra + rb)[0]
+    if not len(cand):
+        return -1
+    hits, unsure = [], False
+    m = [float(v) for v in mine]
+    for j in cand:
+        gap = _sat_gap(m, [float(v) for v in others[j]])
+        if gap < -_SAT_EPS_M:
+            hits.append(int(j))
+        elif gap <= _SAT_EPS_M:
+            unsure = True
+    if not unsure and len(hits) <= 1:
+        return hits[0] if hits else -1
+    ov = bev_iou(mine[None], others)[0]
+    return int(np.argmax(ov)) if (ov > 0).any() else -1
 
 
 def sort_points(points_rect, cfg: "PlacementConfig | None" = None, *, ground: GroundPlane | None = None,

@@ -56,3 +56,36 @@ def test_yaw_to_matrix_equals_stacked_rows():
         assert got.shape == want.shape and got.dtype == np.float64
         np.testing.assert_array_equal(got, want)
         assert (np.signbit(got) == np.signbit(want)).all()
+
+
+def test_bev_overlap_decides_what_bev_iou_decides():
+    """The separating-axis shortcut of check_placement gives argmax(bev_iou) when an IoU is
+    > 0 and -1 otherwise, on random boxes, touching ones, contained and identical ones."""
+    from augkit.geometry import bev_iou
+    from augkit.placement.sampling import _bev_overlap
+
+    rng = np.random.default_rng(3)
+    n_hit = n_none = 0
+    for trial in range(3000):
+        B = int(rng.integers(1, 6))
+        others = np.column_stack([rng.uniform(-8, 8, B), np.full(B, 1.7), rng.uniform(5, 25, B), np.full(B, 1.5),
+                                  rng.uniform(1.5, 2.5, B), rng.uniform(3.5, 5.5, B), rng.uniform(-np.pi, np.pi, B)])
+        mine = np.array([rng.uniform(-8, 8), 1.7, rng.uniform(5, 25), 1.5, rng.uniform(1.5, 2.5), rng.uniform(3.5, 5.5),
+                         rng.uniform(-np.pi, np.pi)])
+        kind = trial % 4
+        if kind == 1:  # axis-aligned neighbour exactly touching, or a hair apart / into it
+            j = int(rng.integers(B))
+            others[j, 6] = mine[6] = 0.0
+            others[j, 2] = mine[2]
+            others[j, 0] = mine[0] + (mine[5] + others[j, 5]) / 2 + rng.choice([0.0, 1e-9, -1e-9, 1e-3, -1e-3])
+        elif kind == 2:  # identical or contained
+            j = int(rng.integers(B))
+            others[j] = mine
+            if rng.random() < 0.5:
+                others[j, 4:6] *= 0.5
+        ov = bev_iou(mine[None], others)[0]
+        want = int(np.argmax(ov)) if (ov > 0).any() else -1
+        assert _bev_overlap(mine, others) == want, (mine, others)
+        n_hit += want >= 0
+        n_none += want < 0
+    assert n_hit > 500 and n_none > 500
