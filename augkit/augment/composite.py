@@ -38,6 +38,14 @@ def occluder_map(scene_depth, ground: GroundPlane | None, P2, *, clearance_m: fl
     occ = np.where(d > 0, d, np.float32(np.inf))  # float32 already: no copy
     if ground is None:
         return occ
+    # Rows without depth are inf whatever their height: compute the band from the first row
+    # with depth down (completed LIDAR leaves the top third of the image unknown).
+    rows = np.flatnonzero(d.any(1))
+    if not len(rows):
+        return occ
+    r0 = int(rows[0])
+    d, occ_all = d[r0:], occ
+    occ = occ_all[r0:]
     H, W = d.shape
     K = np.asarray(P2, dtype=np.float64)[:, :3]
     t2 = np.linalg.solve(K, np.asarray(P2, dtype=np.float64)[:, 3])
@@ -47,11 +55,11 @@ def occluder_map(scene_depth, ground: GroundPlane | None, P2, *, clearance_m: fl
     n = np.asarray(ground.normal)
     a = n @ Kinv  # (3,): height = d (a0 u + a1 v + a2) - n . t2 + offset
     u = np.arange(W, dtype=np.float32)[None, :]
-    v = np.arange(H, dtype=np.float32)[:, None]
+    v = np.arange(r0, r0 + H, dtype=np.float32)[:, None]
     ray = (a[0] * u + a[1] * v + a[2]).astype(np.float32)
     height = d * ray + np.float32(ground.offset - n @ t2)
-    occ[height <= clearance_m] = np.inf
-    return occ
+    np.copyto(occ, np.float32(np.inf), where=height <= clearance_m)
+    return occ_all
 
 
 def visible_instances(instance, depth, occ_depth, window=(slice(None), slice(None))) -> np.ndarray:

@@ -100,21 +100,30 @@ def corners_to_box2d(corners, P, image_size=None, *, near: float = 0.1):
     b = c[:, BOX_EDGES[:, 1]]
     da = a @ P[2, :3] + P[2, 3]
     db = b @ P[2, :3] + P[2, 3]
-    # Move the endpoint behind the near plane onto it; drop edges fully behind.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.clip((near - da) / (db - da), 0.0, 1.0)
-    a2 = np.where((da < near)[..., None], a + s[..., None] * (b - a), a)
-    b2 = np.where((db < near)[..., None], a + s[..., None] * (b - a), b)
-    keep = ~((da < near) & (db < near))
-    pts = np.concatenate([a2, b2], 1).reshape(-1, 3)
-    uv, _ = project(pts, P)
-    uv = uv.reshape(n, 24, 2)
-    k2 = np.concatenate([keep, keep], 1)
-    # Kept endpoints lie at depth >= near, so their projections are finite.
-    lo = np.where(k2[..., None], uv, np.inf).min(1)
-    hi = np.where(k2[..., None], uv, -np.inf).max(1)
-    box = np.concatenate([lo, hi], 1)
-    none = ~keep.any(1)
+    behind_a, behind_b = da < near, db < near
+    if not (behind_a.any() or behind_b.any()):
+        # Every corner in front (every placement try): no clipping, every edge kept; the
+        # same values as the general path, whose where()s would all pick a, b and uv.
+        uv, _ = project(np.concatenate([a, b], 1).reshape(-1, 3), P)
+        uv = uv.reshape(n, 24, 2)
+        box = np.concatenate([uv.min(1), uv.max(1)], 1)
+        none = np.zeros(n, bool)
+    else:
+        # Move the endpoint behind the near plane onto it; drop edges fully behind.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.clip((near - da) / (db - da), 0.0, 1.0)
+        a2 = np.where(behind_a[..., None], a + s[..., None] * (b - a), a)
+        b2 = np.where(behind_b[..., None], a + s[..., None] * (b - a), b)
+        keep = ~(behind_a & behind_b)
+        pts = np.concatenate([a2, b2], 1).reshape(-1, 3)
+        uv, _ = project(pts, P)
+        uv = uv.reshape(n, 24, 2)
+        k2 = np.concatenate([keep, keep], 1)
+        # Kept endpoints lie at depth >= near, so their projections are finite.
+        lo = np.where(k2[..., None], uv, np.inf).min(1)
+        hi = np.where(k2[..., None], uv, -np.inf).max(1)
+        box = np.concatenate([lo, hi], 1)
+        none = ~keep.any(1)
     box[none] = np.nan
     trunc = np.zeros(n)
     trunc[none] = 1.0

@@ -115,7 +115,14 @@ def fit_ground_plane(points_rect, *, rng: np.random.Generator, exclude_boxes=Non
         # The in-box test only for points within a box's bird's-eye circumcircle (grown by
         # the margin): the same points, a fraction of the work.
         r = 0.5 * np.hypot(b[:, 4] + 0.6, b[:, 5] + 0.6) + 1e-6
-        near = ((cand[:, None, 0] - b[None, :, 0]) ** 2 + (cand[:, None, 2] - b[None, :, 2]) ** 2 <= r ** 2).any(1)
+        # The circle test only for the points in each circle's x band (a superset: |dx| <= r
+        # whenever dx^2 + dz^2 <= r^2, with slack for rounding): the same points.
+        cx, cz = cand[:, 0], cand[:, 2]
+        near = np.zeros(len(cand), bool)
+        for j in range(len(b)):
+            band = np.flatnonzero(np.abs(cx - b[j, 0]) <= r[j] * (1 + 1e-9) + 1e-9)
+            if len(band):
+                near[band[(cx[band] - b[j, 0]) ** 2 + (cz[band] - b[j, 2]) ** 2 <= r[j] ** 2]] = True
         if near.any():
             idx = np.nonzero(near)[0]
             inside = np.atleast_2d(points_in_boxes(cand[idx], b, margin=0.3)).any(0)

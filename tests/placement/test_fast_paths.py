@@ -89,3 +89,67 @@ def test_bev_overlap_decides_what_bev_iou_decides():
         n_hit += want >= 0
         n_none += want < 0
     assert n_hit > 500 and n_none > 500
+
+
+def _box2d_naive(c, P, image_size, near=0.1):
+    """corners_to_box2d without its all-in-front shortcut (every edge clipped), one box."""
+    from augkit.geometry.conventions import BOX_EDGES
+    from augkit.geometry import project
+
+    a, b = c[BOX_EDGES[:, 0]], c[BOX_EDGES[:, 1]]
+    da, db = a @ P[2, :3] + P[2, 3], b @ P[2, :3] + P[2, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.clip((near - da) / (db - da), 0.0, 1.0)
+    a2 = np.where((da < near)[:, None], a + s[:, None] * (b - a), a)
+    b2 = np.where((db < near)[:, None], a + s[:, None] * (b - a), b)
+    keep = ~((da < near) & (db < near))
+    uv, _ = project(np.concatenate([a2, b2], 0), P)
+    k2 = np.concatenate([keep, keep])
+    box = np.concatenate([np.where(k2[:, None], uv, np.inf).min(0), np.where(k2[:, None], uv, -np.inf).max(0)])
+    W, H = image_size
+    cl = box.copy()
+    cl[[0, 2]] = np.clip(box[[0, 2]], 0, W - 1)
+    cl[[1, 3]] = np.clip(box[[1, 3]], 0, H - 1)
+    area, carea = (box[2] - box[0]) * (box[3] - box[1]), (cl[2] - cl[0]) * (cl[3] - cl[1])
+    if carea <= 0 or not keep.any():
+        return np.full(4, np.nan), 1.0
+    return cl, (1.0 - carea / area) if area > 0 else 1.0
+
+
+def test_corners_to_box2d_equals_the_clipped_edges(frames):
+    from augkit.geometry import box_to_corners, corners_to_box2d
+
+    f = frames["000002"]
+    rng = np.random.default_rng(5)
+    boxes = np.column_stack([rng.uniform(-15, 15, 400), rng.uniform(1.0, 2.0, 400), rng.uniform(-3, 45, 400),
+                             rng.uniform(1.3, 1.8, 400), rng.uniform(1.5, 2.0, 400), rng.uniform(3.5, 5.0, 400),
+                             rng.uniform(-np.pi, np.pi, 400)])
+    n_front = 0
+    for box in boxes:
+        c = box_to_corners(box)
+        got, trunc = corners_to_box2d(c, f.calib.P2, f.image_size)
+        want, wtrunc = _box2d_naive(c, f.calib.P2, f.image_size)
+        np.testing.assert_array_equal(got, want)
+        assert trunc == wtrunc
+        n_front += bool((c[:, 2] > 1).all())
+    assert 100 < n_front < 390  # both paths taken
+
+
+def test_occluder_map_equals_the_full_frame_computation(frames):
+    from augkit.augment.composite import occluder_map
+    from augkit.depth import complete_depth
+
+    f = frames["000000"]
+    d = complete_depth(f.calib.velo_to_rect(f.points_velo), f.calib.P2, f.image_size)
+    ground = GroundPlane((0.02, -0.999, 0.03), 1.7, "lidar")
+    got = occluder_map(d, ground, f.calib.P2, clearance_m=0.25)
+    K = f.calib.P2[:, :3]
+    t2 = np.linalg.solve(K, f.calib.P2[:, 3])
+    a = np.asarray(ground.normal) @ np.linalg.inv(K)
+    H, W = d.shape
+    ray = (a[0] * np.arange(W, dtype=np.float32)[None, :] + a[1] * np.arange(H, dtype=np.float32)[:, None]
+           + a[2]).astype(np.float32)
+    want = np.where(d > 0, d, np.inf).astype(np.float32)
+    want[d * ray + np.float32(ground.offset - np.asarray(ground.normal) @ t2) <= 0.25] = np.inf
+    assert np.isfinite(got).any() and not d[0].any()
+    np.testing.assert_array_equal(got, want)
