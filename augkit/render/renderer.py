@@ -131,6 +131,7 @@ class Renderer:
                 f"({type(e).__name__}: {e}); try PYOPENGL_PLATFORM={other}") from e
         self.width, self.height = int(width), int(height)
         self.znear, self.zfar = float(znear), float(zfar)
+        _install_fast_read(pr, self._offscreen)
         self._scene = pr.Scene(bg_color=np.zeros(4), ambient_light=np.ones(3))
         self._cam_node = None
         self._meshes: OrderedDict[tuple[int, int], tuple[object, object]] = OrderedDict()
@@ -420,6 +421,57 @@ class Renderer:
             _, (_, (_, _, old)) = self._meshes.popitem(last=False)
             self._scene.remove_node(old)
         return pm, opaque, node
+
+
+def _install_fast_read(pr, offscreen) -> None:
+    """Give this context's pyrender renderer a faster read-back: pyrender's
+    ``_read_main_framebuffer`` linearises the depth with boolean-index copies (~2 ms for a
+    900 x 200 window here); :func:`_read_main_framebuffer` does the same float32 arithmetic
+    on every pixel and zeroes the background after (0.85 ms), to the bit (tests compare).
+    Only where pyrender's own method is the one patched over (pyrender 0.1.45's layout, a
+    framebuffer platform, not macOS, whose read-back also resizes)."""
+    import sys
+    import types
+
+    inner = getattr(offscreen, "_renderer", None)
+    if (inner is None or sys.platform == "darwin" or not offscreen._platform.supports_framebuffers()
+            or getattr(type(inner), "_read_main_framebuffer", None) is None):
+        return
+    inner._read_main_framebuffer = types.MethodType(_read_main_framebuffer, inner)
+
+
+def _read_main_framebuffer(self, scene, flags):
+    """pyrender ``Renderer._read_main_framebuffer`` (0.1.45) with the depth linearised in one
+    vectorised expression: ``2 n f / (f + n - (2 z - 1)(f - n))``, the same float32 operations
+    in the same order, then 0 where the buffer holds the clear value 1."""
+    import pyrender.renderer as R
+
+    width, height = self._main_fb_dims[0], self._main_fb_dims[1]
+    R.glBindFramebuffer(R.GL_READ_FRAMEBUFFER, self._main_fb_ms)
+    R.glBindFramebuffer(R.GL_DRAW_FRAMEBUFFER, self._main_fb)
+    R.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, R.GL_COLOR_BUFFER_BIT, R.GL_LINEAR)
+    R.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, R.GL_DEPTH_BUFFER_BIT, R.GL_NEAREST)
+    R.glBindFramebuffer(R.GL_READ_FRAMEBUFFER, self._main_fb)
+    buf = R.glReadPixels(0, 0, width, height, R.GL_DEPTH_COMPONENT, R.GL_FLOAT)
+    z = np.frombuffer(buf, dtype=np.float32).reshape((height, width))[::-1]
+    x = 2.0 * z - 1.0
+    z_near = scene.main_camera_node.camera.znear
+    z_far = scene.main_camera_node.camera.zfar
+    if z_far is None:
+        with np.errstate(divide="ignore"):
+            depth_im = 2 * z_near / (1.0 - x)
+    else:
+        depth_im = (2.0 * z_near * z_far) / (z_far + z_near - x * (z_far - z_near))
+    depth_im[z == 1.0] = 0.0
+    if flags & R.RenderFlags.DEPTH_ONLY:
+        return depth_im
+    if flags & R.RenderFlags.RGBA:
+        buf = R.glReadPixels(0, 0, width, height, R.GL_RGBA, R.GL_UNSIGNED_BYTE)
+        color_im = np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 4))
+    else:
+        buf = R.glReadPixels(0, 0, width, height, R.GL_RGB, R.GL_UNSIGNED_BYTE)
+        color_im = np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 3))
+    return color_im[::-1], depth_im
 
 
 @contextlib.contextmanager

@@ -272,3 +272,31 @@ def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
         np.testing.assert_array_equal(got.instance, want.instance)
         np.testing.assert_array_equal(got.color, want.color)
         np.testing.assert_array_equal(got.depth, want.depth)
+
+
+def test_fast_read_back_equals_pyrenders(renderer, frames):
+    """The renderer's depth read-back gives pyrender's own linearised depth, colour and
+    instances to the bit."""
+    f = frames["000002"]
+    renderer.resize(*f.image_size)
+    boxes = [np.array([-2.0, 1.7, 9.0, 1.5, 1.6, 4.0, 0.7]), np.array([1.0, 1.7, 30.0, 1.5, 1.6, 4.0, -1.0])]
+    items = [(box_mesh(b, (60 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+    inner = renderer._offscreen._renderer
+    if "_read_main_framebuffer" not in vars(inner):
+        assert renderer.backend != "egl"  # EGL has framebuffers: the fast read-back is installed
+        pytest.skip("no framebuffer read-back on this platform (OSMesa reads the window buffer)")
+    renderer._use_cache = False
+    try:
+        a = renderer.render(items, f.calib.P2)
+        fast = inner._read_main_framebuffer
+        del inner._read_main_framebuffer  # pyrender's own method
+        try:
+            b = renderer.render(items, f.calib.P2)
+        finally:
+            inner._read_main_framebuffer = fast
+    finally:
+        renderer._use_cache = True
+    assert (a.depth > 0).sum() > 1000 and a.depth.max() > 30
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_array_equal(a.instance, b.instance)
