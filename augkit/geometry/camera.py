@@ -96,19 +96,21 @@ def corners_to_box2d(corners, P, image_size=None, *, near: float = 0.1):
     c = c.reshape(-1, 8, 3)
     P = np.asarray(P, dtype=np.float64).reshape(3, 4)
     n = len(c)
-    a = c[:, BOX_EDGES[:, 0]]  # (N, 12, 3)
-    b = c[:, BOX_EDGES[:, 1]]
-    da = a @ P[2, :3] + P[2, 3]
-    db = b @ P[2, :3] + P[2, 3]
-    behind_a, behind_b = da < near, db < near
-    if not (behind_a.any() or behind_b.any()):
-        # Every corner in front (every placement try): no clipping, every edge kept; the
-        # same values as the general path, whose where()s would all pick a, b and uv.
-        uv, _ = project(np.concatenate([a, b], 1).reshape(-1, 3), P)
-        uv = uv.reshape(n, 24, 2)
+    flat = c.reshape(-1, 3)
+    if not (flat @ P[2, :3] + P[2, 3] < near).any():
+        # Every corner in front (every placement try): no edge is clipped and the box is the
+        # corners' projections' extent; the same values as the general path (its 24 edge
+        # endpoints are these corners, projected row by row alike).
+        uv, _ = project(flat, P)
+        uv = uv.reshape(n, 8, 2)
         box = np.concatenate([uv.min(1), uv.max(1)], 1)
         none = np.zeros(n, bool)
     else:
+        a = c[:, BOX_EDGES[:, 0]]  # (N, 12, 3)
+        b = c[:, BOX_EDGES[:, 1]]
+        da = a @ P[2, :3] + P[2, 3]
+        db = b @ P[2, :3] + P[2, 3]
+        behind_a, behind_b = da < near, db < near
         # Move the endpoint behind the near plane onto it; drop edges fully behind.
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.clip((near - da) / (db - da), 0.0, 1.0)

@@ -133,6 +133,15 @@ def test_corners_to_box2d_equals_the_clipped_edges(frames):
         assert trunc == wtrunc
         n_front += bool((c[:, 2] > 1).all())
     assert 100 < n_front < 390  # both paths taken
+    allc = box_to_corners(boxes)
+    got, trunc = corners_to_box2d(allc, f.calib.P2, f.image_size)  # (N, 8, 3): the same per box
+    for k in (0, 1, 7, 100, 399):
+        want, wtrunc = corners_to_box2d(allc[k], f.calib.P2, f.image_size)
+        np.testing.assert_array_equal(got[k], want)
+        assert trunc[k] == wtrunc
+    front = (allc[..., 2] > 1).all(1)
+    got_f, _ = corners_to_box2d(allc[front], f.calib.P2, f.image_size)  # all in front: the shortcut
+    np.testing.assert_array_equal(got_f, got[front])
 
 
 def test_occluder_map_equals_the_full_frame_computation(frames):
