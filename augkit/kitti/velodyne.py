@@ -25,19 +25,25 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size % 16:
+                raise KittiFormatError(
+                    path, f"size {size} bytes is not a multiple of 16 (float32 x, y, z, r per point): truncated file?"
+                )
+            # Read straight into the (writable, native float32) array: no bytes object to copy.
+            pts = np.empty((size // 16, 4), dtype=np.float32)
+            n = f.readinto(pts.reshape(-1).view(np.uint8)) if size else 0
     except FileNotFoundError:
         raise KittiFormatError(path, "velodyne file not found") from None
-    if len(data) % 16:
-        raise KittiFormatError(
-            path, f"size {len(data)} bytes is not a multiple of 16 (float32 x, y, z, r per point): truncated file?"
-        )
-    pts = np.frombuffer(data, dtype="<f4").reshape(-1, 4)
-    bad = ~np.isfinite(pts).all(1)
-    if bad.any():
-        i = int(np.argmax(bad))
+    if n != size:
+        raise KittiFormatError(path, f"read {n} of {size} bytes: the file changed while it was read?")
+    if np.dtype("<f4") != np.float32:  # big-endian host: the file is little-endian
+        pts = pts.view(np.dtype("<f4")).astype(np.float32)
+    if not np.isfinite(pts).all():
+        i = int(np.argmax(~np.isfinite(pts).all(1)))
         raise KittiFormatError(path, f"point {i} (of {len(pts)}) is not finite: {pts[i].tolist()}")
-    return pts.astype(np.float32)
+    return pts
 
 
 def write_velodyne(path: str | os.PathLike, points: np.ndarray) -> None:
