@@ -164,7 +164,9 @@ class Renderer:
 
         Returns
         -------
-        RenderLayers — colour, depth (m, 0 = background) and instance (k + 1) maps.
+        RenderLayers — colour, depth (m, 0 = background) and instance (k + 1) maps. The
+        renderer keeps the last few results to cut later renders of a subset of their items
+        out of them (``_derive``): read them, copy before writing into them.
         """
         pr = self._pyrender
         K, t2 = _split_P2(P2)
