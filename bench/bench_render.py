@@ -14,6 +14,10 @@ Prints, from one run on the bundled frames:
   the CPU time per frame of all threads and processes (core-ms: on 2 cores the reader /
   writer threads, llvmpipe's rasteriser threads and the workers share them).
 
+``AUGKIT_BENCH_REPS`` sets the in-process repetitions (default 3); ``AUGKIT_BENCH_ROOT`` runs
+the code of another checkout (a worktree of an older commit) with this script, for before /
+after figures from the same script at the same load.
+
 The mesh library is ``$AUGKIT_BENCH_MESHLIB`` if set (e.g. an extract-meshes output),
 otherwise a toy library of 4 textured cars of 26k faces each (tests/render/_meshlib.py).
 Timings on a shared machine vary; the load average is printed beside them.
@@ -30,7 +34,8 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `augkit render` does (cli/render_cmd.py)
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# AUGKIT_BENCH_ROOT: another checkout (e.g. a worktree of an older commit) to measure beside this one
+sys.path.insert(0, os.environ.get("AUGKIT_BENCH_ROOT", str(Path(__file__).resolve().parents[1])))
 
 
 def _bare_renderer(W, H):
@@ -145,7 +150,7 @@ def main() -> None:
 
     print(f"GL passes per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
           f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps); "
-          f"{get_renderer(1242, 375).n_derived / (len(frames) * (reps + 1)):.2f} of them cut out of a recent render "
+          f"{getattr(get_renderer(1242, 375), 'n_derived', 0) / (len(frames) * (reps + 1)):.2f} of them cut out of a recent render "
           f"instead (no GL pass)")
 
     # -- workers scaling ------------------------------------------------------------------
