@@ -262,8 +262,14 @@ def _enclosed(m) -> np.ndarray:
     windows of a car, which LIDAR sees through (its returns come from behind the glass)."""
     if not m.any():
         return m
-    row = np.maximum.accumulate(m, 1) & np.maximum.accumulate(m[:, ::-1], 1)[:, ::-1]
-    col = np.maximum.accumulate(m, 0) & np.maximum.accumulate(m[::-1], 0)[::-1]
+    h, w = m.shape
+    # Between the first and the last pixel of m in each row and in each column (the same set
+    # as running maxima from both ends, from 4 argmax instead of 4 accumulations).
+    first_c, last_c = m.argmax(1), w - 1 - m[:, ::-1].argmax(1)
+    first_r, last_r = m.argmax(0), h - 1 - m[::-1].argmax(0)
+    j, i = np.arange(w)[None, :], np.arange(h)[:, None]
+    row = (j >= first_c[:, None]) & (j <= last_c[:, None]) & m.any(1)[:, None]
+    col = (i >= first_r[None, :]) & (i <= last_r[None, :]) & m.any(0)[None, :]
     return row & col
 
 

@@ -162,3 +162,18 @@ def test_occluder_map_equals_the_full_frame_computation(frames):
     want[d * ray + np.float32(ground.offset - np.asarray(ground.normal) @ t2) <= 0.25] = np.inf
     assert np.isfinite(got).any() and not d[0].any()
     np.testing.assert_array_equal(got, want)
+
+
+def test_enclosed_equals_running_maxima():
+    from augkit.augment.composite import _enclosed
+
+    rng = np.random.default_rng(2)
+    for trial in range(300):
+        h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+        m = rng.random((h, w)) < rng.choice([0.01, 0.1, 0.5, 0.95])
+        row = np.maximum.accumulate(m, 1) & np.maximum.accumulate(m[:, ::-1], 1)[:, ::-1]
+        col = np.maximum.accumulate(m, 0) & np.maximum.accumulate(m[::-1], 0)[::-1]
+        want = row & col if m.any() else m
+        got = _enclosed(m)
+        assert got.dtype == bool and got.shape == m.shape
+        np.testing.assert_array_equal(got, want)
