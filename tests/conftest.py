@@ -27,5 +27,5 @@ def frames():
 # tests/geometry/test_iou.py is kept; the draw is what is fixed).
 from hypothesis import settings as _hyp_settings
 
-_hyp_settings.register_profile("augkit", derandomize=True)
+_hyp_settings.register_profile("augkit", derandomize=True, database=None)  # same examples every run, none replayed
 _hyp_settings.load_profile("augkit")
