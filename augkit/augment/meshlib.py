@@ -29,8 +29,16 @@ class MeshRecord:
     alpha: float
     raw: dict
 
+    @property
+    def source_depth(self) -> float | None:
+        """Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``."""
+        b = self.raw.get("box")
+        if isinstance(b, list) and len(b) == 7 and all(_num(v) for v in b) and b[2] > 0:
+            return float(b[2])
+        return None
+
     def choice(self, index: int) -> MeshChoice:
-        return MeshChoice(index, self.file, self.dims_lhw, self.alpha)
+        return MeshChoice(index, self.file, self.dims_lhw, self.alpha, source_depth=self.source_depth)
 
 
 def _num(v) -> bool:
@@ -98,7 +106,7 @@ class MeshLibrary:
         z range without side mirrors; loads it)."""
         rec = self.records[index]
         return MeshChoice(index, rec.file, rec.dims_lhw, rec.alpha, np.asarray(self.mesh(index).bounds),
-                          self.body_z(index))
+                          self.body_z(index), rec.source_depth)
 
     def body_z(self, index: int) -> tuple[float, float]:
         """(z_min, z_max) of mesh ``index``'s body without side mirrors, m: KITTI label widths

@@ -8,7 +8,9 @@ however, perturbed the rotations up to 10 degrees".
 One try (:func:`sample_placement`):
 
 1. A ray from camera 2 in a random direction: a column ``u`` drawn uniformly over the image
-   (the ray's azimuth) and a depth ``z`` drawn uniformly in ``depth_range``; the ray through
+   (the ray's azimuth) and a depth ``z`` drawn uniformly in ``depth_range`` — no nearer than
+   the mesh's source depth / ``max_magnification``, since its texture is the source image's
+   pixels and would look blurred when magnified more (an addition to the paper); the ray through
    column ``u`` that meets the road plane at depth ``z`` gives the car's bottom centre
    ``(x, y_road(x, z), z)`` (the translation along the ray is where it meets the road).
 2. Rotation: the mesh's allocentric yaw ``alpha`` (its viewpoint when it was textured) plus a
@@ -48,6 +50,10 @@ class PlacementConfig:
 
     #: Depth range of the car's bottom centre, m (``z`` in the rectified frame).
     depth_range: tuple[float, float] = (5.0, 45.0)
+    #: A car is placed no nearer than its source depth / this: its texture is the source
+    #: image's pixels, so a car seen at 40 m and put at 10 m is drawn with each texel 4 px wide
+    #: (blurred, Bayer noise magnified). None: anywhere in ``depth_range`` (the paper).
+    max_magnification: float | None = 2.0
     #: Largest perturbation of the source allocentric yaw, degrees (the paper: 10).
     max_perturb_deg: float = 10.0
     #: Largest truncation (part of the projected 3D box outside the image).
@@ -79,6 +85,8 @@ class PlacementConfig:
         lo, hi = self.depth_range
         if not 0 < lo < hi:
             raise ValueError(f"depth_range must be 0 < near < far, got {self.depth_range}")
+        if self.max_magnification is not None and not self.max_magnification > 0:
+            raise ValueError(f"max_magnification must be > 0 or None, got {self.max_magnification}")
         if not 0 <= self.max_perturb_deg <= 180:
             raise ValueError(f"max_perturb_deg must lie in [0, 180], got {self.max_perturb_deg}")
         if self.occlusion not in ("allow", "avoid"):
@@ -103,6 +111,16 @@ class MeshChoice:
     #: (z_min, z_max) of the body without side mirrors (KITTI's width convention), or None
     #: for the tight bounds' z range.
     body_z: tuple[float, float] | None = None
+    #: Depth ``z`` (m) of the source label box the texture was taken at, or None if unknown.
+    source_depth: float | None = None
+
+    def nearest_depth(self, cfg: "PlacementConfig") -> float:
+        """Nearest depth this mesh may be placed at: ``depth_range``'s near end, or the source
+        depth / ``max_magnification`` if that is farther."""
+        lo = float(cfg.depth_range[0])
+        if cfg.max_magnification is None or self.source_depth is None:
+            return lo
+        return max(lo, float(self.source_depth) / float(cfg.max_magnification))
 
     def tight_box(self) -> tuple[np.ndarray, np.ndarray]:
         """(l, h, w) of the tight bounds and their bottom-face centre in the object frame; the
@@ -181,7 +199,10 @@ def sample_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg:
                      *, rng: np.random.Generator) -> Placement:
     """One random try (see the module docstring). Draws exactly three numbers from ``rng``."""
     W, _ = image_size
-    u, z, d = rng.uniform(0.0, W - 1.0), rng.uniform(*cfg.depth_range), rng.uniform(-1.0, 1.0)
+    near, far = mesh.nearest_depth(cfg), cfg.depth_range[1]
+    if near >= far:  # this mesh fits nowhere in the range: the try is rejected by check_placement
+        near = cfg.depth_range[0]
+    u, z, d = rng.uniform(0.0, W - 1.0), rng.uniform(near, far), rng.uniform(-1.0, 1.0)
     # The ray through column u: every pixel (u, v) at depth z back-projects to the same x
     # (P2 = K [I | t2] has no skew): depth_2 = z + t2_z, x = (u - cx) depth_2 / fx - t2_x.
     P2 = np.asarray(P2, dtype=np.float64)
@@ -218,6 +239,9 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     lo, hi = cfg.depth_range
     if not lo <= p.box[2] <= hi:
         return f"depth {p.box[2]:.2f} m outside [{lo:g}, {hi:g}]"
+    if p.box[2] < p.mesh.nearest_depth(cfg) - 0.005 - 1e-9:  # (the box stores z to 0.01 m)
+        return (f"texture magnified {p.mesh.source_depth / p.box[2]:.1f}x > {cfg.max_magnification:g}x "
+                f"(source depth {p.mesh.source_depth:.1f} m)")
     if np.isnan(p.box2d).any() or p.truncation > cfg.max_truncation:
         return f"truncated {p.truncation:.2f} > {cfg.max_truncation:g}"
     if p.box2d[3] - p.box2d[1] < cfg.min_height_px:

@@ -400,6 +400,8 @@ def test_build_dataset_real_pipeline(tmp_path):
         for c in rec["cars"]:
             k = c["label_index"]
             assert (mask == k + 1).sum() == c["visible_px"]
+            # default max_magnification 2: never nearer than half the depth the texture was seen at
+            assert c["box"][2] >= index[c["mesh_index"]]["box"][2] / 2.0 - 0.005, (c["box"], c["mesh"])
             if c["truncated"] == 0 and c["occluded_fraction"] == 0:
                 mesh = trimesh.load(out / "MESHLIB" / c["mesh"], force="mesh")
                 T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
