@@ -409,8 +409,8 @@ def test_build_dataset_real_pipeline(tmp_path):
                 assert np.abs(np.r_[uv.min(0), uv.max(0)] - lab.bbox[k]).max() <= 1.01
                 # The label box (the mesh's tight box) fits the car's mask box at least as well
                 # as the source label's box placed at the same pose would. IoU > 0.9 holds for
-                # no car shape: decoded cars median 0.80, real ApolloScape CAD cars stretched
-                # into the same boxes median 0.85 (bench_render_labels; README, "Label dims").
+                # no car shape: decoded cars median 0.83, real ApolloScape CAD cars stretched
+                # into the same boxes median 0.86 (bench_render_labels; README, "Label dims").
                 from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d
 
                 P2, size = f.calib.P2, f.image_size
