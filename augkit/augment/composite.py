@@ -220,22 +220,13 @@ def pixels_to_points(us, vs, depth, P2) -> np.ndarray:
     A measured fast path, kept beside ``backproject`` on purpose: 200k pixels of 000008,
     4.9 ms here against 16 ms (min of 7 on the shared 2 cores). Its last bits differ from
     ``backproject``'s, so swapping one for the other changes the occluder and mask bytes."""
-    P2 = np.asarray(P2, dtype=np.float64)
-    K = P2[:, :3]
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    t2z = P2[2, 3]
-    t2y = (P2[1, 3] - cy * t2z) / fy
-    t2x = (P2[0, 3] - cx * t2z - K[0, 1] * t2y) / fx
+    x, y, (t2x, t2y, t2z) = _rays(us, vs, P2)
     d = np.asarray(depth, dtype=np.float64)
-    v = np.asarray(vs, dtype=np.float64)
-    y = (v - cy) / fy
-    x = (np.asarray(us, dtype=np.float64) - cx - K[0, 1] * y) / fx
     return np.stack([x * d - t2x, y * d - t2y, d - t2z], 1)
 
 
-def _points_at_depths_1_and_2(us, vs, P2) -> tuple[np.ndarray, np.ndarray]:
-    """``pixels_to_points(us, vs, 1)`` and ``pixels_to_points(us, vs, 2)`` (the same values:
-    ``x * 1 = x`` and ``x * 2`` are exact) from one back-projection of the pixels."""
+def _rays(us, vs, P2):
+    """``x, y`` of ``K^-1 [u, v, 1]`` per pixel and the camera offset ``t2`` of ``P2 = K [I | t2]``."""
     P2 = np.asarray(P2, dtype=np.float64)
     K = P2[:, :3]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -244,6 +235,13 @@ def _points_at_depths_1_and_2(us, vs, P2) -> tuple[np.ndarray, np.ndarray]:
     t2x = (P2[0, 3] - cx * t2z - K[0, 1] * t2y) / fx
     y = (np.asarray(vs, dtype=np.float64) - cy) / fy
     x = (np.asarray(us, dtype=np.float64) - cx - K[0, 1] * y) / fx
+    return x, y, (t2x, t2y, t2z)
+
+
+def _points_at_depths_1_and_2(us, vs, P2) -> tuple[np.ndarray, np.ndarray]:
+    """``pixels_to_points(us, vs, 1)`` and ``pixels_to_points(us, vs, 2)`` (the same values:
+    ``x * 1 = x`` and ``x * 2`` are exact) from one back-projection of the pixels."""
+    x, y, (t2x, t2y, t2z) = _rays(us, vs, P2)
     X1 = np.empty((len(x), 3))
     X2 = np.empty((len(x), 3))
     np.subtract(x, t2x, out=X1[:, 0])
