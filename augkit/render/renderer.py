@@ -166,7 +166,8 @@ class Renderer:
         -------
         RenderLayers — colour, depth (m, 0 = background) and instance (k + 1) maps. The
         renderer keeps the last few results to cut later renders of a subset of their items
-        out of them (``_derive``): read them, copy before writing into them.
+        out of them (``_derive``), so the arrays of a kept result are read-only (a write
+        raises instead of changing a later render's pixels): copy them to write.
         """
         pr = self._pyrender
         K, t2 = _split_P2(P2)
@@ -351,6 +352,10 @@ class Renderer:
         return None
 
     def _remember(self, items, poses, P2, crop, layers) -> None:
+        # A caller writing into the layers it got would change the pixels of later derived
+        # renders: make them read-only (free; a copy of the window would cost ~0.4 ms a render).
+        for a in (layers.color, layers.depth, layers.instance):
+            a.flags.writeable = False
         self._recent.append(([(mesh, T.copy()) for (mesh, _), T in zip(items, poses)],
                              np.array(P2, dtype=np.float64), (self.width, self.height), crop, layers))
         del self._recent[:-self.RECENT]

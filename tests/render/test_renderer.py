@@ -274,6 +274,36 @@ def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
         np.testing.assert_array_equal(got.depth, want.depth)
 
 
+
+def test_kept_layers_cannot_be_written_into(renderer, frames):
+    """The layers a render returns are kept for later subset renders: a caller's write into
+    them must fail loudly, not show up in the pixels of a later derived render."""
+    f = frames["000008"]
+    renderer.resize(*f.image_size)
+    P2 = f.calib.P2
+    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
+             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
+    items = [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+    sub = [items[k] for k in (0, 2, 3)]  # the same window as all four (as in the test above)
+    a = renderer.render(items, P2)
+    for arr, v in ((a.color, 255), (a.depth, 1.0), (a.instance, 2)):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[a.instance == 1] = v
+    n0 = renderer.n_derived
+    got = renderer.render(sub, P2)
+    assert renderer.n_derived == n0 + 1  # cut out of a
+    with pytest.raises(ValueError, match="read-only"):
+        got.depth[:] = 0.0
+    renderer._use_cache = False
+    try:
+        want = renderer.render(sub, P2)
+    finally:
+        renderer._use_cache = True
+    want.color[:1] = want.color[:1]  # an uncached result stays the caller's to write
+    np.testing.assert_array_equal(got.color, want.color)
+    np.testing.assert_array_equal(got.depth, want.depth)
+    np.testing.assert_array_equal(got.instance, want.instance)
+
 def test_fast_read_back_equals_pyrenders(renderer, frames):
     """The renderer's depth read-back gives pyrender's own linearised depth, colour and
     instances to the bit."""
