@@ -63,7 +63,8 @@ class AugmentConfig:
     #: (KITTI's 2D boxes are the projections of its 3D boxes, also for occluded objects: IoU
     #: 0.965-0.98 on the bundled frames, where the cars' pixels fill only about 0.88 of them,
     #: bench/bench_render_labels.py); hidden real objects then keep their 2D box and only their
-    #: occlusion level changes. The manifest records the visible box either way.
+    #: occlusion level changes. The manifest's ``cars`` record the visible box either way; its
+    #: ``updated_labels`` record the 2D box written (kept as it was with ``"projected"``).
     bbox2d: str = "mask"
 
     def __post_init__(self):
@@ -388,11 +389,9 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     boxes = np.stack([p.box for p in accepted])
     label_2d = boxes2d
     if cfg.bbox2d == "projected":
-        from augkit.geometry import box_to_corners, corners_to_box2d
-
-        # The box as the label stores it (p.box is rounded already), so a reader re-projecting
-        # the written 3D box gets the written 2D box.
-        label_2d = np.stack([corners_to_box2d(box_to_corners(p.box), P2, (W, H))[0] for p in accepted])
+        # p.box2d: corners_to_box2d of p.box as the label stores it (make_placement rounds the
+        # box first), so a reader re-projecting the written 3D box gets the written 2D box.
+        label_2d = np.stack([p.box2d for p in accepted])
     new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in accepted]), label_2d,
                  boxes[:, 3:6], boxes[:, 0:3], boxes[:, 6])
     text = "".join(ln + "\n" for ln in lines) + format_labels(new)
