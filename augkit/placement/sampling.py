@@ -26,9 +26,10 @@ One try (:func:`sample_placement`):
    dimensions (< 0.3 %) so that the written label describes the rendered pixels exactly.
 
 Rejection tests (:func:`check_placement`, cheap, before rendering, cheapest first; the exact
-visibility tests run after rendering in :mod:`augkit.augment`): depth range, outside the
-image / truncated, projected box too small, overlap in bird's-eye view with labelled boxes or
-cars placed before, nearer scene depth over the projected box (``avoid``: also any overlap
+visibility tests run after rendering in :mod:`augkit.augment`): depth range, texture
+magnified more than ``max_magnification`` (a mesh whose nearest depth lies beyond the range
+fits nowhere), outside the image / truncated, projected box too small, overlap in bird's-eye
+view with labelled boxes or cars placed before, nearer scene depth over the projected box (``avoid``: also any overlap
 with a labelled object's or another new car's 2D box), and last, for the survivors only,
 scene LIDAR points inside the box (on the points :func:`sort_points` kept once per frame).
 """
