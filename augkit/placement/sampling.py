@@ -29,9 +29,10 @@ Rejection tests (:func:`check_placement`, cheap, before rendering, cheapest firs
 visibility tests run after rendering in :mod:`augkit.augment`): depth range, texture
 magnified more than ``max_magnification`` (a mesh whose nearest depth lies beyond the range
 fits nowhere), outside the image / truncated, projected box too small, overlap in bird's-eye
-view with labelled boxes or cars placed before, nearer scene depth over the projected box (``avoid``: also any overlap
-with a labelled object's or another new car's 2D box), and last, for the survivors only,
-scene LIDAR points inside the box (on the points :func:`sort_points` kept once per frame).
+view with labelled boxes or cars placed before, nearer scene depth over the projected box
+(``avoid``: also any overlap with a labelled object's or another new car's 2D box), and last,
+for the survivors only, scene LIDAR points inside the box (on the points :func:`sort_points`
+kept once per frame).
 """
 
 from __future__ import annotations
