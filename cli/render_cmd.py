@@ -68,7 +68,7 @@ _common = [
     click.option("--ground-height", type=float, default=None,
                  help="Camera height over a level road (m) for frames without velodyne (default: leave them unchanged)."),
     click.option("--dontcare-noise", is_flag=True, help="Fill DontCare regions with noise (the paper's supplement)."),
-    click.option("--max-tries", type=click.IntRange(min=1), default=60, show_default=True, help="Placement tries per frame."),
+    click.option("--max-tries", type=click.IntRange(min=1), default=200, show_default=True, help="Placement tries per frame."),
     click.option("--depth-range", default="5,45", show_default=True, help="NEAR,FAR depth of placed cars, m."),
     click.option("--max-magnification", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
                  help="Place a car no nearer than its source depth / this (its texture would blur); 0: no limit (the paper)."),

@@ -80,8 +80,10 @@ class PlacementConfig:
     min_visible_px: int = 300
     #: Exact test after rendering (``avoid``): largest occluded fraction of a new car.
     avoid_max_occluded: float = 0.02
-    #: Tries per frame before giving up on the remaining cars.
-    max_tries: int = 60
+    #: Tries per frame before giving up on the remaining cars. Tries are cheap (most end at the
+    #: first tests), and in a walled street most random rays meet a nearer surface: on the
+    #: bundled frames 60 tries gave 8-12 cars in 5 frames over seeds 0-3, 200 gave 12-14.
+    max_tries: int = 200
 
     def __post_init__(self):
         lo, hi = self.depth_range
