@@ -243,6 +243,13 @@ def test_no_backend_is_one_clear_error():
     assert r.returncode == 0 and "no offscreen OpenGL backend works" in r.stdout and "libosmesa6" in r.stdout, r.stderr
 
 
+def _four_boxes():
+    """Four box cars on 000008's road: dropping car 1 (far, in the middle) keeps the window."""
+    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
+             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
+    return [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+
+
 def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
     """A render of some of the items of a recent render (a car dropped by an exact test) is
     cut out of it when no dropped car lies in a remaining car's box and the window is the
@@ -250,9 +257,7 @@ def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
     f = frames["000008"]
     renderer.resize(*f.image_size)
     P2 = f.calib.P2
-    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
-             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
-    items = [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+    items = _four_boxes()
 
     def fresh(sub):
         renderer._use_cache = False
@@ -274,16 +279,13 @@ def test_subset_of_a_recent_render_is_cut_out_exactly(renderer, frames):
         np.testing.assert_array_equal(got.depth, want.depth)
 
 
-
 def test_kept_layers_cannot_be_written_into(renderer, frames):
     """The layers a render returns are kept for later subset renders: a caller's write into
     them must fail loudly, not show up in the pixels of a later derived render."""
     f = frames["000008"]
     renderer.resize(*f.image_size)
     P2 = f.calib.P2
-    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
-             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
-    items = [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
+    items = _four_boxes()
     sub = [items[k] for k in (0, 2, 3)]  # the same window as all four (as in the test above)
     a = renderer.render(items, P2)
     for arr, v in ((a.color, 255), (a.depth, 1.0), (a.instance, 2)):
