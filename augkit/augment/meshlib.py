@@ -28,14 +28,8 @@ class MeshRecord:
     dims_lhw: np.ndarray
     alpha: float
     raw: dict
-
-    @property
-    def source_depth(self) -> float | None:
-        """Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``."""
-        b = self.raw.get("box")
-        if isinstance(b, list) and len(b) == 7 and all(_num(v) for v in b) and b[2] > 0:
-            return float(b[2])
-        return None
+    #: Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``.
+    source_depth: float | None = None
 
     def choice(self, index: int) -> MeshChoice:
         return MeshChoice(index, self.file, self.dims_lhw, self.alpha, source_depth=self.source_depth)
@@ -96,7 +90,9 @@ class MeshLibrary:
             raise MeshLibraryError(f"{where}: 'alpha' must be a finite number, got {json.dumps(obj['alpha'])}")
         if not (self.root / f).is_file():
             raise MeshLibraryError(f"{where}: mesh file {self.root / f} does not exist")
-        return MeshRecord(i, f, np.asarray(dims, dtype=np.float64), float(obj["alpha"]), obj)
+        b = obj.get("box")
+        depth = float(b[2]) if (isinstance(b, list) and len(b) == 7 and all(_num(v) for v in b) and b[2] > 0) else None
+        return MeshRecord(i, f, np.asarray(dims, dtype=np.float64), float(obj["alpha"]), obj, depth)
 
     def __len__(self) -> int:
         return len(self.records)
