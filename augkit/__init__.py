@@ -1,11 +1,8 @@
 """augkit — synthetic-augmented KITTI datasets for monocular 3D car detection.
 
-Dependency direction (heavy dependencies at the top)::
-
-    geometry (numpy) <- kitti <- shape / texture / placement <- render (pyrender, OpenGL)
-                     <- augment <- train (torch)
-
-``augkit.geometry`` and ``augkit.kitti`` import neither torch nor OpenGL.
+The layers (geometry at the bottom, the stages and the CLI on top), and the rule that a stage
+never imports another stage, are drawn once, in docs/architecture.md, and checked by
+tests/test_architecture.py. ``augkit.geometry`` and ``augkit.kitti`` import neither torch nor OpenGL.
 """
 
 from augkit.errors import AugkitError, KittiFormatError
