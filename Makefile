@@ -50,7 +50,7 @@ $(TORCH_STAMP): | $(BIN)/python
 $(STAMP): pyproject.toml Makefile $(TORCH_STAMP)
 	$(MAKE) sysdeps
 	if $(BIN)/pip show -q pyrender >/dev/null 2>&1; then $(BIN)/pip uninstall -y -q pyrender; fi
-	$(BIN)/pip install -q -e ".[all,test]"
+	$(BIN)/pip install -q -e ".[all,test,cluster]"
 	touch $@
 
 demo: $(STAMP)

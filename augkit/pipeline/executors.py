@@ -37,6 +37,10 @@ class Executor(Protocol):
             init_args: tuple = (), ordered: bool = False) -> Iterator[Any]:
         ...
 
+    def check_shared(self, path) -> None:
+        """Make sure the workers of the next :meth:`map` see the folder ``path`` (written by the jobs)."""
+        ...
+
 
 class LocalExecutor:
     """``workers`` spawned processes on this machine; 1 runs every job in this process.
@@ -50,6 +54,9 @@ class LocalExecutor:
         if int(workers) < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = int(workers)
+
+    def check_shared(self, path) -> None:
+        """Nothing to check: every worker runs on this machine."""
 
     def map(self, job, items, *, init=None, init_args=(), ordered=False):
         items = list(items)

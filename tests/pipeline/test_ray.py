@@ -1,0 +1,248 @@
+"""The Ray executor (``--executor ray``, extra ``[cluster]``) on a local Ray of 2 CPUs.
+
+One Ray session for the module (started here, ~5 s); the CLI runs join it with ``--ray-address``,
+so a killed driver is a Ray job dying on a cluster that stays up, as on a real cluster.
+
+Planted bugs, each run once and seen to fail the test named (then reverted):
+
+* ``init`` run before every job instead of once per actor (``_Worker.run`` calling it):
+  test_init_runs_once_per_worker_process (a count above 1);
+* ``map_unordered`` used when ``ordered``: test_results_in_item_order_and_errors_as_the_job_raised
+  (the calibrations come back in finishing order; 40 items of unequal cost);
+* the job's exception re-raised as a ``RuntimeError`` of its traceback (Ray's own error, no
+  ``_pack``): test_results_in_item_order_and_errors_as_the_job_raised and
+  test_job_error_is_one_line_at_the_cli (a multi-line message, exit 1);
+* the token check skipped (``_check_token`` returning at once):
+  test_output_folder_not_visible_from_the_workers_is_one_line;
+* OPENBLAS_NUM_THREADS left out of the forwarded environment: test_workers_get_the_thread_settings;
+* the frames' seeds drawn from the worker (``frame_rng`` seeded by the pid):
+  test_build_dataset_same_bytes_as_local_workers (the images differ);
+* the render journal written before the frame's files (the runner's ``take`` before the job's
+  writes): test_kill_driver_mid_run_then_rerun_same_bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="the [cluster] extra (Ray) is not installed")
+
+from augkit.errors import KittiFormatError  # noqa: E402
+from augkit.pipeline.ray_executor import RayExecutor, RayExecutorError  # noqa: E402
+from tests.conftest import KITTI_ROOT, REPO  # noqa: E402
+
+#: The frames of the build-dataset runs: two, for time (each run is annotate + extract + render).
+FRAMES = "000004,000008"
+#: Keys of the outputs that hold wall-clock times (as /work/notes/cmp.sh leaves out).
+TIMING = {"seconds", "elapsed_s", "timings", "wall_s", "time_s"}
+
+
+@pytest.fixture(scope="module")
+def ray_address():
+    RayExecutor(2)  # starts the local Ray (num_cpus=2) in this process
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()
+
+
+# -- the executor itself ---------------------------------------------------------------------
+
+_INITS = {"n": 0}
+
+
+def count_init(tag: str) -> None:
+    """Worker init of the tests: counts its calls in this process."""
+    _INITS["n"] += 1
+    _INITS["tag"] = tag
+
+
+def pid_and_inits(item):
+    return item, os.getpid(), _INITS["n"], _INITS.get("tag")
+
+
+def env_of(name):
+    return os.environ.get(name)
+
+
+def test_init_runs_once_per_worker_process(ray_address):
+    ex = RayExecutor(2)
+    out = list(ex.map(pid_and_inits, range(12), init=count_init, init_args=("gl",), ordered=True))
+    assert [o[0] for o in out] == list(range(12))
+    pids = {o[1] for o in out}
+    assert len(pids) == 2 and os.getpid() not in pids  # two actor processes, not this one
+    assert {o[2] for o in out} == {1} and {o[3] for o in out} == {"gl"}  # init once in each, before any job
+    # Each map has its own actors (new processes): the init of the next stage runs in a fresh one.
+    again = list(ex.map(pid_and_inits, range(4), init=count_init, init_args=("space",)))
+    assert not {o[1] for o in again} & pids and {o[2] for o in again} == {1}
+
+
+def _calibs(tmp_path, n):
+    """n calibration files: copies of the bundled frames' (of unequal length: some padded)."""
+    src = sorted((KITTI_ROOT / "training" / "calib").glob("*.txt"))
+    paths = []
+    for i in range(n):
+        text = src[i % len(src)].read_text()
+        p = tmp_path / f"{i:06d}.txt"
+        p.write_text(text + "\n" * (20000 * ((i * 7) % 5)))  # unequal work per item
+        paths.append(p)
+    return paths
+
+
+def test_results_in_item_order_and_errors_as_the_job_raised(ray_address, tmp_path):
+    from augkit.kitti import read_calib
+
+    paths = _calibs(tmp_path, 40)
+    ex = RayExecutor(2)
+    got = list(ex.map(read_calib, paths, ordered=True))
+    want = [read_calib(p) for p in paths]  # the reference: the same reader in this process
+    assert [c.P2.tobytes() for c in got] == [c.P2.tobytes() for c in want]
+    assert sorted(c.P2.tobytes() for c in ex.map(read_calib, paths)) == sorted(c.P2.tobytes() for c in want)
+
+    bad = tmp_path / "bad.txt"
+    bad.write_text(paths[0].read_text().replace("P2:", "P2: 1 2 3\nXX:", 1))
+    with pytest.raises(KittiFormatError) as e:
+        list(ex.map(read_calib, [*paths[:3], bad], ordered=True))
+    with pytest.raises(KittiFormatError) as here:
+        read_calib(bad)
+    assert str(e.value) == str(here.value) and "\n" not in str(e.value) and str(bad) in str(e.value)
+    assert "read_calib" in str(e.value.__cause__)  # the worker's traceback, kept as the cause
+
+
+def test_workers_get_the_thread_settings(ray_address, monkeypatch):
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    monkeypatch.setenv("AUGKIT_DATA", str(REPO / "data"))
+    ex = RayExecutor(2)
+    assert list(ex.map(env_of, ["OPENBLAS_NUM_THREADS", "AUGKIT_DATA"], ordered=True)) == ["1", str(REPO / "data")]
+
+
+def test_output_folder_not_visible_from_the_workers_is_one_line(ray_address, tmp_path, monkeypatch):
+    ex = RayExecutor(2)
+    ex.check_shared(tmp_path)
+    assert list(ex.map(env_of, ["HOME"])) == [os.environ.get("HOME")]  # visible: runs
+    assert not list(tmp_path.iterdir())  # and the token is gone
+
+    # A folder the workers do not see. On one machine every process sees every folder, so the
+    # other node's view is made here: the token goes where this process wrote it, then is gone
+    # before the workers look (what a worker on a node without the mount finds).
+    import augkit.pipeline.ray_executor as rx
+
+    real = rx._write_token
+
+    def write_then_lose(folder):
+        path, tok = real(folder)
+        os.unlink(path)
+        return path, tok
+
+    monkeypatch.setattr(rx, "_write_token", write_then_lose)
+    ex = RayExecutor(2)
+    ex.check_shared(tmp_path)
+    with pytest.raises(RayExecutorError) as e:
+        list(ex.map(env_of, ["HOME"]))
+    msg = str(e.value)
+    assert "\n" not in msg and str(tmp_path) in msg and "filesystem every node mounts" in msg, msg
+
+
+# -- build-dataset through the CLI -----------------------------------------------------------
+
+def _has_executor_option() -> bool:
+    from cli.main import augkit
+
+    return any(p.name == "executor" for p in augkit.commands["build-dataset"].params)
+
+
+cli_wired = pytest.mark.skipif(not _has_executor_option(), reason="build-dataset has no --executor yet (issue 18)")
+
+def _cli(*args, ray_address=None, **kw):
+    extra = ["--executor", "ray", "--ray-address", ray_address] if ray_address else []
+    cmd = [sys.executable, "-m", "cli.main", "build-dataset", "--kitti", str(KITTI_ROOT), "--frames", FRAMES,
+           "--num-cars", "2", "--workers", "2", *extra, *args]
+    return cmd
+
+
+def _tree(root: Path) -> dict:
+    """Every file of an output: bytes, or for JSON / JSONL the parsed values without timing keys."""
+    def strip(o):
+        if isinstance(o, dict):
+            return {k: strip(v) for k, v in o.items() if k not in TIMING}
+        if isinstance(o, list):
+            return [strip(v) for v in o]
+        return o
+
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if not p.is_file():
+            continue
+        b = p.read_bytes()
+        if p.suffix == ".jsonl":
+            b = [strip(json.loads(ln)) for ln in b.decode().splitlines() if ln.strip()]
+        elif p.suffix == ".json":
+            b = strip(json.loads(b))
+        out[str(p.relative_to(root))] = b
+    return out
+
+
+@pytest.fixture(scope="module")
+def local_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "out"
+    r = subprocess.run(_cli("--out", str(out)), cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return _tree(out)
+
+
+def _differences(a: dict, b: dict) -> list[str]:
+    return sorted(set(a) ^ set(b)) + sorted(k for k in set(a) & set(b) if a[k] != b[k])
+
+
+@cli_wired
+def test_build_dataset_same_bytes_as_local_workers(ray_address, local_build, tmp_path):
+    out = tmp_path / "ray"
+    r = subprocess.run(_cli("--out", str(out), ray_address=ray_address), cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert len(local_build) > 20 and any(k.startswith("training/image_2/") for k in local_build)
+    assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
+
+
+@cli_wired
+def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, local_build, tmp_path):
+    out = tmp_path / "killed"
+    cmd = _cli("--out", str(out), ray_address=ray_address)
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    records = out / ".render"
+    while time.time() - t0 < 300 and proc.poll() is None and not list(records.glob("[0-9]*.json")):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert list(records.glob("[0-9]*.json")), "the run ended before a frame record appeared"
+    assert not (out / "manifest.jsonl").exists()  # killed mid-run, not after it
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "done before" in r.stdout and "0 done before" not in r.stdout, r.stdout
+    assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
+
+
+@cli_wired
+def test_job_error_is_one_line_at_the_cli(ray_address, tmp_path):
+    # A copy of the bundled frames with frame 000008's calibration broken on line 3: annotate-shapes
+    # reads it in a worker, so the error crosses from a Ray actor to the CLI.
+    root = tmp_path / "kitti"
+    shutil.copytree(KITTI_ROOT, root)
+    calib = root / "training" / "calib" / "000008.txt"
+    lines = calib.read_text().splitlines()
+    lines[2] = lines[2].split(":")[0] + ": 1 2 3"
+    calib.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cli.main", "build-dataset", "--kitti", str(root), "--out", str(out),
+           "--frames", FRAMES, "--workers", "2", "--executor", "ray", "--ray-address", ray_address]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1, r.stderr
+    assert err[0].startswith("augkit: error: ") and f"{calib}:3" in err[0], err
