@@ -81,7 +81,7 @@ def main() -> None:
     import cv2
 
     cv2.setNumThreads(1)
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
     from augkit.augment.shading import (ShadingConfig, border_band, contact_ratio, edge_spread, luma,
@@ -123,8 +123,8 @@ def main() -> None:
             res = {}
             for name, sh in (("before", off), ("after", on)):
                 t = {}
-                res[name] = augment_frame(f, lib, AugmentConfig(shading=sh), rng=frame_rng(seed, f.frame_id),
-                                          renderer=r, scene_depth=depth, depth_source=src, timings=t)
+                res[name] = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(shading=sh), lib, r),
+                                          rng=frame_rng(seed, f.frame_id), timings=t)
                 if name == "after" and res[name].record["cars"]:
                     t_shading += t.get("shading", 0.0)
                     t_cal += t.get("shading_calibration", 0.0)

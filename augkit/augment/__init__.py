@@ -2,7 +2,8 @@
 depth test, labels (new cars and updated real ones), masks, depth, the resumable dataset run
 (:func:`render_dataset`) and the one-command pipeline (:func:`build_dataset`)."""
 
-from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
+from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.augment.dataset import RenderSummary, parse_shard, render_dataset
 
-__all__ = ["AugmentConfig", "AugmentedFrame", "augment_frame", "RenderSummary", "parse_shard", "render_dataset"]
+__all__ = ["AugmentConfig", "AugmentedFrame", "Augmenter", "FrameInputs", "augment_frame", "RenderSummary",
+           "parse_shard", "render_dataset"]

@@ -111,14 +111,6 @@ def blend_window(image, color, mask, window) -> np.ndarray:
     return out
 
 
-def occlusion_level(occluded_fraction: float, thresholds=(0.05, 0.5)) -> int:
-    """KITTI occlusion level from the occluded fraction of an object's (in-image) silhouette:
-    0 fully visible (``<= thresholds[0]``), 1 partly (``<= thresholds[1]``), 2 largely occluded."""
-    if occluded_fraction <= thresholds[0]:
-        return 0
-    return 1 if occluded_fraction <= thresholds[1] else 2
-
-
 def rect_slices(box2d, image_size) -> tuple[slice, slice] | None:
     """Row / column slices of the pixels whose centres lie in ``x1 y1 x2 y2`` (None if empty)."""
     W, H = image_size
@@ -345,3 +337,132 @@ def instance_stats(vis, n: int, image_size, window=(slice(None), slice(None))) -
             boxes[k] = [max(0.0, x.min() - 0.5), max(0.0, y.min() - 0.5), min(W - 1.0, x.max() + 0.5),
                         min(H - 1.0, y.max() + 0.5)]
     return counts, boxes
+
+
+# --------------------------------------------------------------------------------------
+# One frame's pixels (the composite side of augkit.augment.frame, which orchestrates)
+# --------------------------------------------------------------------------------------
+def scene_occlusion(labels, real, scene_depth, ground, P2, image_size, *, input_mask=None,
+                    clearance_m: float = 0.25) -> tuple[dict, np.ndarray | None]:
+    """What can hide a new car in a frame, computed once per frame: ``(regions, occ)``.
+
+    ``regions``: label index -> :class:`Region`, the visible pixels of each labelled object
+    ``real`` (from ``input_mask``, the frame's mask_2, when given, else
+    :func:`real_object_region`). ``occ``: the occluder depth map (:func:`occluder_map`, with
+    every labelled object hiding what is behind it on its 2D box, :func:`add_object_occluders`;
+    without scene depth an all-``inf`` map the objects are drawn into), or None when there is
+    neither scene depth nor a labelled object.
+    """
+    W, H = image_size
+    if input_mask is not None:
+        regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
+    else:
+        regions = {int(k): real_object_region(labels.boxes[k], labels.bbox[k], scene_depth, ground, P2, (W, H))
+                   for k in real}
+    occ = occluder_map(scene_depth, ground, P2, clearance_m=clearance_m)
+    if occ is None and len(real):
+        # No scene depth (no scan, no depth_2): the labelled objects still hide what is behind them.
+        occ = np.full((H, W), np.inf, np.float32)
+    if occ is not None:
+        add_object_occluders(occ, regions, labels.boxes, P2, box2d=labels.bbox)
+    return regions, occ
+
+
+@dataclass(frozen=True, eq=False)
+class Visible:
+    """The new cars' pixels in front of the scene, from one render (:func:`visible_cars`).
+
+    ``ids`` (H, W) int32: ``j + 1`` on the visible pixels of car ``j``, 0 elsewhere (and
+    outside ``window``, the render's window); ``covered`` ``ids > 0``; ``counts`` (n,) and
+    ``boxes`` (n, 4) each car's visible pixel count and box (:func:`instance_stats`).
+    """
+
+    ids: np.ndarray
+    covered: np.ndarray
+    counts: np.ndarray
+    boxes: np.ndarray
+    window: tuple
+
+
+def visible_cars(layers, occ, n: int, image_size) -> Visible:
+    """The depth test of a render of ``n`` cars (``layers``: ``instance``, ``depth``, ``window``)
+    against the occluder map ``occ`` (None: nothing hides), with the cars' pixel statistics."""
+    ids = visible_instances(layers.instance, layers.depth, occ, layers.window)
+    counts, boxes = instance_stats(ids, n, image_size, layers.window)
+    return Visible(ids, ids > 0, counts, boxes, layers.window)
+
+
+def fill_noise(image, boxes, rng: np.random.Generator) -> np.ndarray:
+    """A copy of ``image`` (H, W, 3) uint8 with the pixels of each 2D box (in order) replaced by
+    uniform noise drawn from ``rng`` (DontCare regions, ``--dontcare-noise``)."""
+    out = image.copy()
+    size = (image.shape[1], image.shape[0])
+    for b in boxes:
+        sl = rect_slices(b, size)
+        if sl is not None:
+            out[sl] = rng.integers(0, 256, size=out[sl].shape, dtype=np.uint8)
+    return out
+
+
+def composite_depth(scene_depth, cars: Visible, car_depth) -> np.ndarray:
+    """(H, W) float32 depth of the augmented frame: the scene's (0 = unknown; all 0 without
+    one) with the rendered depth ``car_depth`` on the cars' visible pixels."""
+    H, W = cars.ids.shape
+    depth = np.zeros((H, W), np.float32) if scene_depth is None else np.array(scene_depth, np.float32)
+    win = cars.window
+    cw = cars.covered[win]
+    depth[win][cw] = car_depth[win][cw]
+    return depth
+
+
+def frame_mask(labels, scene_depth, ground, P2, image_size, *, input_mask=None, regions=None,
+               cars: Visible | None = None, car_id_offset: int = 0) -> np.ndarray:
+    """mask_2 of a frame, (H, W) int32 with ``k + 1`` on the visible pixels of label line ``k``.
+
+    The labelled objects' pixels are ``input_mask``'s when given, else their estimated regions
+    (``regions`` where it has one, else :func:`real_object_region`; far objects first, so
+    nearer ones win where estimates overlap), minus the new cars' visible pixels (``cars``;
+    None: no new car), where car ``j`` takes ``car_id_offset + j + 1``.
+    """
+    W, H = image_size
+    covered = np.zeros((H, W), bool) if cars is None else cars.covered
+    if input_mask is not None:
+        mask = np.where(covered, 0, input_mask).astype(np.int32)
+    else:
+        mask = np.zeros((H, W), np.int32)
+        order = [k for k in np.argsort(-labels.location[:, 2], kind="stable") if labels.type[k] != "DontCare"]
+        for k in order:  # far first, so nearer objects win where estimates overlap
+            if regions is not None and k in regions:
+                reg = regions[k]
+            else:
+                reg = real_object_region(labels.boxes[k], labels.bbox[k], scene_depth, ground, P2, (W, H))
+            win = mask[reg.rs, reg.cs]
+            win[reg.sub & ~covered[reg.rs, reg.cs]] = k + 1
+    if cars is not None:
+        win = cars.window
+        cw = cars.covered[win]
+        mask[win][cw] = cars.ids[win][cw] + car_id_offset
+    return mask
+
+
+def box_after_hiding(box2d, hidden_by_new, image_size) -> np.ndarray:
+    """2D box of a labelled object once new cars cover ``hidden_by_new`` (H, W) bool: sides whose
+    edge pixels are all covered move inwards to the first uncovered pixel's outer edge."""
+    sl = rect_slices(box2d, image_size)
+    if sl is None:
+        return np.asarray(box2d, dtype=np.float64)
+    rs, cs = sl
+    free = ~hidden_by_new[rs, cs]
+    if not free.any():
+        return np.asarray(box2d, dtype=np.float64)
+    cols, rows = np.nonzero(free.any(0))[0], np.nonzero(free.any(1))[0]
+    b = np.asarray(box2d, dtype=np.float64).copy()
+    if cols[0] > 0:
+        b[0] = cs.start + cols[0] - 0.5
+    if cols[-1] < free.shape[1] - 1:
+        b[2] = cs.start + cols[-1] + 0.5
+    if rows[0] > 0:
+        b[1] = rs.start + rows[0] - 0.5
+    if rows[-1] < free.shape[0] - 1:
+        b[3] = rs.start + rows[-1] + 0.5
+    return b

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from augkit.augment.frame import AugmentConfig, AugmentedFrame, augment_frame
+from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.errors import KittiFormatError, RenderError
 from augkit.io import atomic_path, atomic_write_text, sha256_16
 
@@ -278,9 +278,8 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
     frame, input_mask, depth, source, scene, dt_load, dt_depth, dt_scene = prepared
     t2 = time.perf_counter()
     renderer = get_renderer(*frame.image_size)
-    res: AugmentedFrame = augment_frame(frame, st["library"], st["cfg"], rng=None, renderer=renderer,
-                                        scene_depth=depth, depth_source=source, input_mask=input_mask,
-                                        timings=t, scene=scene)
+    res: AugmentedFrame = augment_frame(FrameInputs(frame, depth, source, input_mask),
+                                        Augmenter(st["cfg"], st["library"], renderer), scene=scene, timings=t)
     t3 = time.perf_counter()
     rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
 

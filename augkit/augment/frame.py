@@ -10,20 +10,20 @@ depend on which worker runs it or in what order.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from augkit.augment.composite import (
-    Region,
-    add_object_occluders,
+    Visible,
     blend_window,
-    instance_stats,
-    occluder_map,
-    occlusion_level,
-    real_object_region,
-    rect_slices,
-    visible_instances,
+    box_after_hiding,
+    composite_depth,
+    fill_noise,
+    frame_mask,
+    scene_occlusion,
+    visible_cars,
 )
 from augkit.augment.shading import ShadingConfig, calibrate_frame, shade_and_blend
 from augkit.placement import (
@@ -123,55 +123,13 @@ def _edit_line(line: str, occluded: int, bbox) -> str:
     return " ".join(t)
 
 
-def _box_after_hiding(box2d, hidden_by_new, image_size) -> np.ndarray:
-    """2D box of a labelled object once new cars cover ``hidden_by_new`` (H, W) bool: sides whose
-    edge pixels are all covered move inwards to the first uncovered pixel's outer edge."""
-    sl = rect_slices(box2d, image_size)
-    if sl is None:
-        return np.asarray(box2d, dtype=np.float64)
-    rs, cs = sl
-    free = ~hidden_by_new[rs, cs]
-    if not free.any():
-        return np.asarray(box2d, dtype=np.float64)
-    cols, rows = np.nonzero(free.any(0))[0], np.nonzero(free.any(1))[0]
-    b = np.asarray(box2d, dtype=np.float64).copy()
-    if cols[0] > 0:
-        b[0] = cs.start + cols[0] - 0.5
-    if cols[-1] < free.shape[1] - 1:
-        b[2] = cs.start + cols[-1] + 0.5
-    if rows[0] > 0:
-        b[1] = rs.start + rows[0] - 0.5
-    if rows[-1] < free.shape[0] - 1:
-        b[3] = rs.start + rows[-1] + 0.5
-    return b
-
-
 def unchanged_frame(frame, scene_depth, record: dict, input_mask=None) -> AugmentedFrame:
     """A frame written as it came (no car fits, or no ground plane); the record says why."""
     W, H = frame.image_size
     depth = np.zeros((H, W), np.float32) if scene_depth is None else scene_depth.astype(np.float32)
     lines = _label_lines(frame)
-    return AugmentedFrame(frame.image, depth, _real_masks(frame, scene_depth, None, np.zeros((H, W), bool), input_mask),
-                          "".join(ln + "\n" for ln in lines), record, False)
-
-
-def _real_masks(frame, scene_depth, ground, covered, input_mask, regions=None):
-    """mask_2 of the labelled objects: their (estimated) visible pixels minus ``covered``."""
-    W, H = frame.image_size
-    if input_mask is not None:
-        mask = np.where(covered, 0, input_mask).astype(np.int32)
-        return mask
-    mask = np.zeros((H, W), np.int32)
-    lab = frame.labels
-    order = [k for k in np.argsort(-lab.location[:, 2], kind="stable") if lab.type[k] != "DontCare"]
-    for k in order:  # far first, so nearer objects win where estimates overlap
-        if regions is not None and k in regions:
-            reg = regions[k]
-        else:
-            reg = real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, frame.calib.P2, (W, H))
-        win = mask[reg.rs, reg.cs]
-        win[reg.sub & ~covered[reg.rs, reg.cs]] = k + 1
-    return mask
+    mask = frame_mask(frame.labels, scene_depth, None, frame.calib.P2, (W, H), input_mask=input_mask)
+    return AugmentedFrame(frame.image, depth, mask, "".join(ln + "\n" for ln in lines), record, False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,17 +200,8 @@ def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         record.update(status="unchanged", reason=f"no ground plane ({why}; use --ground-height)", tries=0)
         return Scene(g_place, g_noise, real, record, None)
     record["ground"] = ground.to_json()
-    if input_mask is not None:
-        regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
-    else:
-        regions = {int(k): real_object_region(lab.boxes[k], lab.bbox[k], scene_depth, ground, P2, (W, H))
-                   for k in real}
-    occ = occluder_map(scene_depth, ground, P2, clearance_m=pcfg.ground_clearance_m)
-    if occ is None and len(real):
-        # No scene depth (no scan, no depth_2): the labelled objects still hide what is behind them.
-        occ = np.full((H, W), np.inf, np.float32)
-    if occ is not None:
-        add_object_occluders(occ, regions, lab.boxes, P2, box2d=lab.bbox)
+    regions, occ = scene_occlusion(lab, real, scene_depth, ground, P2, (W, H), input_mask=input_mask,
+                                   clearance_m=pcfg.ground_clearance_m)
     points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
                                                                  max_radius_m=library.max_bev_radius())
     t_cal = time.perf_counter()
@@ -383,152 +332,406 @@ def check_frame_pngs(folder, root, frame_ids, *, option: str, missing: str, noun
 
 
 
-def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, renderer,
-                  scene_depth=None, depth_source: str = "none", input_mask=None,
-                  timings: dict | None = None, placements: list[Placement] | None = None,
-                  points_rect=None, scene: "Scene | None" = None) -> AugmentedFrame:
-    """Augment one frame with up to ``cfg.num_cars`` library cars.
+# --------------------------------------------------------------------------------------
+# Entry points: one frame, three modes
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FrameInputs:
+    """The per-frame context of :func:`augment_frame`: the frame and what is known of its scene."""
 
-    Parameters
-    ----------
-    frame : augkit.kitti.Frame (with ``points_velo`` when the scan exists).
-    library : :class:`augkit.augment.meshlib.MeshLibrary`.
-    rng : this frame's generator (split into ground / placement / noise streams).
-    renderer : :class:`augkit.render.Renderer` of the frame's size.
-    scene_depth : (H, W) float32 metres (0 = unknown) or None.
-    depth_source : ``"lidar"``, ``"given"`` or ``"none"``, for the record.
-    input_mask : (H, W) int mask_2 of the input frame, or None (visible pixels of labelled
-        objects are then estimated from the depth map and their boxes).
-    timings : dict to which seconds spent are added (``placement``, ``render``, ``composite``,
-        ``shading``).
-    placements : use these cars instead of sampling (no rejection tests; for tests and for
-        re-creating a recorded frame).
-    points_rect : (N, 3) the scan in the rectified frame if the caller has it already.
-    scene : :func:`prepare_scene` of this frame with this ``rng`` if the caller ran it
-        already (e.g. on a reader thread); ``rng`` is then not used again.
+    #: :class:`augkit.kitti.Frame` (with ``points_velo`` when the scan exists).
+    frame: object
+    #: (H, W) float32 metres (0 = unknown), or None.
+    scene_depth: np.ndarray | None = None
+    #: ``"lidar"``, ``"given"`` or ``"none"``, for the record.
+    depth_source: str = "none"
+    #: (H, W) int mask_2 of the input frame, or None (the visible pixels of labelled objects are
+    #: then estimated from the depth map and their boxes).
+    input_mask: np.ndarray | None = None
+    #: (N, 3) the scan in the rectified frame if the caller has it already.
+    points_rect: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Augmenter:
+    """What every frame of a run shares: the settings, the mesh library and the renderer."""
+
+    cfg: AugmentConfig
+    #: :class:`augkit.augment.meshlib.MeshLibrary`.
+    library: object
+    #: :class:`augkit.render.Renderer` of the frames' size.
+    renderer: object
+
+
+class StepClock:
+    """Seconds and counts per step, added into one plain dict: the ``timings`` dict that
+    :func:`augkit.augment.dataset.process_frame` and the render benches read. Seconds:
+    ``scene``, ``placement`` (ray sampling, rejection tests, the cars' meshes), ``render``
+    (every GL pass), ``composite`` (depth test, exact tests, blend, depth, mask, labels),
+    ``shading`` (with ``shading_blend`` of it, from ``shade_and_blend``) and
+    ``shading_calibration`` (the scene's calibration, counted again here); counts ``renders``
+    (joint renders) and ``renders_alone`` (renders of single cars for full silhouettes)."""
+
+    def __init__(self, values: dict | None = None):
+        self.values = {} if values is None else values
+
+    def add(self, key: str, amount) -> None:
+        self.values[key] = self.values.get(key, 0) + amount
+
+    @contextmanager
+    def timed(self, key: str):
+        """Add the seconds the ``with`` block takes to ``key``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(key, time.perf_counter() - t0)
+
+
+def augment_frame(inputs: FrameInputs, aug: Augmenter, *, rng: np.random.Generator | None = None,
+                  scene: Scene | None = None, placements: list[Placement] | None = None,
+                  timings: dict | None = None) -> AugmentedFrame:
+    """Augment one frame with up to ``aug.cfg.num_cars`` library cars: the one dispatch of the
+    three entry modes.
+
+    * ``rng`` (this frame's generator, split into ground / placement / noise streams): the
+      scene is prepared here (:func:`prepare_scene`), then cars are sampled
+      (:func:`augment_sampled`);
+    * ``scene``: :func:`prepare_scene` of this frame, run by the caller already (e.g. on a
+      reader thread); cars are sampled from its streams and ``rng`` is not used;
+    * ``placements`` (with ``rng`` or ``scene``): these cars, rendered as given: no sampling,
+      no rejection or exact tests (:func:`augment_placed`; for tests and for re-creating a
+      recorded frame).
+
+    ``timings``: dict to which seconds spent (and render counts) are added, see :class:`StepClock`.
     """
-    import time
-
-    clock = {} if timings is None else timings
-
-    def tick(key, t0):
-        t1 = time.perf_counter()
-        clock[key] = clock.get(key, 0.0) + t1 - t0
-        return t1
-
-    t0 = time.perf_counter()
-    W, H = frame.image_size
-    P2 = frame.calib.P2
-    pcfg = cfg.placement
+    clock = StepClock(timings)
     if scene is None:
-        scene = prepare_scene(frame, library, cfg, rng=rng, scene_depth=scene_depth, depth_source=depth_source,
-                              input_mask=input_mask, points_rect=points_rect)
-    g_place, g_noise = scene.g_place, scene.g_noise
-    lab = frame.labels
-    real = scene.real
-    lab_boxes, lab_2d = lab.boxes[real], lab.bbox[real]
-    record = dict(scene.record, cars=[], rejected=[], updated_labels=[])
-    ground = scene.ground
-    if ground is None:
-        return unchanged_frame(frame, scene_depth, record, input_mask)
-    regions, occ, points_sorted = scene.regions, scene.occ, scene.points_sorted
-    t0 = tick("scene", t0)
-    accepted: list[Placement] = []
-    accepted_try: list[int] = []
-    used: set[int] = set()
-    tries = 0
-    layers = vis = full = None
-    if placements is not None:
-        accepted, accepted_try = list(placements), [0] * len(placements)
-    while placements is None:
-        eligible = list(range(len(library))) if scene.eligible is None else scene.eligible
-        while len(accepted) < cfg.num_cars and tries < pcfg.max_tries and eligible:
-            tries += 1
-            avail = [i for i in eligible if i not in used] or list(eligible)
-            idx = avail[int(g_place.integers(len(avail)))]
-            p = draw_placement(library.choice(idx), ground, P2, (W, H), pcfg, rng=g_place,
-                               heading=scene.mesh_headings.get(idx), heading_source=scene.heading_source,
-                               position=scene.position)
-            reason = check_placement(p, labelled_boxes=lab_boxes, labelled_box2d=lab_2d, placed=accepted,
-                                     points_rect=points_sorted, occluders=occ, P2=P2,
-                                     image_size=(W, H), cfg=pcfg, support=scene.support, road_mask=scene.road)
-            if reason:
-                record["rejected"].append(_rejected(tries, p, reason))
-                continue
-            accepted.append(p)
-            accepted_try.append(tries)
-            used.add(idx)
-        if not accepted:
-            break
-        t0 = tick("placement", t0)
-        while accepted:
-            items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
-            t0 = tick("placement", t0)
-            layers = renderer.render(items, P2)
-            clock["renders"] = clock.get("renders", 0) + 1
-            t0 = tick("render", t0)
-            vis = visible_instances(layers.instance, layers.depth, occ, layers.window)
-            t0 = tick("composite", t0)
-            # Full silhouettes are needed in the loop only for avoid's occluded fraction.
-            full = _full_counts(accepted, items, layers, renderer, P2, clock) if pcfg.occlusion == "avoid" else None
-            t0 = tick("render", t0)
-            why, bad = _exact_failure(accepted, vis, full, regions, cfg, (W, H), layers.window)
-            t0 = tick("composite", t0)
-            if bad < 0:
-                break
-            record["rejected"].append(_rejected(accepted_try[bad], accepted[bad], why))
-            used.discard(accepted[bad].mesh.index)
-            accepted.pop(bad)
-            accepted_try.pop(bad)
-        if len(accepted) >= cfg.num_cars or tries >= pcfg.max_tries:
-            break
-    if placements is not None and accepted:
-        items = [(library.mesh(p.mesh.index), p.T_cam_from_obj) for p in accepted]
-        layers = renderer.render(items, P2)
-        vis = visible_instances(layers.instance, layers.depth, occ, layers.window)
-    t0 = tick("placement", t0)
-    if accepted and full is None:
-        full = _full_counts(accepted, items, layers, renderer, P2, clock)
-        t0 = tick("render", t0)  # renders of single cars (full silhouettes) are GL passes too
+        if rng is None:
+            raise TypeError("augment_frame needs rng (to prepare the scene) or a prepared scene")
+        with clock.timed("scene"):
+            scene = prepare_scene(inputs.frame, aug.library, aug.cfg, rng=rng, scene_depth=inputs.scene_depth,
+                                  depth_source=inputs.depth_source, input_mask=inputs.input_mask,
+                                  points_rect=inputs.points_rect)
+    if placements is None:
+        return augment_sampled(inputs, aug, scene, clock)
+    return augment_placed(inputs, aug, scene, placements, clock)
+
+
+def augment_sampled(inputs: FrameInputs, aug: Augmenter, scene: Scene,
+                    clock: StepClock | None = None) -> AugmentedFrame:
+    """Entry mode *sampled*: cars drawn from the scene's placement stream, kept when they pass the
+    rejection tests and, rendered, the exact tests (:func:`_place_and_test`)."""
+    clock = StepClock() if clock is None else clock
+    record = _new_record(scene)
+    if scene.ground is None:
+        return unchanged_frame(inputs.frame, inputs.scene_depth, record, inputs.input_mask)
+    rendered, tries = _place_and_test(inputs.frame, aug, scene, record["rejected"], clock)
+    return _finish(inputs, aug, scene, record, rendered, tries, clock)
+
+
+def augment_placed(inputs: FrameInputs, aug: Augmenter, scene: Scene, placements: list[Placement],
+                   clock: StepClock | None = None) -> AugmentedFrame:
+    """Entry mode *placed*: ``placements`` rendered and composited as given (no tests; ``try`` 0)."""
+    clock = StepClock() if clock is None else clock
+    record = _new_record(scene)
+    if scene.ground is None:
+        return unchanged_frame(inputs.frame, inputs.scene_depth, record, inputs.input_mask)
+    placed = Placed(tuple(placements), (0,) * len(placements))
+    rendered = _render(placed, inputs.frame, aug, scene, clock) if placed.cars else None
+    return _finish(inputs, aug, scene, record, rendered, 0, clock)
+
+
+def _new_record(scene: Scene) -> dict:
+    """The frame's manifest record: the scene's, with empty car / rejection / label-update lists."""
+    return dict(scene.record, cars=[], rejected=[], updated_labels=[])
+
+
+def _finish(inputs: FrameInputs, aug: Augmenter, scene: Scene, record: dict, rendered: Rendered | None,
+            tries: int, clock: StepClock) -> AugmentedFrame:
+    """The steps after the last render: full silhouettes -> composite -> labels (or the frame
+    unchanged when no car is kept)."""
+    frame, cfg = inputs.frame, aug.cfg
     record["tries"] = tries
-    if not accepted:
+    if rendered is None:
         why = "num_cars is 0" if cfg.num_cars == 0 else f"no car fits after {tries} tries"
         if cfg.num_cars and scene.eligible is not None and not scene.eligible:
             why = "no library mesh's viewpoint fits a prior heading in the image"
         record.update(status="unchanged", reason=why)
-        return unchanged_frame(frame, scene_depth, record, input_mask)
+        return unchanged_frame(frame, inputs.scene_depth, record, inputs.input_mask)
+    rendered = _with_full(rendered, aug, frame.calib.P2, clock)
+    comp = _composite(inputs, aug, scene, rendered, clock)
+    if comp.calibration is not None:
+        record["shading"] = comp.calibration.to_json()
+    with clock.timed("composite"):
+        labels = _labels(inputs, aug.cfg, scene, rendered, comp.shading)
+    record["updated_labels"].extend(labels.updated)
+    record["cars"].extend(labels.cars)
+    record.update(status="augmented", reason="")
+    return AugmentedFrame(comp.image, comp.depth, labels.mask, labels.text, record, True, list(rendered.placed.cars))
 
-    # -- composite -----------------------------------------------------------------------------
-    image = frame.image
-    if cfg.dontcare_noise:
-        image = image.copy()
-        for k in np.nonzero(lab.type == "DontCare")[0]:
-            sl = rect_slices(lab.bbox[k], (W, H))
-            if sl is not None:
-                shape = image[sl].shape
-                image[sl] = g_noise.integers(0, 256, size=shape, dtype=np.uint8)
-    covered = vis > 0
-    win = layers.window
-    if cfg.shading.active:  # shadows, light gain, edge blur (augkit.augment.shading)
-        t0 = tick("composite", t0)
-        calibration = scene.calibration or calibrate_frame(frame.image, lab, P2, cfg.shading)
-        out, shading = shade_and_blend(image, layers.color, vis, win, accepted, calibration=calibration,
-                                       cfg=cfg.shading, ground=ground, P2=P2, occ=occ, scene_depth=scene_depth,
-                                       labels=lab, library=library, kitti_root=frame.root, depth=layers.depth,
-                                       timings=clock)
-        record["shading"] = calibration.to_json()
-        t0 = tick("shading", t0)
-        clock["shading_calibration"] = clock.get("shading_calibration", 0.0) + scene.calibration_s
-    else:
-        out, shading = blend_window(image, layers.color, covered, win), [{} for _ in accepted]
-    depth = np.zeros((H, W), np.float32) if scene_depth is None else np.array(scene_depth, np.float32)
-    cw = covered[win]
-    depth[win][cw] = layers.depth[win][cw]
 
-    # -- labels --------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------
+# place -> render -> exact tests
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Placed:
+    """Cars placed in a frame: each one's :class:`Placement` and the try that drew it (0: given)."""
+
+    cars: tuple
+    tries: tuple
+
+
+@dataclass(frozen=True, eq=False)
+class Rendered:
+    """One render of placed cars and its depth test against the scene (:func:`_render`)."""
+
+    placed: Placed
+    #: ``(mesh, T_cam_from_obj)`` of each car, as given to the renderer.
+    items: list
+    #: The renderer's layers (``color``, ``depth``, ``instance``, ``window``).
+    layers: object
+    #: The cars' pixels in front of the scene's occluders.
+    visible: Visible
+    #: Each car's in-image silhouette size ignoring the other new cars, or None (not counted yet).
+    full: tuple | None = None
+
+
+@dataclass(eq=False)
+class _Draws:
+    """The sampling state of one frame (mutable; :func:`_place_and_test` only): the cars kept,
+    the try that drew each, the library meshes in use and the tries spent."""
+
+    cars: list = field(default_factory=list)
+    try_of: list = field(default_factory=list)
+    used: set = field(default_factory=set)
+    tries: int = 0
+
+    def placed(self) -> Placed:
+        return Placed(tuple(self.cars), tuple(self.try_of))
+
+    def drop(self, k: int) -> tuple[Placement, int]:
+        self.used.discard(self.cars[k].mesh.index)
+        return self.cars.pop(k), self.try_of.pop(k)
+
+
+def _place_and_test(frame, aug: Augmenter, scene: Scene, rejected: list, clock: StepClock) -> tuple:
+    """place -> render -> exact tests until ``num_cars`` cars pass them or the tries run out.
+
+    A car an exact test fails is dropped (recorded in ``rejected``, as the rejection tests'
+    failures are) and the others rendered again; the freed places are drawn again while tries
+    are left. Returns ``(the last render of the cars kept or None, tries spent)``.
+    """
+    cfg, pcfg = aug.cfg, aug.cfg.placement
+    draws = _Draws()
+    rendered = None
+    while True:
+        with clock.timed("placement"):
+            _draw_cars(draws, frame, aug, scene, rejected)
+        if not draws.cars:
+            break
+        while draws.cars:
+            # Full silhouettes are needed in the loop only for avoid's occluded fraction.
+            rendered = _render(draws.placed(), frame, aug, scene, clock, with_full=pcfg.occlusion == "avoid")
+            with clock.timed("composite"):
+                why, bad = _exact_failure(rendered, scene.regions, cfg, frame.image_size)
+            if bad < 0:
+                break
+            p, try_no = draws.drop(bad)
+            rejected.append(_rejected(try_no, p, why))
+        if len(draws.cars) >= cfg.num_cars or draws.tries >= pcfg.max_tries:
+            break
+    return (rendered if draws.cars else None), draws.tries
+
+
+def _draw_cars(draws: _Draws, frame, aug: Augmenter, scene: Scene, rejected: list) -> None:
+    """The place step: draw cars (a library mesh not in use where one is left, a placement) until
+    ``num_cars`` are kept or the tries run out; a draw that fails a rejection test
+    (:func:`check_placement`) goes to ``rejected``."""
+    cfg, pcfg, library = aug.cfg, aug.cfg.placement, aug.library
+    P2, size = frame.calib.P2, frame.image_size
+    lab = frame.labels
+    eligible = list(range(len(library))) if scene.eligible is None else scene.eligible
+    while len(draws.cars) < cfg.num_cars and draws.tries < pcfg.max_tries and eligible:
+        draws.tries += 1
+        avail = [i for i in eligible if i not in draws.used] or list(eligible)
+        idx = avail[int(scene.g_place.integers(len(avail)))]
+        p = draw_placement(library.choice(idx), scene.ground, P2, size, pcfg, rng=scene.g_place,
+                           heading=scene.mesh_headings.get(idx), heading_source=scene.heading_source,
+                           position=scene.position)
+        reason = check_placement(p, labelled_boxes=lab.boxes[scene.real], labelled_box2d=lab.bbox[scene.real],
+                                 placed=draws.cars, points_rect=scene.points_sorted, occluders=scene.occ, P2=P2,
+                                 image_size=size, cfg=pcfg, support=scene.support, road_mask=scene.road)
+        if reason:
+            rejected.append(_rejected(draws.tries, p, reason))
+            continue
+        draws.cars.append(p)
+        draws.try_of.append(draws.tries)
+        draws.used.add(idx)
+
+
+def _render(placed: Placed, frame, aug: Augmenter, scene: Scene, clock: StepClock, *,
+            with_full: bool = False) -> Rendered:
+    """The render step: the placed cars in one GL pass, depth-tested against the scene's occluders."""
+    P2 = frame.calib.P2
+    with clock.timed("placement"):  # the cars' meshes (read on their first use)
+        items = [(aug.library.mesh(p.mesh.index), p.T_cam_from_obj) for p in placed.cars]
+    with clock.timed("render"):
+        layers = aug.renderer.render(items, P2)
+    clock.add("renders", 1)
+    with clock.timed("composite"):
+        visible = visible_cars(layers, scene.occ, len(placed.cars), frame.image_size)
+    rendered = Rendered(placed, items, layers, visible)
+    return _with_full(rendered, aug, P2, clock) if with_full else rendered
+
+
+def _with_full(rendered: Rendered, aug: Augmenter, P2, clock: StepClock) -> Rendered:
+    """``rendered`` with each car's full silhouette counted (:func:`_full_counts`)."""
+    if rendered.full is not None:
+        return rendered
+    with clock.timed("render"):  # renders of single cars (full silhouettes) are GL passes too
+        full = _full_counts(rendered.placed.cars, rendered.items, rendered.layers, aug.renderer, P2, clock)
+    return replace(rendered, full=tuple(full))
+
+
+def _exact_failure(rendered: Rendered, regions: dict, cfg: AugmentConfig, image_size) -> tuple[str, int]:
+    """The exact tests on a render: the first car that fails one, as ``(reason, index)``;
+    ``("", -1)`` if none."""
+    pcfg = cfg.placement
+    vis, full = rendered.visible, rendered.full
+    n_cars = len(rendered.placed.cars)
+    for k in range(n_cars):
+        n_vis, b = int(vis.counts[k]), vis.boxes[k]
+        occ_frac = 0.0 if full is None else 1.0 - n_vis / max(full[k], 1)
+        if n_vis < pcfg.min_visible_px:
+            return f"exact: {n_vis} visible px < {pcfg.min_visible_px}", k
+        if b[3] - b[1] < pcfg.min_height_px:
+            return f"exact: visible height {b[3] - b[1]:.1f} px < {pcfg.min_height_px:g}", k
+        if pcfg.occlusion == "avoid" and occ_frac > pcfg.avoid_max_occluded:
+            return f"exact avoid: {occ_frac:.1%} occluded", k
+    for j, reg in regions.items():
+        n = reg.count
+        hid = reg.hidden(vis.covered)
+        if n == 0 or not hid.any():
+            continue
+        who = int(np.bincount(vis.ids[reg.rs, reg.cs][hid], minlength=n_cars + 1)[1:].argmax())
+        if pcfg.occlusion == "avoid":
+            return f"exact avoid: hides {int(hid.sum())} px of labelled object {j}", who
+        if hid.sum() > cfg.max_hide_labelled * n:
+            return f"exact: hides {hid.sum() / n:.0%} of labelled object {j}", who
+    return "", -1
+
+
+def _full_counts(cars, items, layers, renderer, P2, clock: StepClock | None = None) -> list[int]:
+    """In-image silhouette size of each new car, ignoring the other new cars: the joint
+    render's count unless another car that may be nearer (its nearest corner nearer than this
+    car's farthest) has a 2D box coming within 3 px; then a render of the car alone."""
+    from augkit.geometry import box_to_corners, project
+
+    out = []
+    boxes = [p.box2d for p in cars]
+    depths = [project(box_to_corners(p.box), P2)[1] for p in cars]
+    for k in range(len(cars)):
+        bk = boxes[k]
+        alone = all(not (np.isfinite(b).all() and b[0] - 3 <= bk[2] + 3 and bk[0] - 3 <= b[2] + 3
+                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3 and depths[j].min() < depths[k].max())
+                    for j, b in enumerate(boxes) if j != k)
+        if alone:
+            out.append(int((layers.instance[layers.window] == k + 1).sum()))  # 0 outside the window
+        else:
+            one = renderer.render([items[k]], P2)
+            out.append(int(np.count_nonzero(one.instance[one.window])))
+            if clock is not None:
+                clock.add("renders_alone", 1)
+    return out
+
+
+def _rejected(try_no: int, p: Placement, reason: str) -> dict:
+    """A rejected try for the manifest (what was tried and why not; kept short: a frame may
+    have dozens)."""
+    j = p.to_json()
+    return {"try": try_no, "mesh": j["mesh"], "box": j["box"], "alpha": j["alpha"], "perturb_deg": j["perturb_deg"],
+            "reason": reason}
+
+
+# --------------------------------------------------------------------------------------
+# composite -> labels
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Composited:
+    """The composite step's result: the augmented image and depth, each car's shading record
+    (``{}`` with shading off) and the frame's shading calibration (None: off)."""
+
+    image: np.ndarray
+    depth: np.ndarray
+    shading: list
+    calibration: object = None
+
+
+def _composite(inputs: FrameInputs, aug: Augmenter, scene: Scene, rendered: Rendered, clock: StepClock) -> Composited:
+    """The composite step: DontCare noise (``--dontcare-noise``), then the cars' visible pixels
+    blended in, with shadows, light gain and edge blur when shading is on
+    (:func:`augkit.augment.shading.shade_and_blend`), else the 1-pixel soft edge; the depth map."""
+    frame, cfg = inputs.frame, aug.cfg
+    lab, layers, vis = frame.labels, rendered.layers, rendered.visible
+    with clock.timed("composite"):
+        image = frame.image
+        if cfg.dontcare_noise:
+            image = fill_noise(image, lab.bbox[np.nonzero(lab.type == "DontCare")[0]], scene.g_noise)
+    calibration = None
+    if not cfg.shading.active:
+        with clock.timed("composite"):
+            out = blend_window(image, layers.color, vis.covered, vis.window)
+            shading = [{} for _ in rendered.placed.cars]
+    else:  # shadows, light gain, edge blur (augkit.augment.shading)
+        with clock.timed("shading"):
+            calibration = scene.calibration or calibrate_frame(frame.image, lab, frame.calib.P2, cfg.shading)
+            out, shading = shade_and_blend(image, layers.color, vis.ids, vis.window, list(rendered.placed.cars),
+                                           calibration=calibration, cfg=cfg.shading, ground=scene.ground,
+                                           P2=frame.calib.P2, occ=scene.occ, scene_depth=inputs.scene_depth,
+                                           labels=lab, library=aug.library, kitti_root=frame.root,
+                                           depth=layers.depth, timings=clock.values)
+        clock.add("shading_calibration", scene.calibration_s)
+    with clock.timed("composite"):
+        depth = composite_depth(inputs.scene_depth, vis, layers.depth)
+    return Composited(out, depth, shading, calibration)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameLabels:
+    """The labels step's result: the label_2 text, mask_2, and the manifest's ``cars`` and
+    ``updated_labels`` entries."""
+
+    text: str
+    mask: np.ndarray
+    cars: list
+    updated: list
+
+
+def _labels(inputs: FrameInputs, cfg: AugmentConfig, scene: Scene, rendered: Rendered, shading: list) -> FrameLabels:
+    """The labels step: the labelled objects' lines with the occlusion (and, ``--bbox2d mask``,
+    the 2D box) that the new cars change, one ``Car`` line per new car, and mask_2."""
+    from augkit.kitti import format_labels
+
+    frame = inputs.frame
     lines = _label_lines(frame)
-    if len(lines) != len(lab):
-        raise AssertionError(f"{frame.path('label_2')}: {len(lines)} lines but {len(lab)} labels")
+    if len(lines) != len(frame.labels):
+        raise AssertionError(f"{frame.path('label_2')}: {len(lines)} lines but {len(frame.labels)} labels")
+    updated = _hidden_label_updates(frame, lines, scene.regions, rendered.visible.covered, cfg)
+    new, cars = _new_car_labels(rendered, scene, shading, len(lines), cfg)
+    text = "".join(ln + "\n" for ln in lines) + format_labels(new)
+    mask = frame_mask(frame.labels, inputs.scene_depth, scene.ground, frame.calib.P2, frame.image_size,
+                      input_mask=inputs.input_mask, regions=scene.regions, cars=rendered.visible,
+                      car_id_offset=len(lines))
+    return FrameLabels(text, mask, cars, updated)
+
+
+def _hidden_label_updates(frame, lines: list[str], regions: dict, covered, cfg: AugmentConfig) -> list[dict]:
+    """Edit in ``lines`` the labelled objects the new cars (``covered``) hide part of: their
+    occlusion level, from their level and the part hidden, and with ``--bbox2d mask`` their
+    2D box (the box of what is left); returns the manifest's ``updated_labels``."""
+    lab, size = frame.labels, frame.image_size
+    updated = []
     for j, reg in regions.items():
         hid = reg.hidden(covered)
         if not hid.any():
@@ -543,45 +746,47 @@ def augment_frame(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
             after_box = before_box
             lines[j] = _edit_line(lines[j], after_occ, None)
         else:
-            after_box = _box_after_hiding(before_box, covered, (W, H))
+            after_box = box_after_hiding(before_box, covered, size)
             lines[j] = _edit_line(lines[j], after_occ, after_box)
-        record["updated_labels"].append({
+        updated.append({
             "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": reg.count,
             "occluded": [before_occ, after_occ],
             "bbox": [[round(float(v), 2) for v in before_box], [float(f"{v:.2f}") for v in after_box]]})
+    return updated
 
-    from augkit.kitti import Labels, format_labels
 
-    n = len(accepted)
-    counts, boxes2d = instance_stats(vis, n, (W, H), win)
+def _new_car_labels(rendered: Rendered, scene: Scene, shading: list, first_index: int, cfg: AugmentConfig) -> tuple:
+    """The new cars' :class:`augkit.kitti.Labels` (occlusion from visible / full pixels,
+    truncation, 2D box by ``cfg.bbox2d``) and their manifest ``cars`` entries (label lines from
+    ``first_index``)."""
+    from augkit.kitti import Labels
+
+    cars, tries = rendered.placed.cars, rendered.placed.tries
+    counts, boxes2d, full = rendered.visible.counts, rendered.visible.boxes, rendered.full
+    n = len(cars)
     occl, trunc = np.zeros(n, np.int64), np.zeros(n)
-    for k, p in enumerate(accepted):
+    records = []
+    for k, p in enumerate(cars):
         n_vis = int(counts[k])
         occ_frac = 1.0 - n_vis / max(full[k], 1)
         occl[k] = occlusion_level(occ_frac, cfg.occlusion_thresholds)
         trunc[k] = min(max(p.truncation, 0.0), 1.0)
-        record["cars"].append({**p.to_json(), "try": accepted_try[k], "label_index": len(lines) + k,
-                               "visible_px": n_vis, "full_px": int(full[k]),
-                               "occluded_fraction": round(occ_frac, 6), "occluded": int(occl[k]),
-                               "truncated": round(float(trunc[k]), 2),
-                               "bbox": [float(f"{v:.2f}") for v in boxes2d[k]],
-                               "support": None if scene.support is None else scene.support.evaluate(p.box),
-                               **_shading_fields(shading[k])})
-    boxes = np.stack([p.box for p in accepted])
+        records.append({**p.to_json(), "try": tries[k], "label_index": first_index + k,
+                        "visible_px": n_vis, "full_px": int(full[k]),
+                        "occluded_fraction": round(occ_frac, 6), "occluded": int(occl[k]),
+                        "truncated": round(float(trunc[k]), 2),
+                        "bbox": [float(f"{v:.2f}") for v in boxes2d[k]],
+                        "support": None if scene.support is None else scene.support.evaluate(p.box),
+                        **_shading_fields(shading[k])})
+    boxes = np.stack([p.box for p in cars])
     label_2d = boxes2d
     if cfg.bbox2d == "projected":
         # p.box2d: corners_to_box2d of p.box as the label stores it (make_placement rounds the
         # box first), so a reader re-projecting the written 3D box gets the written 2D box.
-        label_2d = np.stack([p.box2d for p in accepted])
-    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in accepted]), label_2d,
+        label_2d = np.stack([p.box2d for p in cars])
+    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in cars]), label_2d,
                  boxes[:, 3:6], boxes[:, 0:3], boxes[:, 6])
-    text = "".join(ln + "\n" for ln in lines) + format_labels(new)
-
-    mask = _real_masks(frame, scene_depth, ground, covered, input_mask, regions)
-    mask[win][cw] = vis[win][cw] + len(lines)
-    record.update(status="augmented", reason="")
-    tick("composite", t0)
-    return AugmentedFrame(out, depth, mask, text, record, True, accepted)
+    return new, records
 
 
 def _shading_fields(rec: dict) -> dict:
@@ -589,60 +794,9 @@ def _shading_fields(rec: dict) -> dict:
     return {"shading": rec} if rec else {}
 
 
-def _rejected(try_no: int, p: Placement, reason: str) -> dict:
-    """A rejected try for the manifest (what was tried and why not; kept short: a frame may
-    have dozens)."""
-    j = p.to_json()
-    return {"try": try_no, "mesh": j["mesh"], "box": j["box"], "alpha": j["alpha"], "perturb_deg": j["perturb_deg"],
-            "reason": reason}
-
-
-def _exact_failure(accepted, vis, full, regions, cfg: AugmentConfig, image_size, window) -> tuple[str, int]:
-    """The first car that fails an exact test on the render, as ``(reason, index)``; ``("", -1)`` if none."""
-    pcfg = cfg.placement
-    counts, boxes = instance_stats(vis, len(accepted), image_size, window)
-    for k in range(len(accepted)):
-        n_vis, b = int(counts[k]), boxes[k]
-        occ_frac = 0.0 if full is None else 1.0 - n_vis / max(full[k], 1)
-        if n_vis < pcfg.min_visible_px:
-            return f"exact: {n_vis} visible px < {pcfg.min_visible_px}", k
-        if b[3] - b[1] < pcfg.min_height_px:
-            return f"exact: visible height {b[3] - b[1]:.1f} px < {pcfg.min_height_px:g}", k
-        if pcfg.occlusion == "avoid" and occ_frac > pcfg.avoid_max_occluded:
-            return f"exact avoid: {occ_frac:.1%} occluded", k
-    covered = vis > 0
-    for j, reg in regions.items():
-        n = reg.count
-        hid = reg.hidden(covered)
-        if n == 0 or not hid.any():
-            continue
-        who = int(np.bincount(vis[reg.rs, reg.cs][hid], minlength=len(accepted) + 1)[1:].argmax())
-        if pcfg.occlusion == "avoid":
-            return f"exact avoid: hides {int(hid.sum())} px of labelled object {j}", who
-        if hid.sum() > cfg.max_hide_labelled * n:
-            return f"exact: hides {hid.sum() / n:.0%} of labelled object {j}", who
-    return "", -1
-
-
-def _full_counts(accepted, items, layers, renderer, P2, clock=None) -> list[int]:
-    """In-image silhouette size of each new car, ignoring the other new cars: the joint
-    render's count unless another car that may be nearer (its nearest corner nearer than this
-    car's farthest) has a 2D box coming within 3 px; then a render of the car alone."""
-    from augkit.geometry import box_to_corners, project
-
-    out = []
-    boxes = [p.box2d for p in accepted]
-    depths = [project(box_to_corners(p.box), P2)[1] for p in accepted]
-    for k in range(len(accepted)):
-        bk = boxes[k]
-        alone = all(not (np.isfinite(b).all() and b[0] - 3 <= bk[2] + 3 and bk[0] - 3 <= b[2] + 3
-                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3 and depths[j].min() < depths[k].max())
-                    for j, b in enumerate(boxes) if j != k)
-        if alone:
-            out.append(int((layers.instance[layers.window] == k + 1).sum()))  # 0 outside the window
-        else:
-            one = renderer.render([items[k]], P2)
-            out.append(int(np.count_nonzero(one.instance[one.window])))
-            if clock is not None:
-                clock["renders_alone"] = clock.get("renders_alone", 0) + 1
-    return out
+def occlusion_level(occluded_fraction: float, thresholds=(0.05, 0.5)) -> int:
+    """KITTI occlusion level from the occluded fraction of an object's (in-image) silhouette:
+    0 fully visible (``<= thresholds[0]``), 1 partly (``<= thresholds[1]``), 2 largely occluded."""
+    if occluded_fraction <= thresholds[0]:
+        return 0
+    return 1 if occluded_fraction <= thresholds[1] else 2

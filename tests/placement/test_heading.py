@@ -33,13 +33,13 @@ def _library(folder, alphas):
 
 
 def _augment(frame, lib_dir, renderer, seed, **placement):
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.meshlib import MeshLibrary
     from augkit.placement import PlacementConfig
 
     cfg = AugmentConfig(placement=PlacementConfig(**placement))
-    return augment_frame(frame, MeshLibrary(lib_dir), cfg, rng=np.random.default_rng([seed, int(frame.frame_id)]),
-                         renderer=renderer)
+    return augment_frame(FrameInputs(frame), Augmenter(cfg, MeshLibrary(lib_dir), renderer),
+                         rng=np.random.default_rng([seed, int(frame.frame_id)]))
 
 
 def _diff_deg(a, b):

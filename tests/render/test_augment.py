@@ -152,7 +152,7 @@ def _placement_behind(f, lib, k, dz, ground):
 
 
 def test_car_behind_real_object_is_hidden_by_it(meshlib, renderer):
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
     from augkit.kitti import load_frame, parse_labels
@@ -167,8 +167,8 @@ def test_car_behind_real_object_is_hidden_by_it(meshlib, renderer):
     assert f.labels.type[k] == "Car"
     p = _placement_behind(f, lib, k, 6.0, g)
     renderer.resize(*f.image_size)
-    res = augment_frame(f, lib, AugmentConfig(bbox2d="mask"), rng=frame_rng(0, "000008"), renderer=renderer,
-                        scene_depth=depth, depth_source=src, placements=[p])
+    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(bbox2d="mask"), lib, renderer),
+                        rng=frame_rng(0, "000008"), placements=[p])
     full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
     car = res.record["cars"][0]
     new_id = car["label_index"] + 1
@@ -188,7 +188,7 @@ def test_car_behind_real_object_is_hidden_by_it(meshlib, renderer):
 
 
 def test_real_object_hidden_by_new_car_gets_new_occlusion_same_3d(meshlib, renderer):
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
     from augkit.kitti import load_frame, parse_labels
@@ -201,8 +201,8 @@ def test_real_object_hidden_by_new_car_gets_new_occlusion_same_3d(meshlib, rende
     k = 3
     p = _placement_behind(f, lib, k, -6.0, g)  # in front of it
     renderer.resize(*f.image_size)
-    res = augment_frame(f, lib, AugmentConfig(), rng=frame_rng(0, "000008"), renderer=renderer, scene_depth=depth,
-                        depth_source=src, placements=[p])
+    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(), lib, renderer),
+                        rng=frame_rng(0, "000008"), placements=[p])
     upd = {u["label_index"]: u for u in res.record["updated_labels"]}
     assert k in upd and upd[k]["occluded"][1] > upd[k]["occluded"][0]
     before = f.path("label_2").read_text().split("\n")[k].split()
@@ -219,7 +219,7 @@ def test_projected_bbox_convention_is_kittis(meshlib, renderer):
     (as KITTI's labels are), they contain the visible mask; a real object a new car hides keeps
     its 2D box tokens and gets the same occlusion level as in mask mode; everything else of the
     frame (image, depth, mask, manifest) equals the mask-mode result."""
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
     from augkit.geometry import box_to_corners, corners_to_box2d
@@ -237,8 +237,8 @@ def test_projected_bbox_convention_is_kittis(meshlib, renderer):
     renderer.resize(*f.image_size)
     runs = {}
     for mode in ("mask", "projected"):
-        runs[mode] = augment_frame(f, lib, AugmentConfig(bbox2d=mode), rng=frame_rng(0, "000008"), renderer=renderer,
-                                   scene_depth=depth, depth_source=src, placements=[p])
+        runs[mode] = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(bbox2d=mode), lib, renderer),
+                                   rng=frame_rng(0, "000008"), placements=[p])
     a, b = runs["mask"], runs["projected"]
     assert np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth) and np.array_equal(a.mask, b.mask)
     assert json.dumps(a.record["cars"]) == json.dumps(b.record["cars"])  # (NaN fields: compare as text)
@@ -439,7 +439,7 @@ def test_given_depth_maps_and_bad_size(meshlib, tmp_path):
 
 
 def test_dontcare_noise_changes_only_dontcare_and_cars(meshlib, renderer, tmp_path):
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.composite import rect_slices
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
@@ -453,8 +453,9 @@ def test_dontcare_noise_changes_only_dontcare_and_cars(meshlib, renderer, tmp_pa
     from augkit.augment.shading import ShadingConfig
 
     off = ShadingConfig(shadow="none", light_match=False, sharpness_match=False)  # (outside the cars: noise only)
-    res = augment_frame(f, lib, AugmentConfig(dontcare_noise=True, shading=off), rng=frame_rng(0, f.frame_id),
-                        renderer=renderer, scene_depth=scene_depth_of(f, None)[0])
+    res = augment_frame(FrameInputs(f, scene_depth_of(f, None)[0]),
+                        Augmenter(AugmentConfig(dontcare_noise=True, shading=off), lib, renderer),
+                        rng=frame_rng(0, f.frame_id))
     inside = np.zeros(f.image.shape[:2], bool)
     for k in dc:
         rs, cs = rect_slices(f.labels.bbox[k], f.image_size)
@@ -483,7 +484,7 @@ def test_car_behind_dark_real_car_is_hidden_on_its_whole_box(meshlib, renderer):
     """Car 2 of 000008 is a black car 6 m away: LIDAR gets few returns from its paint and sees
     through its windows, so its depth has holes. A car behind it must still not show through
     anywhere in its 2D box where the pixel's ray meets its 3D box."""
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.composite import box_entry_depth, rect_slices
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
@@ -506,8 +507,8 @@ def test_car_behind_dark_real_car_is_hidden_on_its_whole_box(meshlib, renderer):
     renderer.resize(*f.image_size)
     full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
     assert (full[rs, cs] & inside).sum() > 500  # the new car is behind the real one in the image
-    res = augment_frame(f, lib, AugmentConfig(), rng=frame_rng(0, "000008"), renderer=renderer, scene_depth=depth,
-                        depth_source=src, placements=[p])
+    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(), lib, renderer),
+                        rng=frame_rng(0, "000008"), placements=[p])
     new_id = res.record["cars"][0]["label_index"] + 1
     assert not (res.mask[rs, cs] == new_id)[inside].any()
     assert (res.image[rs, cs][inside] == f.image[rs, cs][inside]).all()

@@ -47,7 +47,7 @@ def _rays_hit_box(box, us, vs, P2):
 
 
 def test_car_behind_labelled_car_hidden_without_scan(meshlib, renderer):
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng
     from augkit.augment.meshlib import MeshLibrary
     from augkit.kitti import load_frame
@@ -69,8 +69,8 @@ def test_car_behind_labelled_car_hidden_without_scan(meshlib, renderer):
     behind = full & in2d
     behind[behind] = _rays_hit_box(f.labels.boxes[k], us[behind], vs[behind], f.calib.P2)
     assert behind.sum() > 300  # the new car lies behind the real one in the image
-    res = augment_frame(f, lib, AugmentConfig(ground_height=1.65), rng=frame_rng(0, "000007"), renderer=renderer,
-                        scene_depth=None, depth_source="none", placements=[p])
+    res = augment_frame(FrameInputs(f, None, "none"), Augmenter(AugmentConfig(ground_height=1.65), lib, renderer),
+                        rng=frame_rng(0, "000007"), placements=[p])
     car = res.record["cars"][0]
     vis = res.mask == car["label_index"] + 1
     assert not vis[behind].any()  # nowhere drawn over the real car

@@ -65,7 +65,7 @@ SPOTS = {"000001": [(-3.0, 20.0, 0.3), (2.0, 30.0, -1.2)], "000002": [(-1.0, 15.
 
 def _augment(fid, spots, renderer, meshlib, **shading):
     """augment_frame of bundled frame ``fid`` with the test cars at ``spots`` (library mesh i % 4)."""
-    from augkit.augment import AugmentConfig, augment_frame
+    from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
     from augkit.augment.shading import ShadingConfig
@@ -78,8 +78,8 @@ def _augment(fid, spots, renderer, meshlib, **shading):
     g = fit_ground_plane(f.calib.velo_to_rect(f.points_velo), rng=np.random.default_rng(0))
     ps = [make_placement(lib.choice(i % 4), x, z, a, g, f.calib.P2, f.image_size) for i, (x, z, a) in enumerate(spots)]
     renderer.resize(*f.image_size)
-    res = augment_frame(f, lib, AugmentConfig(shading=ShadingConfig(**shading)), rng=frame_rng(0, fid),
-                        renderer=renderer, scene_depth=depth, depth_source=src, placements=ps)
+    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(shading=ShadingConfig(**shading)), lib,
+                                                              renderer), rng=frame_rng(0, fid), placements=ps)
     return f, res
 
 
