@@ -38,7 +38,8 @@ EXTRA_MODULES = {
 }
 #: The extra each command needs (a command's own extra is named first when it holds the module).
 COMMAND_EXTRAS = {"shape-space": "shape", "annotate-shapes": "shape", "extract-meshes": "shape",
-                  "render": "render", "build-dataset": "all", "train": "train", "predict": "train"}
+                  "render": "render", "build-dataset": "all", "train": "train", "predict": "train",
+                  "experiment": "all"}
 
 
 def _absent(module: str) -> bool:
@@ -145,7 +146,8 @@ def _register() -> None:
 
     augkit.add_command(inspect_cmd.inspect)
     # One module per stage; each defines ``register(group)``. A module not written yet is skipped.
-    for name in ("evaluate_cmd", "shape_space_cmd", "annotate_cmd", "meshes_cmd", "render_cmd", "train_cmd"):
+    for name in ("evaluate_cmd", "shape_space_cmd", "annotate_cmd", "meshes_cmd", "render_cmd", "train_cmd",
+                 "experiment_cmd"):
         try:
             mod = __import__(f"cli.{name}", fromlist=["register"])
         except ModuleNotFoundError as e:

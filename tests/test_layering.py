@@ -178,7 +178,8 @@ def test_bench_imports_nothing_from_tests_and_does_not_patch_sys_path():
 #: Top-level names of the GL stack (the ``render`` extra).
 GL_MODULES = ("OpenGL", "pyrender", "pyrender2", "pyglet")
 #: Where torch may be imported: the torch stages and the lab.
-TORCH_PACKAGES = (("augkit", "shape"), ("augkit", "train"), ("augkit", "lab"))
+TORCH_PACKAGES = (("augkit", "shape"), ("augkit", "train"), ("augkit", "lab"),
+                  ("augkit", "experiment"))  # the ablation orchestrator: CUDA check, torch version of each run
 #: Known exceptions, file -> reason.
 TORCH_ELSEWHERE = {
     "augkit/annotate/pipeline.py": "its worker initialiser sets torch's thread count for the shape-space decodes",
