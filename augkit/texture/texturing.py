@@ -505,7 +505,33 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     -------
     :class:`TexturedMesh` in the object frame. Its vertices are the input's, duplicated where a
     vertex needs more than one UV (a seen and a mirrored triangle meeting there).
+
+    The steps: the views of the mesh and of its mirror image (:func:`_views`) -> each
+    triangle's source, seen / mirrored / filled (:func:`_face_sources`, the visibility tests)
+    -> the filled triangles' colours (:func:`_fill_colours`) -> the texture atlas
+    (:func:`_atlas`) -> the UVs and the output mesh (:func:`_uv_mesh`).
     """
+    verts_obj, faces, image, occ, visible_mask = _checked_inputs(verts_obj, faces, image, occluder_depth,
+                                                                 visible_mask)
+    H, W = image.shape[:2]
+    image_size = (W, H)
+    views = _views(verts_obj, faces, box, P2, image_size, cfg)
+    source, centre_px, clean, foreign = _face_sources(views, faces, occ, visible_mask, P2, image_size, cfg)
+    fill_rgb = _fill_colours(faces, source, centre_px, image, clean, views.self_raster.window, cfg)
+    atlas = _atlas(image, views, faces, source, fill_rgb, cfg)
+    new_verts, new_faces, uv = _uv_mesh(verts_obj, faces, views, source, atlas, image_size)
+    raster = views.self_raster
+    seen_front = raster.mask & (np.where(raster.mask, source[views.towards_idx[np.maximum(raster.face, 0)]],
+                                         FILLED) == SEEN)
+    stats = source_stats(raster, foreign, seen_front, views.uv_v[views.front], image_size, cfg)
+    return TexturedMesh(new_verts, new_faces, uv, atlas.texture, source, _coverage(verts_obj, faces, source),
+                        atlas.window, stats)
+
+
+def _checked_inputs(verts_obj, faces, image, occluder_depth, visible_mask) -> tuple:
+    """:func:`texture_mesh`'s inputs as arrays, checked (ValueError naming the bad one):
+    ``(verts_obj, faces, image, occ, visible_mask)``, with ``occ`` the occluder depth as float64
+    and ``inf`` where nothing is known (or None)."""
     verts_obj = np.asarray(verts_obj, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     image = np.asarray(image)
@@ -516,7 +542,6 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
     H, W = image.shape[:2]
-    image_size = (W, H)
     occ = None
     if occluder_depth is not None:
         occ = np.asarray(occluder_depth, dtype=np.float64)
@@ -527,13 +552,38 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
         visible_mask = np.asarray(visible_mask, dtype=bool)
         if visible_mask.shape != (H, W):
             raise ValueError(f"visible_mask must be the image's size {(H, W)}, got {visible_mask.shape}")
+    return verts_obj, faces, image, occ, visible_mask
 
+
+@dataclass(frozen=True, eq=False)
+class _Views:
+    """The mesh and its mirror image seen from camera 2 (:func:`_views`)."""
+
+    #: (V, 2) pixels and (V,) depths of the vertices; (V, 2) pixels of the mirrored vertices.
+    uv_v: np.ndarray
+    d_v: np.ndarray
+    uv_vm: np.ndarray
+    #: (V,) bool: vertices in front of the camera.
+    front: np.ndarray
+    #: (3,) camera 2's centre.
+    cam_c: np.ndarray
+    #: The car's own z-buffer (of its camera-facing triangles) and the indices of those triangles.
+    self_raster: Raster
+    towards_idx: np.ndarray
+    #: The two visibility tests, own side first: ``(centres_cam, normals_cam, extra_tol, source)``.
+    tests: tuple
+    #: (F, 2) pixels and (F,) depths of the triangles' centres.
+    uv_own: np.ndarray
+    d_own: np.ndarray
+
+
+def _views(verts_obj, faces, box, P2, image_size, cfg: TextureConfig) -> _Views:
+    """Project the mesh and its mirror image (``z -> -z`` in the object frame: the car's
+    symmetry plane) and rasterise the car's own z-buffer."""
     R = yaw_to_matrix(float(box[6]))
     mirror = np.array([1.0, 1.0, -1.0])
-    v_cam = object_to_camera(verts_obj, box)
-    v_cam_m = object_to_camera(verts_obj * mirror, box)
-    uv_v, d_v = project(v_cam, P2)
-    uv_vm, _ = project(v_cam_m, P2)
+    uv_v, d_v = project(object_to_camera(verts_obj, box), P2)
+    uv_vm, _ = project(object_to_camera(verts_obj * mirror, box), P2)
     front = d_v > 0.05
     win = window_of(uv_v[front], image_size, margin=1) if front.any() else (0, 0, 0, 0)
     cam_c = camera_centre(P2)
@@ -545,85 +595,121 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     self_raster = rasterize(uv_v, d_v, faces[towards], win)
     tests = ((object_to_camera(c_obj, box), n_obj @ R.T, 0.0, SEEN),
              (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED))
+    uv_own, d_own = project(tests[0][0], P2)
+    return _Views(uv_v, d_v, uv_vm, front, cam_c, self_raster, np.flatnonzero(towards), tests, uv_own, d_own)
+
+
+def _face_sources(views: _Views, faces, occ, visible_mask, P2, image_size, cfg: TextureConfig) -> tuple:
+    """The visibility step: each triangle's source (SEEN, MIRRORED or FILLED) and the pixel its
+    colour comes from; also the car's clean and foreign pixels (:func:`clean_pixels`). Returns
+    ``(source (F,) int8, centre_px (F, 2), clean, foreign)``."""
     source = np.full(len(faces), FILLED, dtype=np.int8)
     centre_px = np.zeros((len(faces), 2))
+    raster = views.self_raster
+    clean, foreign = clean_pixels(raster, occ, visible_mask, float(P2[1, 1]), cfg)
+    if cfg.selection == "clean":
+        _select_clean(views, faces, clean, source, centre_px, occ, P2, image_size, cfg)
+        return source, centre_px, clean, foreign
     # Rounds, best first: pixels away from the car's visible outline (which blend the car with
     # what lies beside or in front of it), then the outline itself; within each, frontal views
     # before grazing ones, own side before the mirror side.
     masks = [visible_mask]
     if cfg.rim_px > 0:
-        masks.insert(0, _inner_pixels(self_raster, occ, visible_mask, image_size, cfg))
-    sub = np.flatnonzero(towards)
-    uv_own, d_own = project(tests[0][0], P2)
-    x0w, y0w, x1w, y1w = self_raster.window
-    clean, foreign = clean_pixels(self_raster, occ, visible_mask, float(P2[1, 1]), cfg)
-    if cfg.selection == "clean":
-        # Only the car's own clean pixels: a triangle is seen (mirrored) when the whole
-        # footprint of its (mirrored) corners is clean; what fails is mirrored or filled.
-        masks = []
-        fp_own = footprint_clean(uv_v[faces], clean, self_raster.window)
-        fp_mir = footprint_clean(uv_vm[faces], clean, self_raster.window)
-        won = self_raster.mask & clean
-        owner = np.zeros(len(faces), bool)
-        owner[sub[np.unique(self_raster.face[won])]] = True
-        owner &= fp_own
-        source[owner] = SEEN
-        centre_px[owner] = uv_own[owner]
-        for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
-            for (points, normals, tol, label), fp in zip(tests, (fp_own, fp_mir)):
-                ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos, None)
-                ok &= (source == FILLED) & fp
-                source[ok] = label
-                centre_px[ok] = uv_c[ok]
+        masks.insert(0, _inner_pixels(raster, occ, visible_mask, image_size, cfg))
+    x0w, y0w, x1w, y1w = raster.window
     for vmask in masks:
         # A triangle that wins an unoccluded pixel of the car's own z-buffer is what the camera
         # saw there: it keeps its own pixels, whatever its angle (the render stage keeps the
         # source viewpoint within 10 deg, so these are the triangles that show).
-        won = self_raster.mask.copy()
+        won = raster.mask.copy()
         if occ is not None:
-            won &= occ[y0w:y1w, x0w:x1w] > self_raster.depth - cfg.occluder_margin_m
+            won &= occ[y0w:y1w, x0w:x1w] > raster.depth - cfg.occluder_margin_m
         if vmask is not None:
             won &= vmask[y0w:y1w, x0w:x1w]
         owner = np.zeros(len(faces), bool)
-        owner[sub[np.unique(self_raster.face[won])]] = True
+        owner[views.towards_idx[np.unique(raster.face[won])]] = True
         # ... provided no part of it is hidden: its centre and corners are not behind an occluder
         # and lie in the mask (a triangle straddling an occluder's edge would carry its colours).
-        owner &= (source == FILLED) & _unhidden(uv_own, d_own, occ, vmask, image_size, cfg)
-        owner &= _unhidden(uv_v, d_v, occ, vmask, image_size, cfg)[faces].all(1)
+        owner &= (source == FILLED) & _unhidden(views.uv_own, views.d_own, occ, vmask, image_size, cfg)
+        owner &= _unhidden(views.uv_v, views.d_v, occ, vmask, image_size, cfg)[faces].all(1)
         source[owner] = SEEN
-        centre_px[owner] = uv_own[owner]
+        centre_px[owner] = views.uv_own[owner]
         for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
-            for points, normals, tol, label in tests:
-                ok, uv_c = _visible(points, normals, cam_c, P2, image_size, self_raster, occ, cfg, tol, min_cos,
+            for points, normals, tol, label in views.tests:
+                ok, uv_c = _visible(points, normals, views.cam_c, P2, image_size, raster, occ, cfg, tol, min_cos,
                                     vmask)
                 ok &= source == FILLED
                 source[ok] = label
                 centre_px[ok] = uv_c[ok]
-    seen, mir, filled = source == SEEN, source == MIRRORED, source == FILLED
-    known = ~filled
+    return source, centre_px, clean, foreign
 
-    # Filled faces: a harmonic (smooth) interpolation over the surface of the colours of the
-    # textured faces; faces of a piece with no textured face take the neutral colour.
+
+def _select_clean(views: _Views, faces, clean, source, centre_px, occ, P2, image_size, cfg: TextureConfig) -> None:
+    """The clean selection (into ``source`` / ``centre_px``): only the car's own clean pixels; a
+    triangle is seen (mirrored) when the whole footprint of its (mirrored) corners is clean and
+    it wins a clean pixel of the z-buffer or passes the visibility test (frontal, then
+    grazing; own side, then the mirror side); what fails is filled."""
+    raster = views.self_raster
+    fp_own = footprint_clean(views.uv_v[faces], clean, raster.window)
+    fp_mir = footprint_clean(views.uv_vm[faces], clean, raster.window)
+    won = raster.mask & clean
+    owner = np.zeros(len(faces), bool)
+    owner[views.towards_idx[np.unique(raster.face[won])]] = True
+    owner &= fp_own
+    source[owner] = SEEN
+    centre_px[owner] = views.uv_own[owner]
+    for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
+        for (points, normals, tol, label), fp in zip(views.tests, (fp_own, fp_mir)):
+            ok, uv_c = _visible(points, normals, views.cam_c, P2, image_size, raster, occ, cfg, tol, min_cos, None)
+            ok &= (source == FILLED) & fp
+            source[ok] = label
+            centre_px[ok] = uv_c[ok]
+
+
+def _fill_colours(faces, source, centre_px, image, clean, window, cfg: TextureConfig) -> np.ndarray:
+    """The fill step: (F, 3) float colours; the filled triangles' by a harmonic (smooth)
+    interpolation over the surface of the textured ones' (a piece of the surface with no
+    textured triangle takes the neutral colour); with the clean selection its boundary colours
+    are 3 x 3 means of clean pixels only."""
     blurred = None
     if cfg.selection == "clean":
-        # The boundary colours of the fill: a 3 x 3 mean of clean pixels only.
         import cv2
 
+        H, W = image.shape[:2]
+        x0w, y0w, x1w, y1w = window
         cm = np.zeros((H, W), np.float32)
         cm[y0w:y1w, x0w:x1w] = clean
         num = cv2.blur(image.astype(np.float32) * cm[..., None], (3, 3))
         den = cv2.blur(cm, (3, 3))[..., None]
         blurred = np.where(den > 1e-6, num / np.maximum(den, 1e-6), image.astype(np.float32))
-    fill_rgb = _harmonic_fill(faces, known, image, centre_px, cfg.neutral_rgb, blurred)
+    return _harmonic_fill(faces, source != FILLED, image, centre_px, cfg.neutral_rgb, blurred)
 
-    # The texture: the image crop holding every UV used, then a palette of the fill colours
-    # (2 x 2 texels each, so that the first mipmap level keeps them).
-    used = np.concatenate([uv_v[faces[seen]].reshape(-1, 2), uv_vm[faces[mir]].reshape(-1, 2)])
-    x0, y0, x1, y1 = window_of(used, image_size, margin=1) if len(used) else (0, 0, 0, 0)
+
+@dataclass(frozen=True, eq=False)
+class _Atlas:
+    """The texture (:func:`_atlas`): the image crop at ``window`` ``(x0, y0, x1, y1)`` (``Hc``
+    rows) and under it the palette, ``per_row`` 2 x 2 blocks a row; ``pal_idx`` the palette
+    entry of each filled triangle."""
+
+    texture: np.ndarray
+    window: tuple
+    Hc: int
+    per_row: int
+    pal_idx: np.ndarray
+
+
+def _atlas(image, views: _Views, faces, source, fill_rgb, cfg: TextureConfig) -> _Atlas:
+    """The atlas step: the image crop holding every UV used, then a palette of the fill colours
+    (2 x 2 texels each, so that the first mipmap level keeps them)."""
+    seen, mir, filled = source == SEEN, source == MIRRORED, source == FILLED
+    H, W = image.shape[:2]
+    used = np.concatenate([views.uv_v[faces[seen]].reshape(-1, 2), views.uv_vm[faces[mir]].reshape(-1, 2)])
+    x0, y0, x1, y1 = window_of(used, (W, H), margin=1) if len(used) else (0, 0, 0, 0)
     crop = image[y0:y1, x0:x1]
     Hc, Wc = crop.shape[:2]
     q = np.clip(np.rint(fill_rgb[filled]), 0, 255).astype(np.uint8)
-    palette, pal_idx = np.unique(q, axis=0, return_inverse=True) if len(q) else (np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
+    palette, pal_idx = np.unique(q, axis=0, return_inverse=True) if len(q) else (np.zeros((0, 3), np.uint8),
+                                                                                 np.zeros(0, np.int64))
     pal_idx = pal_idx.reshape(-1)
     Wt = max(Wc + Wc % 2, 64)
     per_row = Wt // 2
@@ -634,7 +720,7 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     if cfg.selection == "clean" and cfg.atlas_fill and Hc > 0:
         # No foreign texel at any mipmap level: what no seen / mirrored triangle reads (the
         # pixels around and between them, the padding on the right) takes the read ones' colours.
-        read = read_pixels(np.concatenate([uv_v[faces[seen]], uv_vm[faces[mir]]]), (Hc, Wt), (x0, y0))
+        read = read_pixels(np.concatenate([views.uv_v[faces[seen]], views.uv_vm[faces[mir]]]), (Hc, Wt), (x0, y0))
         texture[:Hc] = np.clip(np.rint(pull_push_fill(texture[:Hc], read)), 0, 255).astype(np.uint8)
     if len(palette):
         bi = np.arange(len(palette))
@@ -642,17 +728,27 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
         for dy in (0, 1):
             for dx in (0, 1):
                 texture[rows + dy, cols + dx] = palette
-    Ht = texture.shape[0]
+    return _Atlas(texture, (x0, y0, x1, y1), Hc, per_row, pal_idx)
 
-    # Per corner: (original vertex, UV). Seen corners take their vertex's projection, mirrored
-    # ones the mirrored vertex's (clamped to the image: a face straddling its border), filled
-    # ones their palette block's centre; equal (vertex, UV) pairs share one output vertex.
+
+def _uv_mesh(verts_obj, faces, views: _Views, source, atlas: _Atlas, image_size) -> tuple:
+    """The UV step: per corner (original vertex, UV). Seen corners take their vertex's
+    projection, mirrored ones the mirrored vertex's (clamped to the image: a face straddling
+    its border), filled ones their palette block's centre; equal (vertex, UV) pairs share one
+    output vertex. Returns ``(verts (V', 3), faces (F, 3), uv (V', 2))``."""
+    W, H = image_size
+    seen, mir, filled = source == SEEN, source == MIRRORED, source == FILLED
+    x0, y0 = atlas.window[:2]
+    Ht, Wt = atlas.texture.shape[:2]
+    per_row, pal_idx = atlas.per_row, atlas.pal_idx
     lim = np.array([W - 0.5, H - 0.5])
-    corner_px = np.where(seen[:, None, None], uv_v[faces], np.where(mir[:, None, None], uv_vm[faces], 0.0))
+    corner_px = np.where(seen[:, None, None], views.uv_v[faces],
+                         np.where(mir[:, None, None], views.uv_vm[faces], 0.0))
     corner_px = np.clip(np.nan_to_num(corner_px), -0.5, lim)
     if filled.any():
         fi = np.flatnonzero(filled)
-        corner_px[fi] = np.stack([x0 + 2 * (pal_idx % per_row) + 0.5, y0 + Hc + 2 * (pal_idx // per_row) + 0.5], 1)[:, None, :]
+        corner_px[fi] = np.stack([x0 + 2 * (pal_idx % per_row) + 0.5,
+                                  y0 + atlas.Hc + 2 * (pal_idx // per_row) + 0.5], 1)[:, None, :]
     corner_px = corner_px.reshape(-1, 2)
     code = np.repeat(source.astype(np.int64), 3)
     if filled.any():
@@ -663,12 +759,13 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     new_verts = verts_obj[faces.reshape(-1)[first]]
     px = corner_px[first]
     uv = np.stack([(px[:, 0] - x0 + 0.5) / Wt, 1.0 - (px[:, 1] - y0 + 0.5) / Ht], 1)
+    return new_verts, new_faces, uv
 
+
+def _coverage(verts_obj, faces, source) -> dict:
+    """Fractions of the surface area that are seen, mirrored and filled."""
     area = 0.5 * np.linalg.norm(np.cross(verts_obj[faces[:, 1]] - verts_obj[faces[:, 0]],
                                          verts_obj[faces[:, 2]] - verts_obj[faces[:, 0]]), axis=1)
     tot = area.sum()
-    cov = {name: float(area[source == s].sum() / tot) if tot > 0 else 0.0
-           for name, s in (("seen", SEEN), ("mirrored", MIRRORED), ("filled", FILLED))}
-    seen_front = self_raster.mask & (np.where(self_raster.mask, source[sub[np.maximum(self_raster.face, 0)]], FILLED) == SEEN)
-    stats = source_stats(self_raster, foreign, seen_front, uv_v[front], image_size, cfg)
-    return TexturedMesh(new_verts, new_faces, uv, texture, source, cov, (x0, y0, x1, y1), stats)
+    return {name: float(area[source == s].sum() / tot) if tot > 0 else 0.0
+            for name, s in (("seen", SEEN), ("mirrored", MIRRORED), ("filled", FILLED))}
