@@ -69,7 +69,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 bench: $(STAMP)
-	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@export AUGKIT_APOLLOSCAPE=$${AUGKIT_APOLLOSCAPE:-$(CURDIR)/../shared/data/car_models/apolloscape_license_unclear}; for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) out build .pytest_cache

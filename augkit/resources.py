@@ -13,7 +13,12 @@ The bundled files sit under one **bundle root** laid out like the repository: ``
    :mod:`importlib.resources`.
 
 The environment variable ``AUGKIT_DATA`` (a folder laid out like ``data/``) overrides the
-data folder, for a user who keeps the bundled data elsewhere.
+data folder, for a user who keeps the bundled data elsewhere; paths in the bundled manifests
+that start with ``data/`` follow it (:func:`resolve_bundled`).
+
+The ApolloScape CAD cars (licence unclear, never bundled) are looked for in
+``$AUGKIT_APOLLOSCAPE``, else in ``<data>/car_models/apolloscape_license_unclear``
+(:func:`apolloscape_dir`).
 """
 
 from __future__ import annotations
@@ -24,12 +29,13 @@ from pathlib import Path
 
 __all__ = [
     "bundle_root",
-    "repo_root",
     "data_dir",
     "assets_spec_dir",
     "bundled_kitti_root",
     "bundled_space_path",
     "quaternius_dir",
+    "apolloscape_dir",
+    "resolve_bundled",
 ]
 
 _CHECKOUT = Path(__file__).resolve().parents[1]
@@ -53,11 +59,6 @@ def bundle_root() -> Path:
     if (_CHECKOUT / "data").is_dir() and (_CHECKOUT / "pyproject.toml").is_file():
         return _CHECKOUT
     return _installed_root()
-
-
-def repo_root() -> Path:
-    """Alias of :func:`bundle_root`, kept for callers written before the wheel layout."""
-    return bundle_root()
 
 
 def data_dir() -> Path:
@@ -84,3 +85,21 @@ def bundled_space_path() -> Path:
 def quaternius_dir() -> Path:
     """Folder of the bundled CC0 Quaternius cars (meshes + ``manifest.csv``)."""
     return data_dir() / "car_models" / "quaternius_cc0"
+
+
+def apolloscape_dir() -> Path:
+    """Folder of the ApolloScape JSON cars, when a user has them (``$AUGKIT_APOLLOSCAPE``, else
+    ``<data>/car_models/apolloscape_license_unclear``); it may not exist."""
+    env = os.environ.get("AUGKIT_APOLLOSCAPE")
+    return Path(env) if env else data_dir() / "car_models" / "apolloscape_license_unclear"
+
+
+def resolve_bundled(path: str | os.PathLike) -> Path:
+    """A path of a bundled manifest as a file: absolute paths as given; ``data/...`` under
+    :func:`data_dir` (so ``AUGKIT_DATA`` moves them too); anything else under :func:`bundle_root`."""
+    p = Path(path)
+    if p.is_absolute():
+        return p
+    if p.parts[:1] == ("data",):
+        return data_dir().joinpath(*p.parts[1:])
+    return bundle_root() / p

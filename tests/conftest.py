@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 import pytest
@@ -6,6 +7,9 @@ REPO = Path(__file__).resolve().parents[1]
 KITTI_ROOT = REPO / "data" / "kitti"
 KITTI_PARTIAL = REPO / "data" / "kitti" / "partial"
 SHARED = REPO.parent / "shared"
+# The ApolloScape CAD cars (licence unclear, never in the repository) of the development
+# workspace; the tests that need them skip when they are absent.
+os.environ.setdefault("AUGKIT_APOLLOSCAPE", str(SHARED / "data" / "car_models" / "apolloscape_license_unclear"))
 FRAMES = ("000000", "000001", "000002", "000004", "000008")
 
 

@@ -119,7 +119,7 @@ def test_every_package_is_on_the_diagram():
 #: Stage-to-stage imports still being moved (issue 18); each entry is removed with its import.
 MOVING = {
     "augkit/augment/build.py:30", "augkit/augment/build.py:32", "augkit/augment/meshlib.py:148",
-    "augkit/texture/library.py:158", "augkit/texture/library.py:198", "augkit/train/data.py:125",
+    "augkit/texture/library.py:197", "augkit/train/data.py:125",
 }
 
 

@@ -221,3 +221,119 @@ def test_torch_is_imported_only_by_shape_train_and_lab():
     # an exception that no longer imports torch is dropped from the list
     stale = set(TORCH_ELSEWHERE) - {rel.as_posix() for rel, _ in torch_users}
     assert not stale, f"TORCH_ELSEWHERE lists files that import no torch: {sorted(stale)}"
+
+
+# ---- no import cycles among augkit / cli modules (issue 18, item 4) ------------------------------
+#
+# Every import counts, function-local ones included (a local import only hides a cycle from the
+# interpreter, it does not remove it). Run on the pre-refactor tree (commit 6e1e4a3) the test
+# fails naming exactly the two cycles issue 18 lists, each edge with its file:line:
+# annotate.pipeline -> annotate.preview (pipeline.py:287) -> annotate.pipeline (preview.py:28),
+# and shape.assets -> shape.parametric (assets.py:502) -> shape.assets (parametric.py:42).
+# test_cycle_finder_sees_a_planted_cycle checks the finder itself on a throwaway package.
+
+#: Genuine cycles left on purpose, as frozensets of the modules in them -> why. None today.
+KNOWN_CYCLES: dict[frozenset, str] = {}
+
+
+def _module_name(path, root):
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(root, tops=("augkit", "cli")):
+    """{module: {imported module: (file, line)}} over the .py files of ``root/<top>``, every
+    import (module level or inside a function, relative ones resolved, importlib.import_module
+    of a constant string). ``from a import b`` is an edge to ``a.b`` when that is a module,
+    else to ``a``."""
+    files = {_module_name(f, root): f for t in tops for f in (root / t).rglob("*.py")}
+    graph = {}
+    for mod, f in files.items():
+        package = mod if f.name == "__init__.py" else mod.rpartition(".")[0]
+        edges = graph.setdefault(mod, {})
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    src = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    src = node.module or ""
+                targets = [f"{src}.{a.name}" if f"{src}.{a.name}" in files else src for a in node.names]
+            elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
+                  and isinstance(node.args[0].value, str)
+                  and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"):
+                targets = [node.args[0].value]
+            else:
+                continue
+            for t in targets:
+                if t in files and t != mod:
+                    edges.setdefault(t, (f.relative_to(root).as_posix(), node.lineno))
+    return graph
+
+
+def find_cycles(graph):
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    import sys as _sys
+    _sys.setrecursionlimit(max(_sys.getrecursionlimit(), 10_000))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def _describe(graph, comp):
+    s = set(comp)
+    return "\n".join(f"  {a} -> {b}  ({graph[a][b][0]}:{graph[a][b][1]})" for a in comp for b in sorted(graph[a]) if b in s)
+
+
+def test_no_import_cycles():
+    graph = import_graph(REPO)
+    assert len(graph) > 50 and any(graph.values())
+    cycles = [c for c in find_cycles(graph) if frozenset(c) not in KNOWN_CYCLES]
+    assert not cycles, "import cycles (break them by moving the shared piece down):\n" + "\n\n".join(
+        _describe(graph, c) for c in cycles)
+    stale = set(KNOWN_CYCLES) - {frozenset(c) for c in find_cycles(graph)}
+    assert not stale, f"KNOWN_CYCLES lists cycles that no longer exist: {stale}"
+
+
+def test_cycle_finder_sees_a_planted_cycle(tmp_path):
+    pkg = tmp_path / "augkit" / "sub"
+    pkg.mkdir(parents=True)
+    (tmp_path / "augkit" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("from augkit.sub.a import f\n")
+    (pkg / "a.py").write_text("def f():\n    from .b import g  # hidden in a function\n    return g()\n")
+    (pkg / "b.py").write_text("from augkit.sub import c\n\ndef g():\n    return c.h()\n")
+    (pkg / "c.py").write_text("import numpy\nfrom augkit.sub.a import f as _f\n\ndef h():\n    return 1\n")
+    (pkg / "d.py").write_text("from augkit.sub.c import h\n")
+    graph = import_graph(tmp_path, tops=("augkit",))
+    assert find_cycles(graph) == [["augkit.sub.a", "augkit.sub.b", "augkit.sub.c"]]
+    assert graph["augkit.sub.a"]["augkit.sub.b"] == ("augkit/sub/a.py", 2)
+    (pkg / "c.py").write_text("def h():\n    return 1\n")  # the cycle broken: none left
+    assert find_cycles(import_graph(tmp_path, tops=("augkit",))) == []

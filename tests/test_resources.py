@@ -47,3 +47,44 @@ def test_augkit_data_overrides_the_data_folder(tmp_path, monkeypatch):
     monkeypatch.setenv("AUGKIT_DATA", str(tmp_path))
     assert resources.bundled_kitti_root() == tmp_path / "kitti"
     assert resources.bundled_space_path() == tmp_path / "shape_space" / "default.npz"
+
+
+def test_augkit_data_moves_the_cc0_cars_and_their_manifest_paths(tmp_path, monkeypatch):
+    # A user's data folder holding one CC0 car, moved and changed (scaled x2) so that only a
+    # load from there gives its extents. Planted: resolve_bundled joining `data/...` to the
+    # bundle root (AUGKIT_DATA ignored, as shape/assets.py's own paths did): the load reads the
+    # bundled car and the extents check fails.
+    import numpy as np
+    import trimesh
+
+    from augkit.shape import assets
+
+    src = REPO / "data" / "car_models" / "quaternius_cc0"
+    dst = tmp_path / "car_models" / "quaternius_cc0"
+    dst.mkdir(parents=True)
+    shutil.copy(src / "manifest.csv", dst / "manifest.csv")
+    rec = assets.read_manifest(dst / "manifest.csv")[0]
+    name = rec.path.split("/")[-1]
+    m = trimesh.load(src / name, force="mesh", process=False)
+    m.apply_scale(2.0)
+    m.export(dst / name)
+    monkeypatch.setenv("AUGKIT_DATA", str(tmp_path))
+    assert resources.quaternius_dir() == dst
+    assert resources.resolve_bundled(rec.path) == dst / name
+    assert resources.resolve_bundled("assets_spec/x.json") == REPO / "assets_spec" / "x.json"
+    assert resources.resolve_bundled(str(tmp_path / "a.obj")) == tmp_path / "a.obj"
+    ext = np.ptp(np.asarray(assets.load_asset(rec).vertices), axis=0)
+    monkeypatch.delenv("AUGKIT_DATA")
+    ext0 = np.ptp(np.asarray(assets.load_asset(rec).vertices), axis=0)
+    assert np.allclose(ext, 2 * ext0, rtol=1e-6), (ext, ext0)
+
+
+def test_apolloscape_folder_is_configured_not_named(tmp_path, monkeypatch):
+    monkeypatch.setenv("AUGKIT_APOLLOSCAPE", str(tmp_path / "apollo"))
+    assert resources.apolloscape_dir() == tmp_path / "apollo"
+    monkeypatch.delenv("AUGKIT_APOLLOSCAPE")
+    monkeypatch.setenv("AUGKIT_DATA", str(tmp_path))
+    assert resources.apolloscape_dir() == tmp_path / "car_models" / "apolloscape_license_unclear"
+    # The product code does not name the development workspace (../shared) any more.
+    for f in [*REPO.glob("augkit/**/*.py"), *REPO.glob("cli/*.py")]:
+        assert '"shared"' not in f.read_text(), f

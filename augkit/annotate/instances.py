@@ -5,7 +5,8 @@ For every labelled object of a frame this module gathers, from the scan alone:
 * the object's **points**: scan points inside the label box (grown by
   :attr:`ExtractConfig.box_margin`), with the **ground removed** — points within
   :attr:`ExtractConfig.ground_clearance` of the box's bottom face, or of the frame's ground
-  plane (a RANSAC plane fitted to the low points of the scan) where that plane passes within
+  plane (:func:`augkit.geometry.planes.fit_road_plane`, a RANSAC plane fitted to the low
+  points of the scan) where that plane passes within
   :attr:`ExtractConfig.plane_agreement_m` of the box bottom;
 * the **rays** that pass through the box: scan points beyond the box whose ray from the
   sensor crosses it (the space before their hit is free, so the car cannot be there);
@@ -26,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from augkit.geometry import points_in_boxes, project, yaw_to_matrix
+from augkit.geometry import box_dims_lhw, box_extents, points_in_boxes, project, ray_box_slabs, yaw_to_matrix
+from augkit.geometry.planes import ANNOTATE_GROUND, PlaneFitError, fit_road_plane
 
 
 @dataclass(frozen=True)
@@ -67,47 +69,19 @@ class InstanceEvidence:
     """(R, 3) float64 hits of scan points beyond the box whose ray crosses it, object frame."""
 
 
-def _ransac_plane(points: np.ndarray, thresh: float, iters: int = 200) -> np.ndarray | None:
-    """Plane ``n . X + d = 0`` (unit ``n`` pointing up, i.e. n_y < 0) with most inliers; None if too few points."""
-    if len(points) < 50:
-        return None
-    # Fixed seed: ground fitting is part of the data extraction and must be reproducible.
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, len(points), size=(iters, 3))
-    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
-    n = np.cross(b - a, c - a)
-    norm = np.linalg.norm(n, axis=1)
-    ok = norm > 1e-9
-    n, a = n[ok] / norm[ok, None], a[ok]
-    n[n[:, 1] > 0] *= -1
-    # Ground is roughly horizontal: normal within 15 deg of "up" (-y).
-    keep = n[:, 1] < -np.cos(np.radians(15))
-    if not keep.any():
-        return None
-    n, a = n[keep], a[keep]
-    d = -(n * a).sum(1)
-    counts = (np.abs(points @ n.T + d) < thresh).sum(0)
-    best = int(np.argmax(counts))
-    inl = np.abs(points @ n[best] + d[best]) < thresh
-    # Least-squares refinement on the inliers (y as a function of x, z).
-    P = points[inl]
-    A = np.c_[P[:, 0], P[:, 2], np.ones(len(P))]
-    coef, *_ = np.linalg.lstsq(A, P[:, 1], rcond=None)
-    # y = c0 x + c1 z + c2  <=>  c0 x - y + c1 z + c2 = 0
-    nn = np.array([coef[0], -1.0, coef[1]])
-    s = np.linalg.norm(nn)
-    return np.array([*(nn / s), coef[2] / s])
-
-
 def ground_plane(points_cam: np.ndarray) -> np.ndarray | None:
     """The frame's ground plane ``(nx, ny, nz, d)`` (``n . X + d = 0``, ``n`` up, unit) or None.
 
-    RANSAC over the scan points in front of the camera and below the camera's height (a
-    deterministic, fixed-seed sample).
+    :func:`augkit.geometry.planes.fit_road_plane` with :data:`~augkit.geometry.planes.ANNOTATE_GROUND`
+    over the scan points in front of the camera and below the camera's height, from a fixed
+    seed (ground fitting is part of the data extraction and must be reproducible); None when
+    it finds no plane.
     """
-    p = points_cam
-    sel = (p[:, 2] > 2) & (p[:, 2] < 40) & (np.abs(p[:, 0]) < 20) & (p[:, 1] > 0.8)
-    return _ransac_plane(p[sel], 0.08)
+    try:
+        fit = fit_road_plane(points_cam, ANNOTATE_GROUND, rng=np.random.default_rng(0))
+    except PlaneFitError:
+        return None
+    return np.array([*fit.normal, fit.offset])
 
 
 def height_above(plane: np.ndarray | None, points_cam: np.ndarray) -> np.ndarray:
@@ -115,17 +89,6 @@ def height_above(plane: np.ndarray | None, points_cam: np.ndarray) -> np.ndarray
     if plane is None:
         return np.full(len(points_cam), np.inf)
     return points_cam @ plane[:3] + plane[3]
-
-
-def _ray_box_entry(origin: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """Slab test: (t_in, t_out) of rays ``origin + t dirs`` against the box [lo, hi]; t_in > t_out = miss."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / dirs
-        t0 = (lo - origin) * inv
-        t1 = (hi - origin) * inv
-    t_in = np.nanmax(np.minimum(t0, t1), axis=1)
-    t_out = np.nanmin(np.maximum(t0, t1), axis=1)
-    return t_in, t_out
 
 
 def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size, indices,
@@ -200,15 +163,14 @@ def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size,
         vis[~in_img[sel_idx]] = False
         # Rays through the box that hit beyond it: free space inside the box before the hit.
         o_obj = (origin - b[:3]) @ R
-        lo = np.array([-b[5] / 2, -b[3], -b[4] / 2])
-        hi = np.array([b[5] / 2, 0.0, b[4] / 2])
+        lo, hi = box_extents(box_dims_lhw(b))
         far = (~mine) & (~ground)
         # Cheap pre-filter: only points whose distance exceeds the box's nearest distance.
         p_obj = (pts[far] - b[:3]) @ R
         d = p_obj - o_obj
         rng_ = np.linalg.norm(d, axis=1)
         dirs = d / np.maximum(rng_, 1e-9)[:, None]
-        t_in, t_out = _ray_box_entry(o_obj, dirs, lo, hi)
+        t_in, t_out = ray_box_slabs(o_obj, dirs, lo, hi)
         hit = (t_in < t_out) & (t_in > 0) & (rng_ > t_in + 0.05)
         thr = p_obj[hit]
         if len(thr) > cfg.max_free_rays:

@@ -25,6 +25,8 @@ from augkit.annotate.search import greedy_search, refine_gradient
 from augkit.annotate.segment import MaskConfig, depth_order, derive_masks, occluder_pixels
 from augkit.errors import AnnotateError, EmptyIsosurfaceError
 from augkit.geometry import box_dims_lhw
+from augkit.shape.mesh import mesh_silhouette
+from augkit.shape.space import DECODE_THREADS, decoding_space
 
 
 @dataclass(frozen=True)
@@ -49,32 +51,6 @@ class AnnotateConfig:
 # --------------------------------------------------------------------------------------
 # Measures on the fitted mesh
 # --------------------------------------------------------------------------------------
-def mesh_silhouette(mesh, box: np.ndarray, P2: np.ndarray, image_size) -> np.ndarray:
-    """(H, W) bool silhouette of a canonical-frame mesh placed at a label box, projected with P2.
-
-    Exact polygon fill of every triangle (sub-pixel fixed point); triangles with a vertex
-    closer than 0.1 m to the camera plane are skipped.
-    """
-    import cv2
-
-    from augkit.geometry import project, yaw_to_matrix
-
-    W, H = image_size
-    v = np.asarray(mesh.vertices) @ yaw_to_matrix(box[6]).T + box[:3]
-    uv, depth = project(v, P2)
-    f = np.asarray(mesh.faces)
-    ok = (depth[f] > 0.1).all(1)
-    tri = uv[f[ok]]
-    sil = np.zeros((H, W), np.uint8)
-    if len(tri):
-        shift = 4
-        pts = np.rint(tri * (1 << shift)).astype(np.int32)
-        # Limit coordinates so cv2's fixed point arithmetic cannot overflow.
-        pts = np.clip(pts, -(1 << 24), 1 << 24)
-        cv2.fillPoly(sil, list(pts), 1, lineType=cv2.LINE_8, shift=shift)
-    return sil.astype(bool)
-
-
 def masked_iou(a: np.ndarray, b: np.ndarray, ignore: np.ndarray | None) -> float | None:
     """IoU of two bool masks outside ``ignore``; None when both are empty there."""
     if ignore is not None:
@@ -238,19 +214,6 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
 # Workers
 # --------------------------------------------------------------------------------------
 _WORKER: dict = {}
-
-DECODE_THREADS = 1
-"""torch threads of every decode during annotation, in every process: parallelism comes from
-``workers``. One thread is also faster than two on a busy 2-core machine, and the same
-count everywhere keeps the bytes the same for any number of workers."""
-
-
-def decoding_space(space):
-    """The space with its decoder set to :data:`DECODE_THREADS` threads (same weights)."""
-    if space.config.threads == DECODE_THREADS:
-        return space
-    return replace(space, config=replace(space.config, threads=DECODE_THREADS))
-
 
 def _worker_init(space_path: str):
     import torch

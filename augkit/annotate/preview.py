@@ -11,7 +11,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
+
+from augkit.geometry import box_to_corners, points_in_boxes, yaw_to_matrix
+from augkit.io import atomic_path
+from augkit.kitti import load_frame
+from augkit.shape.mesh import mesh_silhouette
 
 _COLOURS = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
             (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212)]
@@ -23,13 +29,6 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
 
     The bird's-eye view spans the fitted cars (plus 5 m) unless ``px_per_m`` / ``depth_m`` are given.
     """
-    import cv2
-
-    from augkit.annotate.pipeline import mesh_silhouette
-    from augkit.geometry import box_to_corners, yaw_to_matrix
-    from augkit.io import atomic_path
-    from augkit.kitti import load_frame
-
     frame = load_frame(root, frame_id)
     img = frame.image[:, :, ::-1].copy()
     W, H = frame.image_size
@@ -66,7 +65,6 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
         q = np.rint(to_px(p[:, 0], p[:, 2])).astype(np.int64)
         ok = (q[:, 0] >= 0) & (q[:, 0] < W) & (q[:, 1] >= 0) & (q[:, 1] < bh)
         bev[q[ok, 1], q[ok, 0]] = (90, 90, 90)
-        from augkit.geometry import points_in_boxes
 
         for f in fits:
             col = _COLOURS[f.record["label_index"] % len(_COLOURS)][::-1]

@@ -43,15 +43,16 @@ import io
 import json
 import os
 import re
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from augkit import resources
 from augkit.errors import ShapeSpaceError
 from augkit.io import atomic_write_text
-from augkit.resources import bundle_root
+from augkit.shape.asset_record import CAR_CLASSES, AssetRecord, parse_frame
+from augkit.shape.parametric import parametric_asset, sample_family
 
 __all__ = [
     "CAR_CLASSES",
@@ -73,18 +74,16 @@ __all__ = [
     "load_asset",
 ]
 
-#: The four classes of the paper, in this order everywhere.
-CAR_CLASSES = ("small_car", "car", "large_car", "suv")
+#: Bundle root (the checkout, or the copy inside an installed wheel: augkit.resources);
+#: relative manifest paths other than ``data/...`` resolve against it.
+REPO_ROOT = resources.bundle_root()
 
-#: Repository root: relative manifest paths are resolved against it.
-#: (the checkout, or the copy inside an installed wheel: augkit.resources).
-REPO_ROOT = bundle_root()
+#: Where the ApolloScape JSON cars are looked for (``$AUGKIT_APOLLOSCAPE``, else under the
+#: data folder; never copied into the repository), when this module is imported.
+APOLLOSCAPE_DIR = resources.apolloscape_dir()
 
-#: Where the ApolloScape JSON cars live when present (never copied into the repository).
-APOLLOSCAPE_DIR = REPO_ROOT.parent / "shared" / "data" / "car_models" / "apolloscape_license_unclear"
-
-#: The bundled CC0 meshes and their manifest.
-QUATERNIUS_DIR = REPO_ROOT / "data" / "car_models" / "quaternius_cc0"
+#: The bundled CC0 meshes and their manifest (under ``$AUGKIT_DATA`` when it is set).
+QUATERNIUS_DIR = resources.quaternius_dir()
 QUATERNIUS_MANIFEST = QUATERNIUS_DIR / "manifest.csv"
 
 MANIFEST_COLUMNS = (
@@ -94,75 +93,6 @@ MANIFEST_COLUMNS = (
 
 #: The header before ``width_mirrors_m`` existed; still read (the mirror width is then ``width_m``).
 MANIFEST_COLUMNS_V1 = tuple(c for c in MANIFEST_COLUMNS if c != "width_mirrors_m")
-
-_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
-_AXES = {"x": 0, "y": 1, "z": 2}
-_SIGNED_AXIS = re.compile(r"^([+-]?)([xyz])$")
-
-
-@dataclass(frozen=True)
-class AssetRecord:
-    """One car asset of a manifest."""
-
-    name: str
-    """Unique identifier (letters, digits, ``_ - .``)."""
-    source: str
-    """Where it comes from (repository and path, or the generator)."""
-    licence: str
-    """Licence of the asset as its source states it."""
-    car_class: str
-    """One of :data:`CAR_CLASSES`."""
-    dims_lhw: tuple[float, float, float]
-    """KITTI box of the car (length, height, width of the body *without* mirrors), metres;
-    see :func:`body_box`."""
-    path: str
-    """Mesh file relative to the repository root (or absolute), or ``parametric:<class>/<i>?seed=<s>``."""
-    notes: str = ""
-    """Free text."""
-    units: str = "m"
-    """Native length unit of the file: ``m``, ``cm``, ``mm`` or ``in``."""
-    up_axis: str = "-y"
-    """Native up axis, signed (``+z``, ``-y`` ...)."""
-    length_axis: str = "x"
-    """Native axis along the car's length (``x``, ``y`` or ``z``)."""
-    forward_sign: int = 1
-    """``+1`` when the car's front is at ``+length_axis``, ``-1`` otherwise."""
-    width_mirrors: float | None = None
-    """Full width including the side mirrors, metres (``None``: the same as the body width)."""
-
-    def __post_init__(self):
-        if self.car_class not in CAR_CLASSES:
-            raise ShapeSpaceError(f"asset {self.name!r}: car_class must be one of {list(CAR_CLASSES)}, got {self.car_class!r}")
-        dims = tuple(float(d) for d in self.dims_lhw)
-        if len(dims) != 3 or not all(np.isfinite(dims)) or min(dims) <= 0:
-            raise ShapeSpaceError(f"asset {self.name!r}: dims_lhw must be 3 positive metres, got {self.dims_lhw!r}")
-        object.__setattr__(self, "dims_lhw", dims)
-        wm = dims[2] if self.width_mirrors is None else float(self.width_mirrors)
-        if not (np.isfinite(wm) and wm >= dims[2] - 1e-6):
-            raise ShapeSpaceError(f"asset {self.name!r}: width_mirrors must be >= the body width {dims[2]}, got {self.width_mirrors!r}")
-        object.__setattr__(self, "width_mirrors", wm)
-        _parse_frame(self.units, self.up_axis, self.length_axis, self.forward_sign)
-
-
-def _parse_frame(units, up_axis, length_axis, forward_sign):
-    """Validate a source-frame description; returns (scale, up vector, forward vector)."""
-    if units not in _UNITS:
-        raise ShapeSpaceError(f"units must be one of {sorted(_UNITS)}, got {units!r}")
-    m = _SIGNED_AXIS.match(str(up_axis))
-    if not m:
-        raise ShapeSpaceError(f"up_axis must be a signed axis like '+z' or '-y', got {up_axis!r}")
-    up = np.zeros(3)
-    up[_AXES[m.group(2)]] = -1.0 if m.group(1) == "-" else 1.0
-    if length_axis not in _AXES:
-        raise ShapeSpaceError(f"length_axis must be 'x', 'y' or 'z', got {length_axis!r}")
-    if length_axis == m.group(2):
-        raise ShapeSpaceError(f"length_axis {length_axis!r} cannot be the up axis {up_axis!r}")
-    if forward_sign not in (1, -1):
-        raise ShapeSpaceError(f"forward_sign must be +1 or -1, got {forward_sign!r}")
-    fwd = np.zeros(3)
-    fwd[_AXES[length_axis]] = float(forward_sign)
-    return _UNITS[units], up, fwd
-
 
 # ----------------------------------------------------------------------------- manifest I/O
 
@@ -285,7 +215,7 @@ def to_canonical(
         New mesh (geometry only), x forward, y down, z left, origin at the bottom centre of
         its AABB, metres. Faces are unchanged (a proper rotation keeps the winding).
     """
-    scale, up, fwd = _parse_frame(units, up_axis, length_axis, forward_sign)
+    scale, up, fwd = parse_frame(units, up_axis, length_axis, forward_sign)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if len(v) == 0 or len(mesh.faces) == 0:
         raise ShapeSpaceError("cannot canonicalise an empty mesh")
@@ -451,14 +381,15 @@ def _class_from_type(car_type: str, length_m: float) -> str:
     return "car"
 
 
-def apolloscape_manifest(folder: str | os.PathLike = APOLLOSCAPE_DIR) -> list[AssetRecord]:
-    """Records for every ApolloScape JSON in ``folder`` (empty list when it is absent).
+def apolloscape_manifest(folder: str | os.PathLike | None = None) -> list[AssetRecord]:
+    """Records for every ApolloScape JSON in ``folder`` (default
+    :func:`augkit.resources.apolloscape_dir`; empty list when it is absent).
 
     The class is ``suv`` for ``car_type == "SUV"``, else by length (< 4.3 m ``small_car``,
     >= 4.95 m ``large_car``, else ``car``). Paths are relative to the repository root when the
     folder is under its parent (``../shared/...``), else absolute.
     """
-    folder = Path(folder)
+    folder = resources.apolloscape_dir() if folder is None else Path(folder)
     if not folder.is_dir():
         return []
     out = []
@@ -499,8 +430,6 @@ def bundled_manifest(n_per_class: int = 25, seed: int = 0) -> list[AssetRecord]:
         Quaternius records read from ``data/car_models/quaternius_cc0/manifest.csv``, then the
         parametric ones (generated, ``path = parametric:...``). Load any with :func:`load_asset`.
     """
-    from augkit.shape.parametric import sample_family  # parametric imports this module
-
     records = read_manifest(QUATERNIUS_MANIFEST)
     records += [rec for rec, _ in sample_family(n_per_class, seed)]
     return records
@@ -509,25 +438,22 @@ def bundled_manifest(n_per_class: int = 25, seed: int = 0) -> list[AssetRecord]:
 _PARAMETRIC = re.compile(r"^parametric:([a-z_]+)/(\d+)\?seed=(-?\d+)$")
 
 
-def load_asset(record: AssetRecord, root: str | os.PathLike = REPO_ROOT) -> trimesh.Trimesh:
+def load_asset(record: AssetRecord, root: str | os.PathLike | None = None) -> trimesh.Trimesh:
     """The canonical-frame mesh of a manifest record.
 
     Parametric records are regenerated; ``.json`` files are read as ApolloScape cars; any
     other file goes through :func:`load_mesh` with the record's frame fields; file meshes are
     then centred on their body box (:func:`body_box`: mirrors excluded), the frame in which
-    ``record.dims_lhw`` is the box. Relative paths are resolved against ``root`` (default:
-    the repository root).
+    ``record.dims_lhw`` is the box. Relative paths are resolved against ``root``; by default
+    as bundled paths (:func:`augkit.resources.resolve_bundled`: ``data/...`` under the data
+    folder, which ``AUGKIT_DATA`` moves; anything else under the bundle root).
     """
     m = _PARAMETRIC.match(record.path)
     if m:
-        from augkit.shape.parametric import parametric_asset
-
         return parametric_asset(m.group(1), int(m.group(2)), int(m.group(3)))[1]
     if record.path.startswith("parametric:"):
         raise ShapeSpaceError(f"asset {record.name!r}: bad parametric path {record.path!r}, expected parametric:<class>/<i>?seed=<s>")
-    p = Path(record.path)
-    if not p.is_absolute():
-        p = Path(root) / p
+    p = resources.resolve_bundled(record.path) if root is None else Path(root) / record.path
     if p.suffix.lower() == ".json":
         mesh = load_apolloscape_json(p)
     else:

@@ -5,13 +5,18 @@ order ``(i, j, k)`` — the same order as ``tsdf[i, j, k]``, i.e. (x = length, y
 z = width) by the contract of :mod:`augkit.shape.grid`. They are mapped to the normalised
 frame with :meth:`GridSpec.index_to_normalised` and to canonical-frame metres with
 :func:`augkit.shape.grid.normalised_to_metric`, exactly as the grid defines them.
+
+:func:`mesh_silhouette` projects such a mesh at a label box into the image (annotate-shapes'
+mask IoU and its preview).
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from augkit.errors import EmptyIsosurfaceError
+from augkit.geometry import project, yaw_to_matrix
 from augkit.shape.grid import GridSpec, normalised_to_metric
 
 
@@ -181,3 +186,25 @@ def ground_contact(mesh, dims_lhw, *, touch: float = 0.02, wheel_touch: float = 
     clearance = float(height[mid].min()) if mid.any() else float(h)
     return {"gap_m": gap, "quadrant_low_m": quad, "wheels": wheels, "clearance_m": clearance,
             "standing": bool(gap <= touch and wheels == 4 and clearance > 2 * wheel_touch)}
+
+
+def mesh_silhouette(mesh, box: np.ndarray, P2: np.ndarray, image_size) -> np.ndarray:
+    """(H, W) bool silhouette of a canonical-frame mesh placed at a label box, projected with P2.
+
+    Exact polygon fill of every triangle (sub-pixel fixed point); triangles with a vertex
+    closer than 0.1 m to the camera plane are skipped.
+    """
+    W, H = image_size
+    v = np.asarray(mesh.vertices) @ yaw_to_matrix(box[6]).T + box[:3]
+    uv, depth = project(v, P2)
+    f = np.asarray(mesh.faces)
+    ok = (depth[f] > 0.1).all(1)
+    tri = uv[f[ok]]
+    sil = np.zeros((H, W), np.uint8)
+    if len(tri):
+        shift = 4
+        pts = np.rint(tri * (1 << shift)).astype(np.int32)
+        # Limit coordinates so cv2's fixed point arithmetic cannot overflow.
+        pts = np.clip(pts, -(1 << 24), 1 << 24)
+        cv2.fillPoly(sil, list(pts), 1, lineType=cv2.LINE_8, shift=shift)
+    return sil.astype(bool)

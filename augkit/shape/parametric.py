@@ -39,7 +39,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from augkit.errors import ShapeSpaceError
 from augkit.resources import assets_spec_dir
-from augkit.shape.assets import CAR_CLASSES, AssetRecord
+from augkit.shape.asset_record import CAR_CLASSES, AssetRecord
 
 __all__ = ["CarParams", "generate_car", "load_family_spec", "sample_car_params", "sample_family", "SPEC_PATH"]
 
@@ -400,7 +400,7 @@ def sample_family(
     Returns
     -------
     list of (AssetRecord, trimesh.Trimesh)
-        In class order :data:`augkit.shape.assets.CAR_CLASSES`, then by index. Meshes are in
+        In class order :data:`augkit.shape.asset_record.CAR_CLASSES`, then by index. Meshes are in
         the canonical car frame; ``record.dims_lhw`` is their AABB extent ``(l, h, w)``;
         ``record.path`` is ``parametric:<class>/<i>?seed=<seed>`` (see
         :func:`augkit.shape.assets.load_asset`).

@@ -33,7 +33,7 @@ from __future__ import annotations
 import functools
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +109,21 @@ def class_medians(latents: np.ndarray, classes, weights=None) -> dict[str, np.nd
             out[c] = weiszfeld_sphere(latents[classes == c], w[classes == c])
     out["all"] = weiszfeld_sphere(latents, w)
     return out
+
+
+DECODE_THREADS = 1
+"""torch threads of every decode in the stages that decode shapes (annotate-shapes,
+extract-meshes), in every process: parallelism comes from their ``workers``. One thread is
+also faster than two on a busy 2-core machine, and the same count everywhere keeps the bytes
+the same for any number of workers (with two threads the decoded TSDF differed in its last
+bits between runs)."""
+
+
+def decoding_space(space: "ShapeSpace") -> "ShapeSpace":
+    """The space with its decoder set to :data:`DECODE_THREADS` threads (same weights)."""
+    if space.config.threads == DECODE_THREADS:
+        return space
+    return replace(space, config=replace(space.config, threads=DECODE_THREADS))
 
 
 @dataclass(frozen=True, eq=False)

@@ -155,8 +155,7 @@ _SPACES: dict = {}
 
 
 def _space(path: str):
-    from augkit.annotate.pipeline import decoding_space
-    from augkit.shape.space import ShapeSpace
+    from augkit.shape.space import ShapeSpace, decoding_space
 
     if path not in _SPACES:
         # One decode thread in every process, as annotate-shapes does: with two torch threads

@@ -48,7 +48,7 @@ def _facing_scan(f, mesh, box):
 
 
 def test_every_term_prefers_the_shape_the_evidence_came_from(space, frames):
-    from augkit.annotate.pipeline import mesh_silhouette
+    from augkit.shape.mesh import mesh_silhouette
 
     f = frames["000008"]
     Z, T, mesh, dims = _two_shapes(space)

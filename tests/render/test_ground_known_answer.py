@@ -4,7 +4,7 @@ camera height, three parked cars and a 15 cm kerb slab, then tilted by a known p
 roll. The fitted plane must recover the height to 1 cm and the normal to 0.1 deg.
 
 Planted bugs this catches (each run once through a pytest plugin patching
-``augkit.placement.ground._fit_lstsq``, then dropped): the least-squares offset's sign
+``augkit.geometry.planes.fit_plane_lstsq``, then dropped): the least-squares offset's sign
 flipped (``n @ c``: refused as implausible, camera height -1.65 m); the normal taken from
 the second-smallest singular vector (off by one: tilt 90 deg); a 2 cm bias on the offset
 (1.670 for 1.650).
