@@ -89,76 +89,137 @@ class ShapeFit:
     box: np.ndarray
 
 
-def fit_instance(space, frame_id: str, k: int, labels, ev, mask, mask_source: str, ignore, P2, image_size,
-                 has_scan: bool, cfg: AnnotateConfig, rng: np.random.Generator, sha: str,
-                 mean_tsdf: np.ndarray | None = None) -> ShapeFit:
-    """Fit one labelled instance and build its SHAPES record.
+@dataclass(frozen=True, eq=False)
+class FitSetup:
+    """What every instance fit of a run shares (:func:`fit_instance`)."""
 
-    ``mean_tsdf``: (X, Y, Z) float32 ``space.decode_tsdf(space.medians["all"])[0]``, the mean
-    shape every record is compared with (the same for every instance: pass it to decode it
-    once; None decodes it here).
-    """
+    #: The shape space (:class:`augkit.shape.space.ShapeSpace`).
+    space: object
+    cfg: AnnotateConfig
+    #: The space file's sha256, for the records.
+    sha: str
+    #: (X, Y, Z) float32 ``space.decode_tsdf(space.medians["all"])[0]``, the mean shape every
+    #: record is compared with (the same for every instance: decode it once; None decodes it
+    #: per instance).
+    mean_tsdf: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class FitInstance:
+    """One labelled instance and what its frame shows of it (:func:`fit_instance`)."""
+
+    frame_id: str
+    #: Its label line, in ``labels`` (:class:`augkit.kitti.Labels` of the frame).
+    k: int
+    labels: object
+    #: Its LIDAR evidence (:class:`augkit.annotate.instances.InstanceEvidence`).
+    lidar: object
+    #: (H, W) bool mask (None: none) and where it came from (``"given"``, ``"derived"``, ``"none"``).
+    mask: np.ndarray | None
+    mask_source: str
+    #: (H, W) bool pixels other (nearer) objects hide, left out of the mask IoU; or None.
+    ignore: np.ndarray | None
+    P2: np.ndarray
+    image_size: tuple
+    #: Whether the frame has a velodyne scan.
+    has_scan: bool
+
+
+@dataclass(frozen=True, eq=False)
+class _Fitted:
+    """The search's result for one instance (:func:`_search`)."""
+
+    latent: np.ndarray
+    start: str
+    objective: float
+    terms: dict
+    tsdf: np.ndarray
+    mean_objective: float
+    decodes: int
+
+
+def fit_instance(setup: FitSetup, inst: FitInstance, rng: np.random.Generator) -> ShapeFit:
+    """Fit one labelled instance and build its SHAPES record: the objective from its evidence
+    (:func:`~augkit.annotate.objective.build_problem`) -> the search (:func:`_search`) ->
+    measures of the fitted and the mean shape (:func:`_measures`) -> quality
+    (:func:`_quality_reasons`) -> the record."""
     t0 = time.perf_counter()
-    box = labels.boxes[k]
+    space, cfg = setup.space, setup.cfg
+    box = inst.labels.boxes[inst.k]
     dims = box_dims_lhw(box)
-    fitcfg = cfg.fit
-    prob = build_problem(box, ev.points_obj, ev.origin_obj, ev.through_obj, mask, ignore, P2, labels.bbox[k],
-                         space.grid, fitcfg)
+    ev = inst.lidar
+    prob = build_problem(box, ev.points_obj, ev.origin_obj, ev.through_obj, inst.mask, inst.ignore, inst.P2,
+                         inst.labels.bbox[inst.k], space.grid, cfg.fit)
+    fit = _search(prob, space, cfg, inst, rng)
+    measure = (dims, box, ev.points_obj, inst.mask, inst.ignore, inst.P2, inst.image_size)
+    p2s, iou, mesh = _measures(space, fit.tsdf, *measure)
+    mean_tsdf = setup.mean_tsdf
+    if mean_tsdf is None:
+        mean_tsdf = space.decode_tsdf(space.medians["all"])[0]
+    m_p2s, m_iou, _ = _measures(space, mean_tsdf, *measure)
+    reasons = _quality_reasons(cfg, inst, fit, mesh)
+    labels, k = inst.labels, inst.k
+    rec = {
+        "frame": inst.frame_id,
+        "label_index": int(k),
+        "class": str(labels.type[k]),
+        "box": [float(x) for x in box],
+        "dims_lhw": [float(x) for x in dims],
+        "latent": [float(x) for x in fit.latent / np.linalg.norm(fit.latent)],
+        "space_sha256": setup.sha,
+        "start_median": fit.start,
+        "objective": _r(fit.objective, 8),
+        "terms": {t: _r(v, 8) for t, v in fit.terms.items()},
+        "n_points": len(ev.points_obj),
+        "mask_source": inst.mask_source,
+        "mask_iou": _r(iou, 4),
+        "points_to_surface_m": _r(p2s, 4),
+        "quality": {"ok": not reasons, "reason": "; ".join(reasons)},
+        "mean_shape": {"objective": _r(fit.mean_objective, 8), "mask_iou": _r(m_iou, 4),
+                       "points_to_surface_m": _r(m_p2s, 4)},
+        "decodes": int(fit.decodes),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    return ShapeFit(rec, mesh, inst.mask, box)
+
+
+def _search(prob, space, cfg: AnnotateConfig, inst: FitInstance, rng: np.random.Generator) -> _Fitted:
+    """The greedy search from every median (then gradient steps with ``cfg.refine``); with no
+    LIDAR point and no mask, the mean shape as it is (one decode)."""
     starts = dict(space.medians)
-    n_pts = len(ev.points_obj)
-    reasons = []
-    if not has_scan:
-        reasons.append("no velodyne scan: fit from the mask alone" if mask is not None else "no velodyne scan")
-    if n_pts == 0 and mask is None:
-        reasons.append("no LIDAR points and no mask: not fitted, mean shape recorded")
-    if not (n_pts == 0 and mask is None):
+    if len(inst.lidar.points_obj) or inst.mask is not None:
         res = greedy_search(prob, space, starts, rng)
         if cfg.refine:
             res = refine_gradient(prob, space, res, starts[res.start])
-        latent, start, obj, terms, tsdf = res.latent, res.start, res.objective, res.terms, res.tsdf
-        mean_obj = res.start_objectives["all"]
-        n_dec = res.n_decodes
-    else:
-        n_dec = 1
-        latent = starts["all"] / np.linalg.norm(starts["all"])
-        tsdf = space.decode_tsdf(latent)[0]
-        obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
-        start, obj, terms, mean_obj = "all", float(obj_a[0]), {t: float(v[0]) for t, v in terms_a.items()}, float(obj_a[0])
-    p2s, iou, mesh = _measures(space, tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
-    if mean_tsdf is None:
-        mean_tsdf = space.decode_tsdf(starts["all"])[0]
-    m_p2s, m_iou, _ = _measures(space, mean_tsdf, dims, box, ev.points_obj, mask, ignore, P2, image_size)
+        return _Fitted(res.latent, res.start, res.objective, res.terms, res.tsdf, res.start_objectives["all"],
+                       res.n_decodes)
+    latent = starts["all"] / np.linalg.norm(starts["all"])
+    tsdf = space.decode_tsdf(latent)[0]
+    obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
+    obj = float(obj_a[0])
+    return _Fitted(latent, "all", obj, {t: float(v[0]) for t, v in terms_a.items()}, tsdf, obj, 1)
+
+
+def _quality_reasons(cfg: AnnotateConfig, inst: FitInstance, fit: _Fitted, mesh) -> list[str]:
+    """Why a record is not ``quality.ok`` (empty: it is), in the order the record lists them."""
+    n_pts = len(inst.lidar.points_obj)
+    labels, k = inst.labels, inst.k
+    reasons = []
+    if not inst.has_scan:
+        reasons.append("no velodyne scan: fit from the mask alone" if inst.mask is not None else "no velodyne scan")
+    if n_pts == 0 and inst.mask is None:
+        reasons.append("no LIDAR points and no mask: not fitted, mean shape recorded")
     if 0 < n_pts < cfg.min_points:
         reasons.append(f"too few points ({n_pts} < {cfg.min_points})")
     if labels.truncated[k] > cfg.max_truncation:
         reasons.append(f"heavily truncated ({labels.truncated[k]:.2f})")
     if labels.occluded[k] >= cfg.max_occlusion:
         reasons.append(f"heavily occluded (level {int(labels.occluded[k])})")
-    if (n_pts or mask is not None) and not obj < mean_obj - 1e-9:
+    if (n_pts or inst.mask is not None) and not fit.objective < fit.mean_objective - 1e-9:
         reasons.append("fit no better than the mean shape")
     if mesh is None:
         reasons.append("fitted shape has no surface")
-    rec = {
-        "frame": frame_id,
-        "label_index": int(k),
-        "class": str(labels.type[k]),
-        "box": [float(x) for x in box],
-        "dims_lhw": [float(x) for x in dims],
-        "latent": [float(x) for x in latent / np.linalg.norm(latent)],
-        "space_sha256": sha,
-        "start_median": start,
-        "objective": _r(obj, 8),
-        "terms": {t: _r(v, 8) for t, v in terms.items()},
-        "n_points": int(n_pts),
-        "mask_source": mask_source,
-        "mask_iou": _r(iou, 4),
-        "points_to_surface_m": _r(p2s, 4),
-        "quality": {"ok": not reasons, "reason": "; ".join(reasons)},
-        "mean_shape": {"objective": _r(mean_obj, 8), "mask_iou": _r(m_iou, 4), "points_to_surface_m": _r(m_p2s, 4)},
-        "decodes": int(n_dec),
-        "seconds": round(time.perf_counter() - t0, 3),
-    }
-    return ShapeFit(rec, mesh, mask, box)
+    return reasons
 
 
 def frame_masks(frame, evidence, cfg: AnnotateConfig, masks_dir: Path | None):
@@ -198,15 +259,16 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
     evidence = extract_instances(frame.points_velo, frame.calib, labels, frame.image_size, real, cfg.extract)
     masks, order = frame_masks(frame, evidence, cfg, masks_dir)
     mean_tsdf = space.decode_tsdf(space.medians["all"])[0] if set(sel) - set(skip) else None
+    setup = FitSetup(space, cfg, sha, mean_tsdf)
     fits = []
     for k in sel:
         if k in skip:
             continue
         mask, src = masks.get(k, (None, "none"))
         ignore = occluder_pixels(masks, order, k, frame.image.shape[:2])
-        fits.append(fit_instance(space, frame.frame_id, k, labels, evidence[k], mask, src, ignore, frame.calib.P2,
-                                 frame.image_size, frame.points_velo is not None, cfg,
-                                 instance_rng(seed, frame.frame_id, k), sha, mean_tsdf=mean_tsdf))
+        inst = FitInstance(frame.frame_id, k, labels, evidence[k], mask, src, ignore, frame.calib.P2,
+                           frame.image_size, frame.points_velo is not None)
+        fits.append(fit_instance(setup, inst, instance_rng(seed, frame.frame_id, k)))
     return fits
 
 
