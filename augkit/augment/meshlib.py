@@ -24,6 +24,7 @@ import numpy as np
 
 from augkit.errors import MeshLibraryError
 from augkit.geometry import box_extents
+from augkit.geometry.body import car_body_box
 from augkit.placement import MeshChoice
 
 
@@ -161,15 +162,11 @@ class MeshLibrary:
 
     def body_z(self, index: int) -> tuple[float, float]:
         """(z_min, z_max) of mesh ``index``'s body without side mirrors, m: KITTI label widths
-        exclude mirrors (``augkit.shape.assets.body_box``, the rule the shape space's training
-        cars were measured with; cached)."""
+        exclude mirrors (:func:`augkit.geometry.body.car_body_box`, the rule the shape space's
+        training cars were measured with; cached)."""
         cache = self.__dict__.setdefault("_body_z", {})
         if index not in cache:
-            from augkit.shape.assets import body_box
-
-            m = self.mesh(index)
-            body, (_, _, w), _ = body_box(m)
-            zc = float(m.vertices[0, 2] - body.vertices[0, 2])  # body_box shifts the mesh along z only
+            (_, _, w), zc, _ = car_body_box(self.mesh(index).vertices)
             cache[index] = (zc - w / 2, zc + w / 2)
         return cache[index]
 

@@ -50,6 +50,7 @@ import trimesh
 
 from augkit import resources
 from augkit.errors import ShapeSpaceError
+from augkit.geometry.body import car_body_box
 from augkit.io import atomic_write_text
 from augkit.shape.asset_record import CAR_CLASSES, AssetRecord, parse_frame
 from augkit.shape.parametric import parametric_asset, sample_family
@@ -227,14 +228,8 @@ def to_canonical(
 
 
 def body_box(mesh_canonical: trimesh.Trimesh) -> tuple[trimesh.Trimesh, tuple[float, float, float], float]:
-    """KITTI's box of a canonical car: the body without its side mirrors.
-
-    KITTI label widths exclude the mirrors; CAD meshes (CC0, ApolloScape) include them, and
-    they add up to 0.3 m. Mirrors are found per side: the vertices between 40 % and 95 % of
-    the height that stick out more than 1 cm past the widest point of the lower body (below
-    45 % of the height), kept only within 0.25 m along x of the outermost one (a mirror is
-    short; a wide shoulder runs the car's length), and only when they reach at least 2 cm
-    past everything else on that side.
+    """KITTI's box of a canonical car: the body without its side mirrors (the rule:
+    :func:`augkit.geometry.body.car_body_box`), and the mesh recentred on it.
 
     Parameters
     ----------
@@ -252,27 +247,10 @@ def body_box(mesh_canonical: trimesh.Trimesh) -> tuple[trimesh.Trimesh, tuple[fl
         Full width with the mirrors (the AABB's z extent), metres; equals ``w`` without mirrors.
     """
     v = np.asarray(mesh_canonical.vertices, dtype=np.float64)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    H = hi[1] - lo[1]
-    hf = (hi[1] - v[:, 1]) / H  # height above the ground, fraction of H
-    lower = hf < 0.45
-    if not lower.any():
-        lower = np.ones(len(v), bool)
-    keep = np.ones(len(v), bool)
-    for side, bound in ((1.0, v[lower, 2].max()), (-1.0, v[lower, 2].min())):
-        s = side * v[:, 2]
-        cand = (hf >= 0.4) & (hf <= 0.95) & (s > side * bound + 0.01)
-        if not cand.any():
-            continue
-        tip = np.argmax(np.where(cand, s, -np.inf))
-        mirror = cand & (np.abs(v[:, 0] - v[tip, 0]) < 0.25)
-        rest = s[~mirror].max()
-        if s[tip] - rest >= 0.02:
-            keep &= ~mirror
-    zlo, zhi = v[keep, 2].min(), v[keep, 2].max()
-    out = trimesh.Trimesh(v - np.array([0.0, 0.0, 0.5 * (zlo + zhi)]), np.asarray(mesh_canonical.faces), process=False)
+    dims, zc, width_mirrors = car_body_box(v)
+    out = trimesh.Trimesh(v - np.array([0.0, 0.0, zc]), np.asarray(mesh_canonical.faces), process=False)
     out.metadata.update(mesh_canonical.metadata)
-    return out, (float(hi[0] - lo[0]), float(H), float(zhi - zlo)), float(hi[2] - lo[2])
+    return out, dims, width_mirrors
 
 
 def front_score(mesh_canonical: trimesh.Trimesh) -> float:
