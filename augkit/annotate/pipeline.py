@@ -20,10 +20,11 @@ import numpy as np
 
 from augkit.annotate.instances import ExtractConfig, extract_instances
 from augkit.annotate.objective import FitConfig, build_problem
-from augkit.annotate.records import read_records, record_line, space_sha256
+from augkit.annotate.records import record_line, space_sha256
 from augkit.annotate.search import greedy_search, refine_gradient
 from augkit.annotate.segment import MaskConfig, depth_order, derive_masks, occluder_pixels
 from augkit.errors import AnnotateError, EmptyIsosurfaceError
+from augkit.formats.shapes import read_shapes, write_shapes
 from augkit.geometry import box_dims_lhw
 from augkit.shape.mesh import mesh_silhouette
 from augkit.shape.space import DECODE_THREADS, decoding_space
@@ -399,14 +400,14 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     done: dict[tuple[str, int], dict] = {}
     for src in (out_path, journal):
         if src.is_file():
-            for i, rec in enumerate(read_records(src, allow_partial_tail=src == journal), 1):
-                if rec["space_sha256"] != sha:
+            for rec in read_shapes(src, allow_partial_tail=src == journal):
+                if rec.space_sha256 != sha:
                     raise AnnotateError(
-                        f"{src}:{i}: record made with shape space {rec['space_sha256']}, this run uses {sha} "
+                        f"{rec.where}: record made with shape space {rec.space_sha256}, this run uses {sha} "
                         f"({space_path}, latent size {space.latent_dim}); use another --out or the same --shape-space")
-                if len(rec["latent"]) != space.latent_dim:
-                    raise AnnotateError(f"{src}:{i}: latent of size {len(rec['latent'])}, the space has {space.latent_dim}")
-                done[(rec["frame"], int(rec["label_index"]))] = rec
+                if len(rec.latent) != space.latent_dim:
+                    raise AnnotateError(f"{rec.where}: latent of size {len(rec.latent)}, the space has {space.latent_dim}")
+                done[rec.key] = rec.raw
     if out_path.is_file() or journal.is_file():
         # Records kept from an earlier run must have been made as this run would make them.
         check_settings(spath, settings)
@@ -415,8 +416,7 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     wrote_settings = not spath.is_file()
     atomic_write_text(spath, json.dumps(settings, indent=1, sort_keys=True) + "\n")
     # Rewrite the journal with only complete lines, then append as frames finish.
-    keep_lines = "".join(record_line(done[k]) for k in sorted(done))
-    atomic_write_text(journal, keep_lines)
+    write_shapes(journal, (done[k] for k in sorted(done)))
     jobs = []
     for fid in frame_ids:
         todo = [k for k in wanted[fid] if (fid, k) not in done]
@@ -459,7 +459,7 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     bar.close()
     keys = [(fid, k) for fid in frame_ids for k in wanted[fid]]
     recs = [done[k] for k in keys]
-    atomic_write_text(out_path, "".join(record_line(r) for r in recs))
+    write_shapes(out_path, recs)
     journal.unlink(missing_ok=True)
     return recs
 

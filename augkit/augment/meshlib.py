@@ -14,42 +14,18 @@ the run and ``render_config.json`` records the count).
 
 from __future__ import annotations
 
-import json
-import math
 import os
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from augkit.errors import MeshLibraryError
+from augkit.formats.meshlib import MeshRecord, read_index
 from augkit.geometry import box_extents
 from augkit.geometry.body import car_body_box
 from augkit.placement import MeshChoice
 
-
-@dataclass(frozen=True, eq=False)
-class MeshRecord:
-    """One usable line of ``index.jsonl``; ``raw`` is the parsed JSON object."""
-
-    line: int
-    file: str
-    dims_lhw: np.ndarray
-    alpha: float
-    raw: dict
-    #: Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``.
-    source_depth: float | None = None
-    #: 0-based position of the record among the records of ``index.jsonl`` (whatever the gate
-    #: leaves out: the manifest's ``mesh_index``), or None.
-    position: int | None = None
-
-    def choice(self, index: int) -> MeshChoice:
-        return MeshChoice(index, self.file, self.dims_lhw, self.alpha, source_depth=self.source_depth,
-                          record=self.position)
-
-
-def _num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+__all__ = ["MeshLibrary", "MeshRecord"]
 
 
 class MeshLibrary:
@@ -74,23 +50,17 @@ class MeshLibrary:
         #: Records without a quality verdict (passed as unknown).
         self.n_ungraded = 0
         self.index_path = self.root / "index.jsonl"
-        if not self.index_path.is_file():
-            raise MeshLibraryError(f"{self.index_path}: no mesh library index (run `augkit extract-meshes` first)")
-        try:
-            text = self.index_path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as e:
-            raise MeshLibraryError(f"{self.index_path}: cannot read ({e})") from e
         self.records: list[MeshRecord] = []
-        n_lines = 0
-        for i, line in enumerate(text.splitlines(), 1):
-            if line.strip():
-                n_lines += 1
-                rec = replace(self._parse(line, i), position=n_lines - 1)
-                why = self._gate(rec)
-                if why is None:
-                    self.records.append(rec)
-                else:
-                    self.excluded.append((i, rec.file, why))
+        every = read_index(self.index_path)  # MeshlibFormatError (a MeshLibraryError) naming index.jsonl:LINE
+        for rec in every:
+            if not (self.root / rec.file).is_file():
+                raise MeshLibraryError(f"{rec.where}: mesh file {self.root / rec.file} does not exist")
+            why = self._gate(rec)
+            if why is None:
+                self.records.append(rec)
+            else:
+                self.excluded.append((rec.line, rec.file, why))
+        n_lines = len(every)
         if not n_lines:
             raise MeshLibraryError(f"{self.index_path}: the library has no meshes")
         if not self.records:
@@ -109,41 +79,12 @@ class MeshLibrary:
                 f"from before format 2); the --min-mesh-quality gate passed them: rebuild the library with "
                 f"`augkit extract-meshes` to grade them")
 
-    def _parse(self, line: str, i: int) -> MeshRecord:
-        where = f"{self.index_path}:{i}"
-        try:
-            obj = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise MeshLibraryError(f"{where}: not JSON ({e.msg} at column {e.colno})") from None
-        if not isinstance(obj, dict):
-            raise MeshLibraryError(f"{where}: a record must be a JSON object")
-        missing = [k for k in ("file", "dims_lhw", "alpha") if k not in obj]
-        if missing:
-            raise MeshLibraryError(f"{where}: missing {', '.join(missing)}")
-        f = obj["file"]
-        if not isinstance(f, str) or not f or os.path.isabs(f) or ".." in Path(f).parts:
-            raise MeshLibraryError(f"{where}: 'file' must be a path relative to the library, got {json.dumps(f)}")
-        dims = obj["dims_lhw"]
-        if not (isinstance(dims, list) and len(dims) == 3 and all(_num(v) and v > 0 for v in dims)):
-            raise MeshLibraryError(f"{where}: 'dims_lhw' must be 3 positive numbers, got {json.dumps(dims)}")
-        if not _num(obj["alpha"]):
-            raise MeshLibraryError(f"{where}: 'alpha' must be a finite number, got {json.dumps(obj['alpha'])}")
-        if not (self.root / f).is_file():
-            raise MeshLibraryError(f"{where}: mesh file {self.root / f} does not exist")
-        b = obj.get("box")
-        depth = float(b[2]) if (isinstance(b, list) and len(b) == 7 and all(_num(v) for v in b) and b[2] > 0) else None
-        return MeshRecord(i, f, np.asarray(dims, dtype=np.float64), float(obj["alpha"]), obj, depth)
-
     def _gate(self, rec: MeshRecord) -> str | None:
         """None when the record passes the gate, else the reason."""
-        q = rec.raw.get("quality")
-        if q is None:
+        score = rec.quality_score  # (a malformed 'quality' is refused by the reader)
+        if score is None:
             self.n_ungraded += 1
             return None
-        score = q.get("score") if isinstance(q, dict) else None
-        if not _num(score):
-            raise MeshLibraryError(f"{self.index_path}:{rec.line}: 'quality' must be an object with a numeric 'score', "
-                                   f"got {json.dumps(q)[:60]}")
         if score >= self.min_quality:
             return None
         from augkit.texture.grading import reasons

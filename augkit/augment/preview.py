@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -62,13 +61,14 @@ def draw_histograms(out: Path, frames: list[str], path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from augkit.formats.manifest import read_frame_record, record_path
     from augkit.kitti import read_label
 
     before_a, before_z, new_a, new_z = [], [], [], []
     for f in frames:
-        rec = json.loads((Path(out) / ".render" / f"{f}.json").read_text())
+        rec = read_frame_record(record_path(out, f))
         lab = read_label(Path(out) / "training" / "label_2" / f"{f}.txt")
-        n_new = len(rec["cars"])
+        n_new = len(rec.cars)
         n_in = len(lab) - n_new
         cars = np.nonzero(lab.type[:n_in] == "Car")[0]
         before_a += lab.alpha[cars].tolist()

@@ -32,6 +32,8 @@ from typing import Callable, Literal
 import numpy as np
 
 from augkit.errors import AugkitError, MeshLibraryError
+from augkit.formats import meshlib as meshlib_format
+from augkit.formats.meshlib import write_index
 from augkit.geometry import box_dims_lhw
 from augkit.io import sha256_file
 from augkit.texture.records import RecordError, ShapeRecord, file_sha256_16, read_shapes
@@ -76,7 +78,7 @@ def _frame_files(kitti_dir: Path, frame: str, masks_dir: Path | None) -> dict:
 
 def _input_key(rec: ShapeRecord, frame_recs: list[ShapeRecord], files: dict, space_sha: str, cfg: TextureConfig) -> str:
     blob = _json_line({"version": FORMAT_VERSION, "cfg": asdict(cfg), "space": space_sha, "files": files,
-                       "target": rec.raw, "frame": [r.raw for r in frame_recs]})
+                       "target": rec.reproducible, "frame": [r.reproducible for r in frame_recs]})
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -419,28 +421,12 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         err = MeshLibraryError(f"{out_dir}: no mesh could be written: {len(all_errors)} record(s) failed; first: {first}")
         err.errors = all_errors
         raise err
-    from augkit.io import atomic_write_text
-
-    atomic_write_text(index_path, "".join(_json_line(e) + "\n" for e in ordered))
+    write_index(index_path, ordered)
     return LibraryResult(out_dir, index_path, ordered, all_errors, len(selected), n_reused, time.perf_counter() - t0)
 
 
 def read_index(path: str | os.PathLike) -> list[dict]:
-    """Read ``MESHLIB/index.jsonl`` -> list of records (MeshLibraryError naming ``path:line`` if malformed)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "index.jsonl"
-    if not path.is_file():
-        raise MeshLibraryError(f"{path}: no such mesh library index")
-    out = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise MeshLibraryError(f"{path}:{i}: not JSON ({e.msg})") from e
-        if not isinstance(rec, dict) or not isinstance(rec.get("file"), str):
-            raise MeshLibraryError(f"{path}:{i}: a record needs a 'file'")
-        out.append(rec)
-    return out
+    """The records of ``MESHLIB/index.jsonl`` (``path``: the file or the library folder) as their
+    JSON objects, read and checked by :func:`augkit.formats.meshlib.read_index`
+    (:class:`~augkit.formats.meshlib.MeshlibFormatError` naming ``path:line`` if malformed)."""
+    return [r.raw for r in meshlib_format.read_index(path)]

@@ -18,13 +18,13 @@ one. Randomness comes from a ``np.random.Generator`` given by the caller.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from augkit import formats
 from augkit.errors import KittiFormatError
 from augkit.geometry import split_P
 from augkit.kitti import Calib, Labels
@@ -117,25 +117,18 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> list[Labels]:
 def read_shapes(path: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
     """SHAPES.jsonl -> {(frame, label_index): unit latent (d,) float32} (other keys ignored).
 
-    Lines are read by the contract's reader (:func:`augkit.annotate.records.read_records`:
-    one line naming ``path:line`` for a bad record). ``spaces``: a dict that gets
-    ``space_sha256 -> "path:line"`` of the first record of each shape space met (latents of
-    different spaces are different coordinates: the caller refuses a mix, :func:`check_one_space`).
+    Lines are read by the contract's reader (:func:`augkit.formats.shapes.read_shapes`: one
+    :class:`~augkit.formats.shapes.ShapesFormatError` naming ``path:line`` for a bad record).
+    ``spaces``: a dict that gets ``space_sha256 -> "path:line"`` of the first record of each
+    shape space met (latents of different spaces are different coordinates: the caller refuses
+    a mix, :func:`check_one_space`).
     """
-    from augkit.annotate.records import read_records
-
-    path = Path(path)
     out = {}
-    for n, rec in read_records(path, line_numbers=True):
-        try:
-            lat = np.asarray(rec["latent"], dtype=np.float32)
-        except (ValueError, TypeError):
-            lat = np.zeros(0, np.float32)
-        if lat.ndim != 1 or not lat.size or not np.isfinite(lat).all() or np.linalg.norm(lat) == 0:
-            raise KittiFormatError(path, f"latent must be a finite non-zero vector, got {rec['latent']!r}", n)
+    for rec in formats.shapes.read_shapes(path):
         if spaces is not None:
-            spaces.setdefault(rec["space_sha256"], f"{path}:{n}")
-        out[(rec["frame"], rec["label_index"])] = lat / np.linalg.norm(lat)
+            spaces.setdefault(rec.space_sha256, rec.where)
+        lat = rec.latent.astype(np.float32)
+        out[rec.key] = lat / np.linalg.norm(lat)
     return out
 
 
@@ -151,37 +144,31 @@ def check_one_space(spaces: dict) -> None:
 
 def read_render_shapes(root: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
     """Latents of the cars a render stage inserted: ``ROOT/manifest.jsonl`` (per frame, per car
-    ``label_index`` and ``mesh``) joined with ``ROOT/MESHLIB/index.jsonl`` (``file`` -> ``latent``).
+    ``label_index`` and ``mesh``) joined with ``ROOT/MESHLIB/index.jsonl`` (``file`` -> ``latent``),
+    both read by their contract's reader (:mod:`augkit.formats.manifest`,
+    :mod:`augkit.formats.meshlib`: errors name ``path:line``).
 
     ``ROOT`` is an ``augkit build-dataset`` output; returns {} when either file is absent.
     ``spaces`` as in :func:`read_shapes` (from the index's ``space_sha256``).
     """
     root = Path(root)
-    man, idx = root / "manifest.jsonl", root / "MESHLIB" / "index.jsonl"
+    man, idx = root / formats.manifest.MANIFEST, root / "MESHLIB" / formats.meshlib.INDEX
     if not (man.is_file() and idx.is_file()):
         return {}
     lat = {}
-    for n, line in enumerate(idx.read_text(encoding="utf-8").splitlines(), 1):
-        if line.strip():
-            try:
-                rec = json.loads(line)
-                lat[rec["file"]] = np.asarray(rec["latent"], dtype=np.float32)
-                if spaces is not None and "space_sha256" in rec:
-                    spaces.setdefault(str(rec["space_sha256"]), f"{idx}:{n}")
-            except (ValueError, KeyError, TypeError) as e:
-                raise KittiFormatError(idx, f"not a MESHLIB index record ({e.__class__.__name__}: {e})", n) from None
+    for rec in formats.meshlib.read_index(idx):
+        if rec.latent is None:
+            raise formats.MeshlibFormatError(idx, "missing latent (the trainer reads the inserted cars' shapes)",
+                                             rec.line)
+        lat[rec.file] = rec.latent.astype(np.float32)
+        if spaces is not None and rec.space_sha256 is not None:
+            spaces.setdefault(rec.space_sha256, rec.where)
     out = {}
-    for n, line in enumerate(man.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-            for car in rec.get("cars", []):
-                v = lat.get(car["mesh"])
-                if v is not None and np.linalg.norm(v) > 0:
-                    out[(str(rec["frame"]), int(car["label_index"]))] = v / np.linalg.norm(v)
-        except (ValueError, KeyError, TypeError) as e:
-            raise KittiFormatError(man, f"not a render manifest record ({e.__class__.__name__}: {e})", n) from None
+    for rec in formats.manifest.read_manifest(man):
+        for car in rec.cars:
+            v = lat.get(car["mesh"])
+            if v is not None and np.linalg.norm(v) > 0:
+                out[(rec.frame, car["label_index"])] = v / np.linalg.norm(v)
     return out
 
 
