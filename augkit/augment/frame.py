@@ -1,10 +1,17 @@
-"""One frame of ``augkit render``: place, render, test, composite, label (a plain function).
+"""One frame of ``augkit render``: place -> render -> exact tests -> composite -> labels.
 
-:func:`augment_frame` takes a loaded :class:`augkit.kitti.Frame` and returns an
-:class:`AugmentedFrame` (image, depth, mask, label text, manifest record); writing files is
-the caller's job (:mod:`augkit.augment.dataset`). Randomness comes only from the ``rng``
-given (the dataset seeds it per frame from ``(seed, frame id)``), so a frame's result does not
-depend on which worker runs it or in what order.
+:func:`augment_frame` takes a :class:`FrameInputs` (a loaded :class:`augkit.kitti.Frame` and
+what is known of its scene) and an :class:`Augmenter` (settings, mesh library, renderer) and
+returns an :class:`AugmentedFrame` (image, depth, mask, label text, manifest record); writing
+files is the caller's job (:mod:`augkit.augment.dataset`). It dispatches to the two entry
+points, :func:`augment_sampled` and :func:`augment_placed`, after :func:`prepare_scene` when
+the caller has not prepared the scene. The steps: :func:`_draw_cars` (place),
+:func:`_render` (one GL pass + depth test: :class:`Rendered`), :func:`_exact_failure`,
+:func:`_composite` (:class:`Composited`) and :func:`_labels` (:class:`FrameLabels`); the
+pixel work of each is in :mod:`augkit.augment.composite`. Each step's seconds go to a
+:class:`StepClock`. Randomness comes only from the ``rng`` given (the dataset seeds it per
+frame from ``(seed, frame id)``), so a frame's result does not depend on which worker runs it
+or in what order.
 """
 
 from __future__ import annotations
@@ -173,7 +180,7 @@ def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     """Split ``rng`` into the frame's streams and compute what every try reads: the road
     plane (RANSAC on the ground stream), the labelled objects' regions, the occluder map,
     the sorted scan, the scan's support map, the heading and placement priors and the road
-    mask (same arguments as :func:`augment_frame`; ``vehicles``: the
+    mask (the fields of :class:`FrameInputs` as arguments; ``vehicles``: the
     :class:`augkit.placement.heading.DatasetVehicles` of ROOT for the ``dataset`` heading
     fallback and the ``labels`` placement prior, or None: none). numpy only: it can run on a
     reader thread while the previous frame renders."""
