@@ -39,10 +39,6 @@ class EmptyIsosurfaceError(AugkitError, ValueError):
     """A TSDF has no zero crossing, so marching cubes has no surface to extract."""
 
 
-class NoValidPlacementError(AugkitError, RuntimeError):
-    """No placement of a synthetic car satisfied the constraints."""
-
-
 class MissingDependencyError(AugkitError, ImportError):
     """An optional heavy dependency is not installed; the message says how to install it."""
 

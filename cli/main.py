@@ -7,6 +7,7 @@ Heavy modules (numpy, cv2, torch, OpenGL) are imported inside command bodies so 
 from __future__ import annotations
 
 import errno
+import importlib
 import os
 import re
 import sys
@@ -145,16 +146,10 @@ def _register() -> None:
     from cli import inspect_cmd
 
     augkit.add_command(inspect_cmd.inspect)
-    # One module per stage; each defines ``register(group)``. A module not written yet is skipped.
+    # One module per stage; each defines ``register(group)``.
     for name in ("evaluate_cmd", "shape_space_cmd", "annotate_cmd", "meshes_cmd", "render_cmd", "train_cmd",
                  "experiment_cmd"):
-        try:
-            mod = __import__(f"cli.{name}", fromlist=["register"])
-        except ModuleNotFoundError as e:
-            if e.name != f"cli.{name}":
-                raise
-            continue
-        mod.register(augkit)
+        importlib.import_module(f"cli.{name}").register(augkit)
 
 
 _register()

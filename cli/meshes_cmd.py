@@ -12,8 +12,10 @@ import click
               help="SHAPES.jsonl written by `augkit annotate-shapes`.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Library folder: index.jsonl + meshes/NNNNNN_K.glb (an earlier run's meshes are reused).")
-@click.option("--space", "space_path", type=click.Path(dir_okay=False), default=None,
+@click.option("--shape-space", "space_path", type=click.Path(dir_okay=False), default=None,
               help="Shape space the latents live in (default: the bundled one).")
+@click.option("--space", "old_space_path", type=click.Path(dir_okay=False), default=None, hidden=True,
+              help="Deprecated spelling of --shape-space.")
 @click.option("--min-quality", type=click.Choice(["ok", "all"]), default="ok", show_default=True,
               help="ok: only records annotate-shapes marked ok; all: every record.")
 @click.option("--masks", "masks_dir", type=click.Path(file_okay=False), default=None,
@@ -23,8 +25,14 @@ import click
 @click.option("--contact-sheet", "sheet_png", type=click.Path(dir_okay=False), default=None,
               help="PNG: every mesh re-rendered at its source viewpoint beside its image crop; meshes render's "
                    "default quality gate leaves out are framed in red, with the reason.")
-def extract_meshes(kitti_root, shapes_path, out_dir, space_path, min_quality, masks_dir, workers, sheet_png) -> None:
+def extract_meshes(kitti_root, shapes_path, out_dir, space_path, old_space_path, min_quality, masks_dir, workers,
+                   sheet_png) -> None:
     """Texture every selected car of SHAPES.jsonl from its image and write the mesh library."""
+    if old_space_path is not None:
+        if space_path is not None:
+            raise click.UsageError("give --shape-space once (--space is its deprecated spelling)")
+        click.echo("augkit: extract-meshes: --space is deprecated, use --shape-space", err=True)
+        space_path = old_space_path
     from augkit.io import check_writable
 
     for p in (out_dir, sheet_png):  # before the torch import and the first decodes

@@ -9,8 +9,8 @@ import click
 
 def _quiet_blas() -> None:
     # numpy's BLAS starts a thread per core for every small matrix product (points @ R.T);
-    # on a shared 2-core machine those threads spin against the render workers and made a
-    # 120k-point transform 100x slower. The user's own setting wins.
+    # on a shared machine those threads spin against the render workers and slow the small
+    # products down by orders of magnitude. The user's own setting wins.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 

@@ -128,8 +128,8 @@ class Region:
     rs: slice
     cs: slice
     sub: np.ndarray
-    #: (h, w) bool or None — the part of ``sub`` closed in between seen pixels (windows).
     filled: np.ndarray | None = None
+    """(h, w) bool or None — the part of ``sub`` closed in between seen pixels (windows)."""
 
     @staticmethod
     def empty() -> "Region":
@@ -209,8 +209,8 @@ def pixels_to_points(us, vs, depth, P2) -> np.ndarray:
     ``X = depth K^-1 [u, v, 1] - t2``, without a linear solve per call (same as
     ``augkit.geometry.backproject`` for ``P2 = K [I | t2]``, to 1e-13 m).
 
-    A measured fast path, kept beside ``backproject`` on purpose: 200k pixels of 000008,
-    4.9 ms here against 16 ms (min of 7 on the shared 2 cores). Its last bits differ from
+    A measured fast path (no linear solve, no (N, 3) temporaries), kept beside ``backproject``
+    and :func:`augkit.geometry.split_P` on purpose. Its last bits differ from
     ``backproject``'s, so swapping one for the other changes the occluder and mask bytes."""
     x, y, (t2x, t2y, t2z) = _rays(us, vs, P2)
     d = np.asarray(depth, dtype=np.float64)

@@ -56,37 +56,37 @@ _LEVEL_FRACTION = {0: 0.0, 1: 0.3, 2: 0.65}
 class AugmentConfig:
     """Settings of the augmentation of one frame."""
 
-    #: Cars placed per frame where they fit (the paper: up to 3).
     num_cars: int = 3
+    """Cars placed per frame where they fit (the paper: up to 3)."""
     placement: PlacementConfig = PlacementConfig()
     ground: GroundConfig = GroundConfig()
-    #: Camera height above a level road (m) for frames without LIDAR or without a fit; None: skip them.
     ground_height: float | None = None
-    #: ``--road-masks DIR``: per-frame road masks ``DIR/NNNNNN.png`` (non-zero = road); a car's
-    #: footprint must project onto them (``PlacementConfig.min_on_road``). None: no masks.
+    """Camera height above a level road (m) for frames without LIDAR or without a fit; None: skip them."""
     road_masks: str | None = None
-    #: Contact shadow, light gain and edge sharpness of the inserted cars (image only;
-    #: ``augkit.augment.shading``, docs/realism.md).
+    """``--road-masks DIR``: per-frame road masks ``DIR/NNNNNN.png`` (non-zero = road); a car's
+    footprint must project onto them (``PlacementConfig.min_on_road``). None: no masks."""
     shading: ShadingConfig = ShadingConfig()
-    #: Occluded fractions that separate KITTI occlusion levels 0 / 1 / 2.
+    """Contact shadow, light gain and edge sharpness of the inserted cars (image only;
+    ``augkit.augment.shading``, docs/realism.md)."""
     occlusion_thresholds: tuple[float, float] = (0.05, 0.5)
-    #: Exact test: a new car may hide at most this fraction of a labelled object's visible pixels.
+    """Occluded fractions that separate KITTI occlusion levels 0 / 1 / 2."""
     max_hide_labelled: float = 0.8
-    #: Fill DontCare regions with uniform noise (supplement of the paper), outside the new cars.
+    """Exact test: a new car may hide at most this fraction of a labelled object's visible pixels."""
     dontcare_noise: bool = False
-    #: 2D box written into the label lines. ``"projected"`` (the default): KITTI's own
-    #: convention, the projected 3D box clipped to the image
-    #: (KITTI's 2D boxes are the projections of its 3D boxes, also for occluded objects: IoU
-    #: 0.965-0.98 on the bundled frames, where the cars' pixels fill only about 0.88 of them,
-    #: bench/bench_render_labels.py); hidden real objects then keep their 2D box and only their
-    #: occlusion level changes. ``"mask"``: the box of the car's visible pixels (mask_2), and
-    #: a real object a new car hides gets the box of what is left of it (a second convention
-    #: beside KITTI's in a mixed training set). The manifest's ``cars`` record the visible box either way; its
-    #: ``updated_labels`` record the 2D box written (kept as it was with ``"projected"``).
+    """Fill DontCare regions with uniform noise (supplement of the paper), outside the new cars."""
     bbox2d: str = "projected"
-    #: Quality gate of the mesh library: draw only meshes whose index ``quality.score`` is at
-    #: least this (``augkit.texture.grading``; 0: every mesh, the old behaviour).
+    """2D box written into the label lines. ``"projected"`` (the default): KITTI's own
+    convention, the projected 3D box clipped to the image
+    (KITTI's 2D boxes are the projections of its 3D boxes, also for occluded objects: IoU
+    0.965-0.98 on the bundled frames, where the cars' pixels fill only about 0.88 of them,
+    bench/bench_render_labels.py); hidden real objects then keep their 2D box and only their
+    occlusion level changes. ``"mask"``: the box of the car's visible pixels (mask_2), and
+    a real object a new car hides gets the box of what is left of it (a second convention
+    beside KITTI's in a mixed training set). The manifest's ``cars`` record the visible box either way; its
+    ``updated_labels`` record the 2D box written (kept as it was with ``"projected"``)."""
     min_mesh_quality: float = 0.5
+    """Quality gate of the mesh library: draw only meshes whose index ``quality.score`` is at
+    least this (``augkit.texture.grading``; 0: every mesh, the old behaviour)."""
 
     def __post_init__(self):
         if not 0.0 <= self.min_mesh_quality <= 1.0:
@@ -143,36 +143,36 @@ def unchanged_frame(frame, scene_depth, record: dict, input_mask=None) -> Augmen
 class Scene:
     """What augmenting a frame needs before any car is tried (no GL; :func:`prepare_scene`)."""
 
-    #: Placement and noise streams of the frame's generator.
     g_place: np.random.Generator
+    """Placement and noise streams of the frame's generator."""
     g_noise: np.random.Generator
-    #: Indices of the labelled (non-DontCare) objects.
     real: np.ndarray
-    #: The manifest record so far (frame, depth source, ground plane or why there is none).
+    """Indices of the labelled (non-DontCare) objects."""
     record: dict
-    #: The road plane, or None (the frame is written unchanged).
+    """The manifest record so far (frame, depth source, ground plane or why there is none)."""
     ground: GroundPlane | None
-    #: Estimated (or given) visible pixels of each labelled object, by label index.
+    """The road plane, or None (the frame is written unchanged)."""
     regions: dict = field(default_factory=dict)
-    #: (H, W) float32 occluder depth (see ``occluder_map``) or None.
+    """Estimated (or given) visible pixels of each labelled object, by label index."""
     occ: np.ndarray | None = None
-    #: (N, 3) the scan's points a car could contain, sorted by x (``sort_points``), or None.
+    """(H, W) float32 occluder depth (see ``occluder_map``) or None."""
     points_sorted: np.ndarray | None = None
-    #: What the frame's real cars show (``augkit.augment.shading.calibrate_frame``), or None.
+    """(N, 3) the scan's points a car could contain, sorted by x (``sort_points``), or None."""
     calibration: object = None
-    #: Seconds :func:`prepare_scene` spent on ``calibration`` (for the render bench).
+    """What the frame's real cars show (``augkit.augment.shading.calibrate_frame``), or None."""
     calibration_s: float = 0.0
-    #: The scan's support of footprints (``augkit.placement.support``), or None (no scan / off).
+    """Seconds :func:`prepare_scene` spent on ``calibration`` (for the render bench)."""
     support: SupportMap | None = None
-    #: Library indices a car may be drawn from in this frame (the heading prior excludes
-    #: meshes whose viewpoint fits no prior heading in the image), and each one's headings.
+    """The scan's support of footprints (``augkit.placement.support``), or None (no scan / off)."""
     eligible: list | None = None
+    """Library indices a car may be drawn from in this frame (the heading prior excludes
+    meshes whose viewpoint fits no prior heading in the image), and each one's headings."""
     mesh_headings: dict = field(default_factory=dict)
     heading_source: str | None = None
-    #: ``--placement-prior labels``: the labelled vehicles' density over ROOT, or None (uniform).
     position: PositionPrior | None = None
-    #: (H, W) bool road mask (``--road-masks``), or None.
+    """``--placement-prior labels``: the labelled vehicles' density over ROOT, or None (uniform)."""
     road: np.ndarray | None = None
+    """(H, W) bool road mask (``--road-masks``), or None."""
 
 
 def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, scene_depth=None,
@@ -346,17 +346,17 @@ def check_frame_pngs(folder, root, frame_ids, *, option: str, missing: str, noun
 class FrameInputs:
     """The per-frame context of :func:`augment_frame`: the frame and what is known of its scene."""
 
-    #: :class:`augkit.kitti.Frame` (with ``points_velo`` when the scan exists).
     frame: object
-    #: (H, W) float32 metres (0 = unknown), or None.
+    """:class:`augkit.kitti.Frame` (with ``points_velo`` when the scan exists)."""
     scene_depth: np.ndarray | None = None
-    #: ``"lidar"``, ``"given"`` or ``"none"``, for the record.
+    """(H, W) float32 metres (0 = unknown), or None."""
     depth_source: str = "none"
-    #: (H, W) int mask_2 of the input frame, or None (the visible pixels of labelled objects are
-    #: then estimated from the depth map and their boxes).
+    """``"lidar"``, ``"given"`` or ``"none"``, for the record."""
     input_mask: np.ndarray | None = None
-    #: (N, 3) the scan in the rectified frame if the caller has it already.
+    """(H, W) int mask_2 of the input frame, or None (the visible pixels of labelled objects are
+    then estimated from the depth map and their boxes)."""
     points_rect: np.ndarray | None = None
+    """(N, 3) the scan in the rectified frame if the caller has it already."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -364,10 +364,10 @@ class Augmenter:
     """What every frame of a run shares: the settings, the mesh library and the renderer."""
 
     cfg: AugmentConfig
-    #: :class:`augkit.augment.meshlib.MeshLibrary`.
     library: object
-    #: :class:`augkit.render.Renderer` of the frames' size.
+    """:class:`augkit.augment.meshlib.MeshLibrary`."""
     renderer: object
+    """:class:`augkit.render.Renderer` of the frames' size."""
 
 
 class StepClock:
@@ -494,14 +494,14 @@ class Rendered:
     """One render of placed cars and its depth test against the scene (:func:`_render`)."""
 
     placed: Placed
-    #: ``(mesh, T_cam_from_obj)`` of each car, as given to the renderer.
     items: list
-    #: The renderer's layers (``color``, ``depth``, ``instance``, ``window``).
+    """``(mesh, T_cam_from_obj)`` of each car, as given to the renderer."""
     layers: object
-    #: The cars' pixels in front of the scene's occluders.
+    """The renderer's layers (``color``, ``depth``, ``instance``, ``window``)."""
     visible: Visible
-    #: Each car's in-image silhouette size ignoring the other new cars, or None (not counted yet).
+    """The cars' pixels in front of the scene's occluders."""
     full: tuple | None = None
+    """Each car's in-image silhouette size ignoring the other new cars, or None (not counted yet)."""
 
 
 @dataclass(eq=False)

@@ -61,18 +61,18 @@ MODES = ("resim", "copy")
 class LidarConfig:
     """How ``render`` writes ``velodyne/``."""
 
-    #: ``"resim"``: resimulated returns; ``"copy"``: the input's bytes (the cars are not in the scan).
     mode: str = "resim"
-    #: 1-sigma range noise of moved and new returns, m (HDL-64E: < 2 cm).
+    """``"resim"``: resimulated returns; ``"copy"``: the input's bytes (the cars are not in the scan)."""
     range_noise_m: float = 0.02
-    #: The noise is truncated at this many sigma.
+    """1-sigma range noise of moved and new returns, m (HDL-64E: < 2 cm)."""
     noise_clip_sigma: float = 3.0
-    #: A car surface counts as before a point along a ray when it is at least this much nearer, m.
+    """The noise is truncated at this many sigma."""
     hide_tol_m: float = 0.01
-    #: Add returns for pattern rays that had none.
+    """A car surface counts as before a point along a ray when it is at least this much nearer, m."""
     new_returns: bool = True
-    #: New returns farther than this are not added, m (HDL-64E: 120 m).
+    """Add returns for pattern rays that had none."""
     max_range_m: float = 120.0
+    """New returns farther than this are not added, m (HDL-64E: 120 m)."""
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -292,8 +292,8 @@ class BeamPattern:
 
     h: np.ndarray  # (B,)
     c: np.ndarray  # (B, 3)
-    #: (E,) azimuths (rad, [0, 2 pi)) of the fired rays with no return, and (E,) their lasers.
     empty_azimuth: np.ndarray
+    """(E,) azimuths (rad, [0, 2 pi)) of the fired rays with no return, and (E,) their lasers."""
     empty_laser: np.ndarray
     azimuth_step: float
     fit_deg: float  # worst laser's 90th-percentile fit residual (nearest rank)
@@ -454,8 +454,8 @@ class ScanResult:
 
     points: np.ndarray
     record: dict
-    #: Per output point: the car it lies on (-1: an original point left as it was).
     car: np.ndarray
+    """Per output point: the car it lies on (-1: an original point left as it was)."""
 
 
 def resimulate(points_velo, calib, cars_rect: list, reflectance: list, *, P2=None, image_size=None,

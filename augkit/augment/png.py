@@ -2,8 +2,8 @@
 
 A PNG is ``signature, IHDR, IDAT (zlib stream of filtered rows), IEND``. The rows are filtered
 with PNG's "sub" filter (each byte minus the byte one pixel to its left, in numpy) and
-deflated by ISA-L (``isal.isal_zlib``, level 1), about 4x faster than zlib's fastest level
-for a 1242 x 375 image (3.4 ms against 15 ms for OpenCV's encoder here) at the same size.
+deflated by ISA-L (``isal.isal_zlib``, level 1), faster than zlib's fastest level and than
+OpenCV's encoder for a 1242 x 375 image, at the same size.
 The files are ordinary 8-bit RGB, 8-bit grey or 16-bit grey PNGs (any decoder reads them,
 tested against OpenCV and Pillow); the bytes depend only on the array (same seed, same
 bytes, for any number of workers).

@@ -67,39 +67,39 @@ STRIP_SIDE_MARGIN = 0.25
 class ShadingConfig:
     """The image-only realism steps of render (all on by default; issue 16, items 4-5)."""
 
-    #: ``"calibrated"``: contact shadows with the strength measured on the frame's real cars
-    #: (``default_contact_ratio`` where it has none); ``"default"``: always
-    #: ``default_contact_ratio``; ``"none"``: no shadow (the output of earlier versions).
     shadow: str = "calibrated"
-    #: Multiply each car's colour by the road brightness at its new spot over that at its source.
+    """``"calibrated"``: contact shadows with the strength measured on the frame's real cars
+    (``default_contact_ratio`` where it has none); ``"default"``: always
+    ``default_contact_ratio``; ``"none"``: no shadow (the output of earlier versions)."""
     light_match: bool = True
-    #: Blur each car's soft edge so its border's edge spread matches the scene's.
+    """Multiply each car's colour by the road brightness at its new spot over that at its source."""
     sharpness_match: bool = True
-    #: Contact ratio of frames without a usable real car (see :func:`contact_ratio`).
+    """Blur each car's soft edge so its border's edge spread matches the scene's."""
     default_contact_ratio: float = DEFAULT_CONTACT_RATIO
-    #: Weight of the default against a frame's real cars: the frame's ratio is ``(n median +
-    #: w default) / (n + w)`` over its ``n`` usable real cars (one car's strip can lie on a
-    #: dark tram track or a white marking: 000004's only usable car reads 0.93 in sun).
+    """Contact ratio of frames without a usable real car (see :func:`contact_ratio`)."""
     default_weight: float = 1.0
-    #: Bound of the shadow strength ``s`` (the road under the car keeps ``1 - s`` of its light).
+    """Weight of the default against a frame's real cars: the frame's ratio is ``(n median +
+    w default) / (n + w)`` over its ``n`` usable real cars (one car's strip can lie on a
+    dark tram track or a white marking: 000004's only usable car reads 0.93 in sun)."""
     max_shadow_strength: float = 0.85
-    #: Occupancy fall-off inside the footprint (m): ``a = 1 - exp(d / inner_m) / 2`` at depth ``-d``.
+    """Bound of the shadow strength ``s`` (the road under the car keeps ``1 - s`` of its light)."""
     shadow_inner_m: float = 0.15
-    #: Occupancy fall-off outside the footprint (m): ``a = exp(-d / outer_m) / 2`` at distance ``d``.
+    """Occupancy fall-off inside the footprint (m): ``a = 1 - exp(d / inner_m) / 2`` at depth ``-d``."""
     shadow_outer_m: float = 0.1
-    #: The footprint rectangle is the car's box shrunk by this on each side (m; negative:
-    #: grown): -0.05, since the body hides the sky a little beyond its footprint (a real car's
-    #: contact band reaches past its bumper).
+    """Occupancy fall-off outside the footprint (m): ``a = exp(-d / outer_m) / 2`` at distance ``d``."""
     footprint_inset_m: float = -0.05
-    #: Exponent of the road-brightness ratio in :func:`light_gain` (1: the whole ratio; less:
-    #: part of it, since road albedo differs between places as well as light).
+    """The footprint rectangle is the car's box shrunk by this on each side (m; negative:
+    grown): -0.05, since the body hides the sky a little beyond its footprint (a real car's
+    contact band reaches past its bumper)."""
     gain_exponent: float = 0.5
-    #: Bounds of the luma gain of :func:`light_gain` (low, high).
+    """Exponent of the road-brightness ratio in :func:`light_gain` (1: the whole ratio; less:
+    part of it, since road albedo differs between places as well as light)."""
     gain_bounds: tuple[float, float] = (0.75, 1.33)
-    #: Bound of each channel's colour correction relative to the luma gain (+-).
+    """Bounds of the luma gain of :func:`light_gain` (low, high)."""
     colour_bound: float = 0.05
-    #: Bound of the extra edge blur (Gaussian sigma, px).
+    """Bound of each channel's colour correction relative to the luma gain (+-)."""
     max_blur_px: float = 1.5
+    """Bound of the extra edge blur (Gaussian sigma, px)."""
 
     def __post_init__(self):
         if self.shadow not in ("calibrated", "default", "none"):
@@ -303,15 +303,15 @@ def real_car_boxes(labels, P2, image_size, *, min_height_px: float = 25.0) -> li
 class FrameCalibration:
     """What :func:`calibrate_frame` measured on a frame's real cars."""
 
-    #: Contact ratio the shadows aim at (the real cars' median shrunk towards the default, or the default).
     contact_ratio: float
-    #: ``"real cars"`` or ``"default"``.
+    """Contact ratio the shadows aim at (the real cars' median shrunk towards the default, or the default)."""
     contact_source: str
-    #: The real cars' label indices and ratios.
+    """``"real cars"`` or ``"default"``."""
     contact_ratios: dict
-    #: Edge spread (px) of the scene, and where it was measured (``"real cars"``,
-    #: ``"image"`` or ``"default"``).
+    """The real cars' label indices and ratios."""
     edge_spread: float
+    """Edge spread (px) of the scene, and where it was measured (``"real cars"``,
+    ``"image"`` or ``"default"``)."""
     edge_source: str
 
     def to_json(self) -> dict:

@@ -31,8 +31,8 @@ def velo_to_rect(points_velo, Tr_velo_to_cam, R0_rect) -> np.ndarray:
     p = np.asarray(points_velo)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points_velo must be (N, 3), got {p.shape}")
-    # Column-major float64 copy: the same BLAS products, bit for bit, about 1.7x faster for
-    # a 120k-point scan (the float32 -> float64 cast happens in the copy).
+    # Column-major float64 copy: the same BLAS products, bit for bit, faster for a full
+    # scan (the float32 -> float64 cast happens in the copy).
     p = np.array(p, dtype=np.float64, order="F")
     Tr = np.asarray(Tr_velo_to_cam, dtype=np.float64).reshape(3, 4)
     R0 = np.asarray(R0_rect, dtype=np.float64).reshape(3, 3)

@@ -30,8 +30,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as (H, W, 3) uint8 **RGB**. Raises KittiFormatError if it does not decode."""
     import cv2
 
-    # OpenCV >= 4.10 decodes straight to RGB (no BGR copy to reverse: 3-4 ms of a 1242 x 375
-    # frame); the same pixels either way.
+    # OpenCV >= 4.10 decodes straight to RGB (no BGR copy to reverse); the same pixels
+    # either way.
     rgb_flag = getattr(cv2, "IMREAD_COLOR_RGB", None)
     if rgb_flag is not None:
         return _imread(Path(path), rgb_flag, "image", " (not a valid PNG/JPEG?)")

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from augkit.geometry.camera import split_P
 from augkit.geometry.rays import keep_nearest
 
 
@@ -178,8 +179,7 @@ def render(meshes_cam, P2: np.ndarray, image_size, ground_y: float | None = None
     shade : (H, W) float in [0, 1] — |cos| between the hit face's normal and the ray (0: no mesh).
     """
     W, H = image_size
-    K = P2[:, :3]
-    t2 = np.linalg.solve(K, P2[:, 3])
+    K, t2 = split_P(P2)
     cam = -t2  # camera-2 centre in the rect frame
     tris, ids = _scene_tris(meshes_cam)
     hv = tris @ K.T + P2[:, 3]

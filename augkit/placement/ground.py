@@ -31,8 +31,8 @@ class GroundPlane:
 
     normal: tuple[float, float, float]
     offset: float
-    #: ``"lidar"`` (fitted) or ``"height"`` (given with ``--ground-height``).
     source: str
+    """``"lidar"`` (fitted) or ``"height"`` (given with ``--ground-height``)."""
     n_inliers: int = 0
     rms_m: float = 0.0
 

@@ -61,15 +61,15 @@ def heading_difference_deg(a, b) -> np.ndarray:
 class DatasetVehicles:
     """The labelled vehicles of every label file of a KITTI root (bottom centres, headings)."""
 
-    #: (N,) ``atan2(x, z)`` of each vehicle, rad.
     azimuth: np.ndarray
-    #: (N,) depth ``z``, m.
+    """(N,) ``atan2(x, z)`` of each vehicle, rad."""
     depth: np.ndarray
-    #: (N,) ``rotation_y`` modulo pi, rad.
+    """(N,) depth ``z``, m."""
     heading: np.ndarray
+    """(N,) ``rotation_y`` modulo pi, rad."""
     n_files: int
-    #: 16 hex digits over the vehicles read (for render_config.json).
     sha256: str
+    """16 hex digits over the vehicles read (for render_config.json)."""
 
     @staticmethod
     def from_root(root) -> "DatasetVehicles":
@@ -104,28 +104,28 @@ class MeshHeadings:
 
     heading: np.ndarray
     cum_weight: np.ndarray
-    #: Half-width of the uniform spread around a drawn heading, rad.
     spread: float
+    """Half-width of the uniform spread around a drawn heading, rad."""
 
 
 @dataclass(frozen=True, eq=False)
 class HeadingPrior:
     """The heading prior of one frame (see the module docstring)."""
 
-    #: ``labels`` or ``dataset``.
     source: str
-    #: (K,) prior headings modulo pi, rad.
+    """``labels`` or ``dataset``."""
     heading: np.ndarray
-    #: (K,) azimuth of each prior vehicle (weights of the ``dataset`` source), rad.
+    """(K,) prior headings modulo pi, rad."""
     azimuth: np.ndarray
-    #: Half-width of the spread around a prior heading, rad.
+    """(K,) azimuth of each prior vehicle (weights of the ``dataset`` source), rad."""
     spread: float
-    #: Largest viewpoint perturbation, rad (moves the ray).
+    """Half-width of the spread around a prior heading, rad."""
     perturb: float
-    #: (lo, hi) azimuth ``atan2(x, z)`` of the image's field of view, rad.
+    """Largest viewpoint perturbation, rad (moves the ray)."""
     fov: tuple[float, float]
-    #: Gaussian width of the ``dataset`` source's position weights, rad.
+    """(lo, hi) azimuth ``atan2(x, z)`` of the image's field of view, rad."""
     sigma: float = math.radians(10.0)
+    """Gaussian width of the ``dataset`` source's position weights, rad."""
 
     def for_mesh(self, alpha: float) -> MeshHeadings | None:
         """The prior headings a mesh of viewpoint ``alpha`` can take somewhere in the image

@@ -51,52 +51,52 @@ from augkit.placement.support import SupportConfig, footprint_points
 class PlacementConfig:
     """Sampling ranges and rejection thresholds of synthetic cars."""
 
-    #: Depth range of the car's bottom centre, m (``z`` in the rectified frame).
     depth_range: tuple[float, float] = (5.0, 45.0)
-    #: A car is placed no nearer than its source depth / this: its texture is the source
-    #: image's pixels, so a car seen at 40 m and put at 10 m is drawn with each texel 4 px wide
-    #: (blurred, Bayer noise magnified). None: anywhere in ``depth_range`` (the paper).
+    """Depth range of the car's bottom centre, m (``z`` in the rectified frame)."""
     max_magnification: float | None = 2.0
-    #: Largest perturbation of the source allocentric yaw, degrees (the paper: 10).
+    """A car is placed no nearer than its source depth / this: its texture is the source
+    image's pixels, so a car seen at 40 m and put at 10 m is drawn with each texel 4 px wide
+    (blurred, Bayer noise magnified). None: anywhere in ``depth_range`` (the paper)."""
     max_perturb_deg: float = 10.0
-    #: Largest truncation (part of the projected 3D box outside the image).
+    """Largest perturbation of the source allocentric yaw, degrees (the paper: 10)."""
     max_truncation: float = 0.3
-    #: Smallest height of the projected 2D box, px (KITTI's "hard" minimum is 25).
+    """Largest truncation (part of the projected 3D box outside the image)."""
     min_height_px: float = 25.0
-    #: Boxes (labelled and new) are grown by this on every side in the BEV overlap test, m.
+    """Smallest height of the projected 2D box, px (KITTI's "hard" minimum is 25)."""
     bev_margin_m: float = 0.3
-    #: Scene LIDAR points allowed inside the car's box (lifted ``ground_clearance_m`` off the road).
+    """Boxes (labelled and new) are grown by this on every side in the BEV overlap test, m."""
     max_points_inside: int = 5
-    #: Points this close above the road are road, not an obstacle, m.
+    """Scene LIDAR points allowed inside the car's box (lifted ``ground_clearance_m`` off the road)."""
     ground_clearance_m: float = 0.25
-    #: ``allow``: occlusion is rendered exactly; ``avoid``: the paper's occlusion-free placement.
+    """Points this close above the road are road, not an obstacle, m."""
     occlusion: Literal["allow", "avoid"] = "allow"
-    #: ``allow``: reject a car whose projected box covers more than this of a nearer-or-farther
-    #: labelled object's 2D box while being in front of it (it would hide it almost entirely).
+    """``allow``: occlusion is rendered exactly; ``avoid``: the paper's occlusion-free placement."""
     max_cover_labelled: float = 0.7
-    #: ``allow``: reject when more than this of the projected box has nearer scene depth
-    #: (standing above the road) — the car would be mostly hidden (exact test after rendering).
+    """``allow``: reject a car whose projected box covers more than this of a nearer-or-farther
+    labelled object's 2D box while being in front of it (it would hide it almost entirely)."""
     max_scene_occluded: float = 0.6
-    #: Exact test after rendering: fewest visible pixels of a new car.
+    """``allow``: reject when more than this of the projected box has nearer scene depth
+    (standing above the road) — the car would be mostly hidden (exact test after rendering)."""
     min_visible_px: int = 300
-    #: Exact test after rendering (``avoid``): largest occluded fraction of a new car.
+    """Exact test after rendering: fewest visible pixels of a new car."""
     avoid_max_occluded: float = 0.02
-    #: Tries per frame before giving up on the remaining cars. Tries are cheap (most end at the
-    #: first tests), and in a walled street most random rays meet a nearer surface: on the
-    #: bundled frames 60 tries gave 8-12 cars in 5 frames over seeds 0-3, 200 gave 12-14.
+    """Exact test after rendering (``avoid``): largest occluded fraction of a new car."""
     max_tries: int = 200
-    #: Heading prior (:mod:`augkit.placement.heading`): ``labels`` (the frame's vehicles, the
-    #: dataset's where it has none), ``dataset`` or ``none`` (the paper's uniform rays).
+    """Tries per frame before giving up on the remaining cars. Tries are cheap (most end at the
+    first tests), and in a walled street most random rays meet a nearer surface: on the
+    bundled frames 60 tries gave 8-12 cars in 5 frames over seeds 0-3, 200 gave 12-14."""
     heading_prior: str = "labels"
-    #: Half-width of the uniform spread around a prior heading, degrees.
+    """Heading prior (:mod:`augkit.placement.heading`): ``labels`` (the frame's vehicles, the
+    dataset's where it has none), ``dataset`` or ``none`` (the paper's uniform rays)."""
     heading_spread_deg: float = 5.0
-    #: Where along the ray (:mod:`augkit.placement.prior`): ``uniform`` (the paper's depth)
-    #: or ``labels`` (the labelled vehicles' bird's-eye density over ROOT).
+    """Half-width of the uniform spread around a prior heading, degrees."""
     placement_prior: str = "uniform"
-    #: The scan's support of the footprint (:mod:`augkit.placement.support`).
+    """Where along the ray (:mod:`augkit.placement.prior`): ``uniform`` (the paper's depth)
+    or ``labels`` (the labelled vehicles' bird's-eye density over ROOT)."""
     support: SupportConfig = SupportConfig()
-    #: ``--road-masks``: the smallest share of the footprint's projection on the road mask.
+    """The scan's support of the footprint (:mod:`augkit.placement.support`)."""
     min_on_road: float = 0.9
+    """``--road-masks``: the smallest share of the footprint's projection on the road mask."""
 
     def __post_init__(self):
         lo, hi = self.depth_range
@@ -126,21 +126,21 @@ class MeshChoice:
 
     index: int
     file: str
-    #: (3,) l, h, w (m) of the library record (the source label's box).
     dims_lhw: np.ndarray
-    #: Allocentric yaw of the source view (KITTI alpha), rad.
+    """(3,) l, h, w (m) of the library record (the source label's box)."""
     alpha: float
-    #: (2, 3) tight bounds of the mesh in its object frame (min, max), or None for the box of
-    #: ``dims_lhw``. The new label is the tight box, so it describes the rendered pixels.
+    """Allocentric yaw of the source view (KITTI alpha), rad."""
     bounds: np.ndarray | None = None
-    #: (z_min, z_max) of the body without side mirrors (KITTI's width convention), or None
-    #: for the tight bounds' z range.
+    """(2, 3) tight bounds of the mesh in its object frame (min, max), or None for the box of
+    ``dims_lhw``. The new label is the tight box, so it describes the rendered pixels."""
     body_z: tuple[float, float] | None = None
-    #: Depth ``z`` (m) of the source label box the texture was taken at, or None if unknown.
+    """(z_min, z_max) of the body without side mirrors (KITTI's width convention), or None
+    for the tight bounds' z range."""
     source_depth: float | None = None
-    #: 0-based position of the mesh's record in ``index.jsonl`` (the manifest's ``mesh_index``;
-    #: ``index`` is its position in the library the gate left), or None: ``index``.
+    """Depth ``z`` (m) of the source label box the texture was taken at, or None if unknown."""
     record: int | None = None
+    """0-based position of the mesh's record in ``index.jsonl`` (the manifest's ``mesh_index``;
+    ``index`` is its position in the library the gate left), or None: ``index``."""
 
     def nearest_depth(self, cfg: "PlacementConfig") -> float:
         """Nearest depth this mesh may be placed at: ``depth_range``'s near end, or the source
@@ -181,10 +181,10 @@ class Placement:
     scale: np.ndarray
     box2d: np.ndarray = field(repr=False)
     truncation: float = 0.0
-    #: The heading the prior asked for (rad, the branch the car takes), or None (no prior).
     heading_target: float | None = None
-    #: ``labels`` / ``dataset`` (the prior it came from), or None.
+    """The heading the prior asked for (rad, the branch the car takes), or None (no prior)."""
     heading_source: str | None = None
+    """``labels`` / ``dataset`` (the prior it came from), or None."""
 
     def to_json(self) -> dict:
         return {
@@ -426,7 +426,7 @@ def sort_points(points_rect, cfg: "PlacementConfig | None" = None, *, ground: Gr
             keep &= v >= cfg.ground_clearance_m - 0.1 - slope * (max_radius_m + 0.15) - 0.01
         p = p[keep]
     x = p[:, 0]
-    # The default (SIMD quick) sort is ~4x faster than the stable one; without ties in x its
+    # The default (SIMD quick) sort is faster than the stable one; without ties in x its
     # order is the one sorting order, the stable sort's; with ties, the stable sort.
     order = np.argsort(x)
     xs = x[order]

@@ -47,35 +47,35 @@ from augkit.placement.ground import GroundPlane
 class SupportConfig:
     """Thresholds of the support test (see the module docstring)."""
 
-    #: ``scan``: the test runs where a scan exists; ``none``: off (the paper's placement).
     mode: str = "scan"
-    #: A return this close to the road plane (m, either side) is road.
+    """``scan``: the test runs where a scan exists; ``none``: off (the paper's placement)."""
     ground_tol_m: float = 0.15
-    #: Returns at these heights above the road (m) block the view and the way.
+    """A return this close to the road plane (m, either side) is road."""
     obstacle_band_m: tuple[float, float] = (0.3, 2.5)
-    #: Azimuth bins of the first-obstacle profile, degrees.
+    """Returns at these heights above the road (m) block the view and the way."""
     az_bin_deg: float = 0.5
-    #: A footprint point this far (m) beyond its bin's first obstacle is behind it.
+    """Azimuth bins of the first-obstacle profile, degrees."""
     shadow_margin_m: float = 0.5
-    #: Smallest share of the footprint's sample points that must be observed (not shadowed).
+    """A footprint point this far (m) beyond its bin's first obstacle is behind it."""
     min_observed: float = 0.8
-    #: Footprint samples along the length and the width.
+    """Smallest share of the footprint's sample points that must be observed (not shadowed)."""
     sample_grid: tuple[int, int] = (5, 3)
-    #: Range rings (m from the scanner) for the expected road-return density.
+    """Footprint samples along the length and the width."""
     ring_edges_m: tuple[float, ...] = (3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 16.0, 19.0, 23.0, 27.0, 32.0, 38.0, 45.0,
                                        55.0, 70.0)
-    #: Azimuth sectors of the density estimate, degrees; only those inside the image's field of view.
+    """Range rings (m from the scanner) for the expected road-return density."""
     sector_deg: float = 2.0
-    #: The ring's density: this quantile of its observed sectors' densities.
+    """Azimuth sectors of the density estimate, degrees; only those inside the image's field of view."""
     density_quantile: float = 0.5
-    #: Footprint grown by this on every side for the count ("under and around"), m.
+    """The ring's density: this quantile of its observed sectors' densities."""
     grow_m: float = 0.5
-    #: Smallest ``returns / expected`` under and around the footprint ...
+    """Footprint grown by this on every side for the count ("under and around"), m."""
     min_support: float = 0.35
-    #: ... unless that few returns are not unlikely for a free road: a Poisson count with the
-    #: expected mean gives at most that many with at least this probability (far footprints
-    #: expect a handful of returns: 1 where 4 are expected is chance, 2 where 16 are is not).
+    """Smallest ``returns / expected`` under and around the footprint ..."""
     min_p_value: float = 0.05
+    """... unless that few returns are not unlikely for a free road: a Poisson count with the
+    expected mean gives at most that many with at least this probability (far footprints
+    expect a handful of returns: 1 where 4 are expected is chance, 2 where 16 are is not)."""
 
     def __post_init__(self):
         if self.mode not in ("scan", "none"):

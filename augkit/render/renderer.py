@@ -60,8 +60,8 @@ class RenderLayers:
     color: np.ndarray
     depth: np.ndarray
     instance: np.ndarray
-    #: (rows, cols) slices of the rendered window: every pixel outside it is background.
     window: tuple = (slice(None), slice(None))
+    """(rows, cols) slices of the rendered window: every pixel outside it is background."""
 
     @property
     def mask(self) -> np.ndarray:
@@ -354,7 +354,7 @@ class Renderer:
 
     def _remember(self, items, poses, P2, crop, layers) -> None:
         # A caller writing into the layers it got would change the pixels of later derived
-        # renders: make them read-only (free; a copy of the window would cost ~0.4 ms a render).
+        # renders: make them read-only (free, where a copy of the window would cost a copy a render).
         for a in (layers.color, layers.depth, layers.instance):
             a.flags.writeable = False
         self._recent.append(([(mesh, T.copy()) for (mesh, _), T in zip(items, poses)],
@@ -438,9 +438,9 @@ _PYRENDER_READ_BACK_SHA256 = "92add49c6ec8af869cc517c2f08c225d84fe5fbeeb5dbbcc15
 
 def _install_fast_read(pr, offscreen) -> bool:
     """Give this context's pyrender renderer a faster read-back: pyrender's
-    ``_read_main_framebuffer`` linearises the depth with boolean-index copies (~2 ms for a
-    900 x 200 window here); :func:`_read_main_framebuffer` does the same float32 arithmetic
-    on every pixel and zeroes the background after (0.85 ms), to the bit (tests compare).
+    ``_read_main_framebuffer`` linearises the depth with boolean-index copies;
+    :func:`_read_main_framebuffer` does the same float32 arithmetic on every pixel and zeroes
+    the background after (no copies), to the bit (tests compare).
     Only where pyrender's own method is the one it reproduces (its source hashes to
     ``_PYRENDER_READ_BACK_SHA256``: another pyrender release keeps its own read-back), on a
     framebuffer platform, not macOS (whose read-back also resizes). True if installed."""
@@ -521,7 +521,7 @@ _PROCESS_RENDERER: Renderer | None = None
 def get_renderer(width: int, height: int) -> Renderer:
     """The process-wide renderer (created on first use, resized when the image size changes).
 
-    One GL context per process: creating contexts is slow (~0.1-0.5 s) and leaks under some
+    One GL context per process: creating contexts is slow and leaks under some
     drivers; a worker process keeps this one for all its frames.
     """
     global _PROCESS_RENDERER

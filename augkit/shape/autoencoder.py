@@ -68,7 +68,7 @@ class Decoder(nn.Module):
     interpolation and then apply a 3x3x3 convolution (every output voxel sees the same weights:
     no checkerboard from them); the last, full-resolution stage stays a 4x4x4 stride-2
     transposed convolution to one channel (a 3x3x3 convolution of the 8 upsampled channels at
-    full resolution made a training step 8x slower on 2 CPU cores). ``kind="deconv"``: four
+    full resolution made a training step several times slower). ``kind="deconv"``: four
     transposed convolutions (format version 1 spaces).
 
     ``upconv`` decoders add a learned full-resolution template before the tanh, initialised to

@@ -9,8 +9,8 @@ the unit cube, ``n = (X - (0, -h/2, 0)) / (l, h, w)``, and ``tsdf[i, j, k]`` sam
 value at a voxel is its Euclidean distance (normalised units) to the scaled surface,
 clipped to ``+-truncation`` and divided by it, negative inside.
 
-How it is computed (numpy + scipy only, no ray-tracing library; ~0.4 s per car at the
-default 64 x 32 x 32 on one core, ~21 s at the paper's 256 x 128 x 128):
+How it is computed (numpy + scipy only, no ray-tracing library; ``bench/bench_tsdf.py`` times
+it at the default 64 x 32 x 32 and at the paper's 256 x 128 x 128):
 
 * **Surface samples.** Each triangle is sampled in rows parallel to its longest edge
   (:func:`surface_samples`), so the count follows the area, not the longest edge.
@@ -219,7 +219,7 @@ def unsigned_distance(
         Closest surface points (NaN where ``dist`` is ``inf``).
     """
     # Samples lie on a 2-D surface: median splits and shrunk node boxes (the defaults) made
-    # queries ~3x slower here. Querying far from the surface is slow too; callers pre-filter
+    # the queries slower. Querying far from the surface is slow too; callers pre-filter
     # with a band mask.
     tree = cKDTree(samples, balanced_tree=False, compact_nodes=False)
     d_s, i_s = tree.query(points, k=k, distance_upper_bound=max_distance)
@@ -332,7 +332,7 @@ def count_escapes(maps: FarDepthMaps, points: np.ndarray, which: np.ndarray | No
 
 def _project(cols: list[np.ndarray], basis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # Column-wise on purpose: ``points @ basis`` goes through multi-threaded BLAS, whose
-    # spinning threads made this 5x slower on a busy 2-core machine.
+    # spinning threads made this several times slower on a busy machine.
     x, y, z = cols
     return tuple(x * basis[0, k] + y * basis[1, k] + z * basis[2, k] for k in range(3))
 
@@ -522,8 +522,8 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 256) 
 
     The sign libigl's ``winding_number`` gives: about 1 inside a closed, consistently wound
     mesh, 0 outside; fractional for open shells and off for mixed winding. Kept as the
-    reference the ray vote is compared with (tests, ``bench/bench_tsdf.py``). Slow: about
-    1 s per 10^7 point-triangle pairs.
+    reference the ray vote is compared with (tests, ``bench/bench_tsdf.py``). Slow: its cost
+    grows with points x triangles.
 
     Parameters
     ----------

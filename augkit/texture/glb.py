@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from augkit.io import atomic_write_bytes
 from augkit.texture.texturing import TexturedMesh
 
 
@@ -58,13 +57,6 @@ def _amend_material(glb: bytes) -> bytes:
     text += b" " * (-len(text) % 4)  # JSON chunks are padded with spaces to 4 bytes
     body = struct.pack("<I4s", len(text), b"JSON") + text + rest
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
-
-
-def write_glb(path: str | os.PathLike, mesh: TexturedMesh) -> int:
-    """Write ``mesh`` as a GLB atomically; returns the number of bytes."""
-    data = glb_bytes(mesh)
-    atomic_write_bytes(path, data)
-    return len(data)
 
 
 def read_glb(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

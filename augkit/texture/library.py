@@ -186,7 +186,7 @@ def _check_record(rec: ShapeRecord, labels, label_path: Path, space, space_sha: 
         raise ValueError(f"latent has {len(rec.latent)} values, the shape space {space_path} has {space.latent_dim}")
     if rec.space_sha256 != space_sha:
         raise ValueError(f"the latent lives in shape space {rec.space_sha256!r}, not in {space_path} ({space_sha}); "
-                         "pass the space annotate-shapes used with --space")
+                         "pass the space annotate-shapes used with --shape-space")
 
 
 def _mesh_frame(job: dict) -> list:
