@@ -63,6 +63,10 @@ class RenderError(AugkitError, ValueError):
     """render / build-dataset cannot run on this input (OUT inside ROOT, bad shard, settings that disagree with OUT)."""
 
 
+class OptionError(AugkitError, ValueError):
+    """A command-line value shared by several commands is malformed (``--frames``, ``--shard``)."""
+
+
 class TrainConfigError(AugkitError, ValueError):
     """A trainer config or checkpoint does not fit (unknown key, wrong type, another model's checkpoint)."""
 

@@ -104,7 +104,6 @@ def _run(name, cfg, lib, root, tmp, frames, evaluate_clock):
             e2e.append(time.perf_counter() - t0)
             stages.update(t)
             recs.append(rec)
-            (out / ".render" / f"{fid}.json").unlink()
             for sub, ext in D._OUTPUTS:
                 (out / "training" / sub / f"{fid}.{ext}").unlink(missing_ok=True)
     return recs, np.array(e2e), stages

@@ -127,7 +127,6 @@ def _in_process(root, lib, cfg, frames, tmp, bare_repeat: int = 1):
             n_cars.append(len(rec["cars"]))
             for k, v in t.items():
                 stages[k] = stages.get(k, 0.0) + v
-            (out / ".render" / f"{fid}.json").unlink()
             # As in a fresh run, the next rep writes new files (renaming over an existing file
             # makes ext4 flush it first: 1-3 ms a file that a real run does not pay).
             for sub, ext in D._OUTPUTS:

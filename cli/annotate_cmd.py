@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.executor_opts import cli_executor, executor_options
+
 
 @click.command("annotate-shapes")
 @click.option("--kitti", "root", required=True, type=click.Path(file_okay=False),
@@ -22,6 +24,7 @@ import click
 @click.option("--preview", "preview_dir", type=click.Path(file_okay=False), default=None,
               help="Write a preview PNG per frame (silhouettes over masks, bird's-eye view).")
 @click.option("--refine", is_flag=True, help="Follow the greedy search with gradient steps.")
+@executor_options
 def annotate_shapes(root, out_path, space_path, masks_dir, frames, classes, workers, seed, export_dir, preview_dir,
                     refine) -> None:
     """Fit a shape latent to every labelled car (greedy search from every median; LIDAR + mask)."""
@@ -33,8 +36,9 @@ def annotate_shapes(root, out_path, space_path, masks_dir, frames, classes, work
         if p is not None:
             check_writable(p)
 
-    from augkit.annotate.pipeline import AnnotateConfig, annotate_frames, parse_frame_ids
+    from augkit.annotate.pipeline import AnnotateConfig, annotate_frames
     from augkit.errors import AnnotateError
+    from augkit.kitti import parse_frame_ids
 
     names = tuple(c.strip() for c in classes.split(",") if c.strip())
     if not names:
@@ -43,7 +47,8 @@ def annotate_shapes(root, out_path, space_path, masks_dir, frames, classes, work
     ids = parse_frame_ids(frames, root)
     cfg = AnnotateConfig(classes=names, refine=refine)
     recs = annotate_frames(root, ids, out_path, space_path=space_path, cfg=cfg, seed=seed, workers=workers,
-                           masks_dir=masks_dir, export_dir=export_dir, preview_dir=preview_dir)
+                           masks_dir=masks_dir, export_dir=export_dir, preview_dir=preview_dir,
+                           executor=cli_executor(workers))
     ok = sum(r["quality"]["ok"] for r in recs)
     dt = time.perf_counter() - t0
     click.echo(f"{len(recs)} instances from {len(ids)} frames ({ok} ok) in {dt:.1f} s; wrote {out_path}")

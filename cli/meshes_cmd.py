@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.executor_opts import cli_executor, executor_options
+
 
 @click.command("extract-meshes")
 @click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
@@ -25,6 +27,7 @@ import click
 @click.option("--contact-sheet", "sheet_png", type=click.Path(dir_okay=False), default=None,
               help="PNG: every mesh re-rendered at its source viewpoint beside its image crop; meshes render's "
                    "default quality gate leaves out are framed in red, with the reason.")
+@executor_options
 def extract_meshes(kitti_root, shapes_path, out_dir, space_path, old_space_path, min_quality, masks_dir, workers,
                    sheet_png) -> None:
     """Texture every selected car of SHAPES.jsonl from its image and write the mesh library."""
@@ -44,7 +47,7 @@ def extract_meshes(kitti_root, shapes_path, out_dir, space_path, old_space_path,
         click.echo(f"augkit: skipped {e}", err=True)
 
     res = extract_library(kitti_root, shapes_path, out_dir, space_path=space_path, min_quality=min_quality,
-                          workers=workers, masks_dir=masks_dir, on_error=report)
+                          workers=workers, masks_dir=masks_dir, on_error=report, executor=cli_executor(workers))
     cov = {k: sum(e["coverage"][k] for e in res.entries) / len(res.entries) for k in ("seen", "mirrored", "filled")}
     from augkit.texture.grading import DEFAULT_GATE
 

@@ -6,6 +6,8 @@ import os
 
 import click
 
+from cli.executor_opts import cli_executor, executor_options
+
 
 def _quiet_blas() -> None:
     # numpy's BLAS starts a thread per core for every small matrix product (points @ R.T);
@@ -178,6 +180,7 @@ def _with_common(f):
               help="Scene depth maps (KITTI depth PNGs NNNNNN.png) instead of LIDAR completion.")
 @_shading_options
 @_lidar_options
+@executor_options
 @_with_common
 def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, workers, frames, occlusion, preview,
            ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
@@ -185,16 +188,16 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
     _quiet_blas()
     _check_out(kitti_root, out_dir)
-    from augkit.annotate.pipeline import parse_frame_ids
-    from augkit.augment import parse_shard, render_dataset
-    from augkit.kitti import resolve_root
+    from augkit.augment import render_dataset
+    from augkit.kitti import parse_frame_ids
+    from augkit.pipeline.runner import parse_shard
 
     k, n = parse_shard(shard)
     cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
                   min_mesh_quality=min_mesh_quality, **placement)
-    ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
+    ids = parse_frame_ids(frames)
     s = render_dataset(kitti_root, meshlib, out_dir, cfg=cfg, seed=seed, workers=workers, shard=(k, n), frames=ids,
-                       depth_dir=depth_dir, preview=preview, **_lidar_kwargs())
+                       depth_dir=depth_dir, preview=preview, executor=cli_executor(workers), **_lidar_kwargs())
     click.echo(_summary(s, "render"))
     from augkit.augment.meshlib import MeshLibrary
 
@@ -212,22 +215,22 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
               help="Shape space (default: the bundled one).")
 @_shading_options
 @_lidar_options
+@executor_options
 @_with_common
 def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, frames, occlusion, preview,
                       ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
                       min_mesh_quality, **placement) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
-    _quiet_blas()
-    _check_out(kitti_root, out_dir)
-    from augkit.annotate.pipeline import parse_frame_ids
+    _quiet_blas()  # (build_dataset resolves --kitti and checks --out, once, before any stage)
     from augkit.augment.build import build_dataset
-    from augkit.kitti import resolve_root
+    from augkit.kitti import parse_frame_ids
 
     cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
                   min_mesh_quality=min_mesh_quality, **placement)
-    ids = parse_frame_ids(frames, resolve_root(kitti_root)) if frames else None
+    ids = parse_frame_ids(frames)
     s = build_dataset(kitti_root, out_dir, cfg=cfg, seed=seed, workers=workers, frames=ids, space_path=space_path,
-                      preview=preview, echo=lambda m: click.echo(m, err=True), **_lidar_kwargs())
+                      preview=preview, echo=lambda m: click.echo(m, err=True), executor=cli_executor(workers),
+                      **_lidar_kwargs())
     click.echo(_summary(s, "build-dataset"))
 
 

@@ -40,7 +40,7 @@ def train(data_roots, out_dir, config_file, preset, max_iters, seed, shapes_file
 @click.option("--checkpoint", required=True, type=click.Path(dir_okay=False), help="checkpoint.pt of augkit train.")
 @click.option("--data", "data_root", required=True, type=click.Path(file_okay=False), help="KITTI-layout root (image_2 and calib needed).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder for NNNNNN.txt predictions (16 columns).")
-@click.option("--frames", default=None, help="Comma-separated frame ids (default: all).")
+@click.option("--frames", default=None, help="Comma-separated frame ids or a split file (default: all).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch CPU threads (1 is fastest on a shared, loaded CPU).")
 @click.option("--oracle-lidar-depth", is_flag=True,
@@ -55,7 +55,9 @@ def predict(checkpoint, data_root, out_dir, frames, device, threads, oracle_lida
     from augkit.train.infer import predict as run
 
     torch.set_num_threads(threads)
-    ids = [f.strip() for f in frames.split(",") if f.strip()] if frames else None
+    from augkit.kitti import parse_frame_ids
+
+    ids = parse_frame_ids(frames)
     s = run(checkpoint, data_root, out_dir, frames=ids, device=device, oracle_lidar_depth=oracle_lidar_depth)
     tag = " (ORACLE LIDAR DEPTH ablation)" if oracle_lidar_depth else ""
     click.echo(f"{s.frames} frames, {s.detections} detections in {s.seconds:.1f} s ({s.frames / max(s.seconds, 1e-9):.2f} img/s){tag}; wrote {s.out_dir}")

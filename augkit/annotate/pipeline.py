@@ -278,27 +278,31 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
 # --------------------------------------------------------------------------------------
 _WORKER: dict = {}
 
-def _worker_init(space_path: str):
-    import torch
+def _worker_init(space):
+    """``space``: the shape space's path (a worker process loads it) or, in this process, the
+    space already loaded."""
+    if isinstance(space, (str, os.PathLike)):
+        import torch
 
-    torch.set_num_threads(DECODE_THREADS)
-    from augkit.shape.space import ShapeSpace
+        torch.set_num_threads(DECODE_THREADS)
+        from augkit.shape.space import ShapeSpace
 
-    _WORKER["space"] = decoding_space(ShapeSpace.load(space_path))
+        space = decoding_space(ShapeSpace.load(space))
+    _WORKER["space"] = space
 
 
 def _frame_job(args):
+    """One frame: fit its instances still to do, write their meshes / preview, return their records."""
+    from augkit.errors import AugkitError
+    from augkit.pipeline.runner import Done
+
     root, fid, cfg, seed, sha, masks_dir, skip, export_dir, preview_dir = args
     try:
         fits = annotate_frame(_WORKER["space"], root, fid, cfg, seed=seed, sha=sha, masks_dir=masks_dir, skip=skip)
         _write_outputs(root, fid, fits, export_dir, preview_dir)
-    except Exception as e:  # noqa: BLE001 — carried to the parent, re-raised there
-        from augkit.errors import AugkitError
-
-        if isinstance(e, AugkitError):
-            return ("error", str(e))
-        raise
-    return ("ok", [f.record for f in fits])
+    except AugkitError as e:
+        raise AnnotateError(str(e)) from None  # (one picklable class for the parent)
+    return [Done(f"{fid}_{f.record['label_index']}", record_line(f.record), f.record) for f in fits]
 
 
 def _write_outputs(root, fid, fits, export_dir, preview_dir):
@@ -315,14 +319,13 @@ def _write_outputs(root, fid, fits, export_dir, preview_dir):
         draw_preview(root, fid, fits, Path(preview_dir) / f"{fid}.png")
 
 
-def _check_masks(root, frame_ids, masks_dir: Path) -> None:
-    """Read every given mask once before any fitting, so a bad one fails the run up front."""
+def _check_masks(r: Path, frame_ids, masks_dir: Path) -> None:
+    """Read every given mask once before any fitting, so a bad one fails the run up front
+    (``r``: the resolved KITTI root)."""
     import cv2
 
     from augkit.kitti import read_label, read_mask
-    from augkit.kitti.dataset import resolve_root
 
-    r = resolve_root(root)
     for fid in frame_ids:
         p = masks_dir / f"{fid}.png"
         if not p.is_file():
@@ -332,11 +335,9 @@ def _check_masks(root, frame_ids, masks_dir: Path) -> None:
         read_mask(p, size, len(read_label(r / "label_2" / f"{fid}.txt", with_score=False)))
 
 
-def _selected_instances(root, frame_ids, classes) -> dict[str, list[int]]:
+def _selected_instances(r: Path, frame_ids, classes) -> dict[str, list[int]]:
     from augkit.kitti import read_label
-    from augkit.kitti.dataset import resolve_root
 
-    r = resolve_root(root)
     out = {}
     for fid in frame_ids:
         labels = read_label(r / "label_2" / f"{fid}.txt", with_score=False)
@@ -346,7 +347,7 @@ def _selected_instances(root, frame_ids, classes) -> dict[str, list[int]]:
 
 def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: AnnotateConfig = AnnotateConfig(),
                     seed: int = 0, workers: int = 1, masks_dir=None, export_dir=None, preview_dir=None,
-                    progress: bool = True) -> list[dict]:
+                    progress: bool = True, executor=None) -> list[dict]:
     """Fit every selected instance of ``frame_ids`` and write SHAPES.jsonl to ``out_path``.
 
     Resumable: records already in ``out_path`` (or in its ``.partial`` journal) are kept and
@@ -366,14 +367,19 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     masks_dir : folder of ``mask_2``-format PNGs (``NNNNNN.png``); frames without one derive masks.
     export_dir : write ``NNNNNN_K.ply`` fitted meshes (canonical object frame, metres) there.
     preview_dir : write ``NNNNNN.png`` previews there.
+    executor : :mod:`augkit.pipeline.executors` executor (default: ``LocalExecutor(workers)``).
 
     Returns
     -------
     list of records (dicts), in file order.
     """
+    from augkit.kitti import resolve_root
+    from augkit.pipeline.executors import LocalExecutor
+    from augkit.pipeline.runner import LineJournal, open_settings, run_items
     from augkit.resources import bundled_space_path
     from augkit.shape.space import ShapeSpace
 
+    root = resolve_root(root)
     space_path = Path(bundled_space_path() if space_path is None else space_path)
     space = decoding_space(ShapeSpace.load(space_path))
     # Fail now, not in a worker, when the weights do not fit the latent size.
@@ -393,8 +399,6 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     wanted = _selected_instances(root, frame_ids, set(cfg.classes))
     if masks_dir is not None:
         _check_masks(root, frame_ids, masks_dir)
-    import json
-
     settings = run_settings(cfg, seed=seed, space_sha=sha, masks_dir=masks_dir)
     spath = settings_path(out_path)
     done: dict[tuple[str, int], dict] = {}
@@ -408,13 +412,8 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
                 if len(rec.latent) != space.latent_dim:
                     raise AnnotateError(f"{rec.where}: latent of size {len(rec.latent)}, the space has {space.latent_dim}")
                 done[rec.key] = rec.raw
-    if out_path.is_file() or journal.is_file():
-        # Records kept from an earlier run must have been made as this run would make them.
-        check_settings(spath, settings)
-    from augkit.io import atomic_write_text
-
-    wrote_settings = not spath.is_file()
-    atomic_write_text(spath, json.dumps(settings, indent=1, sort_keys=True) + "\n")
+    # Records kept from an earlier run must have been made as this run would make them.
+    wrote_settings = open_settings(spath, settings, prior=out_path.is_file() or journal.is_file(), error=AnnotateError)
     # Rewrite the journal with only complete lines, then append as frames finish.
     write_shapes(journal, (done[k] for k in sorted(done)))
     jobs = []
@@ -423,40 +422,27 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
         if todo:
             skip = frozenset(k for k in wanted[fid] if (fid, k) in done)
             jobs.append((str(root), fid, cfg, seed, sha, masks_dir, skip, export_dir, preview_dir))
+    n_all = sum(len(v) for v in wanted.values())
     n_todo = sum(len(wanted[j[1]]) - len(j[6]) for j in jobs)
-    from tqdm import tqdm
 
-    bar = tqdm(total=n_todo, desc="annotate-shapes", unit="inst", disable=not progress)
-    fd = os.open(journal, os.O_WRONLY | os.O_APPEND)
+    def keep(d) -> None:
+        done[(d.value["frame"], d.value["label_index"])] = d.value
+
+    lines = LineJournal(journal)
+    lines.start()
     try:
-        def consume(results):
-            for kind, payload in results:
-                if kind == "error":
-                    raise AnnotateError(payload)
-                for rec in payload:
-                    done[(rec["frame"], rec["label_index"])] = rec
-                    # One write per whole line: a kill never leaves half a record.
-                    os.write(fd, record_line(rec).encode("utf-8"))
-                    bar.update(1)
-        if workers <= 1 or len(jobs) <= 1:
-            _WORKER["space"] = space
-            consume(_frame_job(j) for j in jobs)
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_worker_init, initargs=(str(space_path),)) as pool:
-                consume(pool.imap(_frame_job, jobs))
+        run_items(_frame_job, jobs, journal=lines, executor=executor or LocalExecutor(workers), init=_worker_init,
+                  init_args=(str(space_path),), local_init_args=(space,), on_done=keep, ordered=True,
+                  desc="annotate-shapes", unit="inst", total=n_all, initial=n_all - n_todo, progress=progress,
+                  shared=[p for p in (out_path.parent, export_dir, preview_dir) if p is not None])
     except BaseException:
-        os.close(fd)
-        bar.close()
-        if journal.stat().st_size == 0:
-            journal.unlink(missing_ok=True)  # nothing finished: leave nothing behind
+        lines.close()
+        if lines.is_empty():
+            lines.remove()  # nothing finished: leave nothing behind
             if wrote_settings and not out_path.exists():
                 spath.unlink(missing_ok=True)
         raise
-    os.close(fd)
-    bar.close()
+    lines.close()
     keys = [(fid, k) for fid in frame_ids for k in wanted[fid]]
     recs = [done[k] for k in keys]
     write_shapes(out_path, recs)
@@ -486,43 +472,6 @@ def settings_path(out_path) -> Path:
     """``<out>.settings.json``: the settings of the records in ``<out>`` (and its journal)."""
     out_path = Path(out_path)
     return out_path.with_name(out_path.name + ".settings.json")
-
-
-def check_settings(path: Path, mine: dict) -> None:
-    """Raise :class:`AnnotateError` naming every key whose recorded value differs from ``mine``."""
-    import json
-
-    try:
-        theirs = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise AnnotateError(f"{path}: missing, so the records beside it have unknown settings; "
-                            "use another --out (or delete the old records)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise AnnotateError(f"{path}: not a settings file ({e})") from None
-    if not isinstance(theirs, dict):
-        raise AnnotateError(f"{path}: not a settings file (a JSON {type(theirs).__name__})")
-    diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    if diff:
-        shown = ", ".join(f"{k} was {theirs.get(k)!r}, now {mine.get(k)!r}" for k in diff[:6])
-        more = f" and {len(diff) - 6} more" if len(diff) > 6 else ""
-        raise AnnotateError(f"{path}: the records beside it were made with other settings ({shown}{more}); "
-                            "use another --out or the same settings")
-
-
-def parse_frame_ids(spec: str | None, root) -> list[str]:
-    """``--frames``: None (every frame of the root), a comma-separated list, or a split file."""
-    from augkit.kitti import list_frames, read_split
-
-    if spec is None:
-        return list_frames(root)
-    p = Path(spec)
-    if p.is_file():
-        return [str(x) for x in read_split(p)]
-    ids = [s.strip() for s in spec.split(",") if s.strip()]
-    bad = [s for s in ids if not s.isdigit()]
-    if bad or not ids:
-        raise AnnotateError(f"--frames: expected comma-separated frame ids or a split file, got {spec!r}")
-    return [f"{int(s):06d}" for s in ids]
 
 
 def with_weights(cfg: AnnotateConfig, **fit_overrides) -> AnnotateConfig:

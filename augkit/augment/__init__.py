@@ -3,7 +3,7 @@ depth test, labels (new cars and updated real ones), masks, depth, the resumable
 (:func:`render_dataset`) and the one-command pipeline (:func:`build_dataset`)."""
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
-from augkit.augment.dataset import RenderSummary, parse_shard, render_dataset
+from augkit.augment.dataset import RenderSummary, render_dataset
 
 __all__ = ["AugmentConfig", "AugmentedFrame", "Augmenter", "FrameInputs", "augment_frame", "RenderSummary",
-           "parse_shard", "render_dataset"]
+           "render_dataset"]

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -39,26 +38,9 @@ import numpy as np
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.errors import KittiFormatError, RenderError
 from augkit.io import atomic_path, atomic_write_text, sha256_16
+from augkit.pipeline.runner import Done, FileJournal, Overlap, clean_temporaries, open_settings, run_items, shard_frames
 
 _RECORDS = ".render"
-
-
-def parse_shard(spec: str | None) -> tuple[int, int]:
-    """``--shard K/N`` (1 <= K <= N) -> ``(K, N)``; None -> ``(1, 1)``."""
-    if spec is None:
-        return 1, 1
-    parts = str(spec).split("/")
-    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
-        raise RenderError(f"--shard must be K/N with whole numbers 1 <= K <= N, got {spec!r}")
-    k, n = int(parts[0]), int(parts[1])
-    if not 1 <= k <= n:
-        raise RenderError(f"--shard {spec}: need 1 <= K <= N (shard K of N), got K = {k}, N = {n}")
-    return k, n
-
-
-def shard_frames(frames: list[str], k: int, n: int) -> list[str]:
-    """Frames of shard ``k`` of ``n``: every n-th of the sorted list, starting at the k-th."""
-    return sorted(frames)[k - 1::n]
 
 
 def check_out_dir(root: Path, out: Path) -> None:
@@ -96,45 +78,24 @@ _OUTPUTS = (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne
             ("mask_2", "png"), ("planes", "txt"))
 
 
-def _check_settings(out: Path, settings: dict, frames: list[str], redo: bool) -> None:
-    """Compare with the settings OUT was made with: equal -> resume; different -> error, or
-    with ``redo`` start over (records, manifest and the outputs of frames no longer asked
-    for are removed; the others are overwritten as they are redone)."""
-    path = out / "render_config.json"
-    text = json.dumps(settings, indent=1, sort_keys=True) + "\n"
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            old = None
-        if old == settings:
-            return
-        diff = sorted(k for k in settings if old is None or old.get(k) != settings[k])
-        if not redo:
-            raise RenderError(f"{out} holds a run with other settings (differs in {', '.join(diff)}); "
-                              f"use another --out or delete it")
-        keep = set(frames)
-        for rec in sorted((out / _RECORDS).glob("[0-9]*.json")):
-            if rec.stem not in keep:
-                for sub, ext in _OUTPUTS:
-                    (out / "training" / sub / f"{rec.stem}.{ext}").unlink(missing_ok=True)
-                (out / "preview" / f"{rec.stem}.png").unlink(missing_ok=True)
-            rec.unlink()
-        for p in (out / "manifest.jsonl", out / "ImageSets" / "train.txt", out / "preview" / "histogram.png"):
-            p.unlink(missing_ok=True)
-    atomic_write_text(path, text)
+def _start_over(out: Path, frames: list[str]) -> None:
+    """build-dataset's answer to OUT made with other settings: the records, the manifest and
+    the outputs of frames no longer asked for are removed (the others are overwritten as they
+    are redone)."""
+    keep = set(frames)
+    for rec in sorted((out / _RECORDS).glob("[0-9]*.json")):
+        if rec.stem not in keep:
+            for sub, ext in _OUTPUTS:
+                (out / "training" / sub / f"{rec.stem}.{ext}").unlink(missing_ok=True)
+            (out / "preview" / f"{rec.stem}.png").unlink(missing_ok=True)
+        rec.unlink()
+    for p in (out / "manifest.jsonl", out / "ImageSets" / "train.txt", out / "preview" / "histogram.png"):
+        p.unlink(missing_ok=True)
 
 
-def _clean_temporaries(out: Path) -> int:
-    """Remove the temporary files a killed run left (``.NAME.XXXX.tmp.EXT`` of atomic_path)."""
-    n = 0
-    for d in [out / "training" / s for s in ("image_2", "label_2", "calib", "velodyne", "depth_2", "mask_2", "planes")] + \
-             [out / _RECORDS, out / "preview", out, out / "ImageSets"]:
-        if d.is_dir():
-            for p in d.glob(".*.tmp*"):
-                p.unlink(missing_ok=True)
-                n += 1
-    return n
+def _temporary_folders(out: Path) -> list[Path]:
+    """Where a killed run can leave temporary files."""
+    return [out / "training" / sub for sub, _ in _OUTPUTS] + [out / _RECORDS, out / "preview", out, out / "ImageSets"]
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -171,14 +132,9 @@ _STATE: dict = {}
 
 
 def _init_worker(meshlib, cfg: AugmentConfig, root: str, out: str, seed: int, depth_dir, preview: bool,
-                 threads: int | None, lidar=None, planes: bool = False) -> None:
-    if threads:
-        # llvmpipe and OpenCV each start a thread per core; with one worker per core that is
-        # oversubscription. The user's own settings win.
-        os.environ.setdefault("LP_NUM_THREADS", str(threads))
-        import cv2
-
-        cv2.setNumThreads(threads)
+                 lidar=None, planes: bool = False) -> None:
+    """The state of :func:`process_frame` in this process (a worker's threads are set by the
+    runner, :func:`augkit.pipeline.runner.set_threads`)."""
     from augkit.augment.meshlib import MeshLibrary
 
     # In-process runs hand over the library they validated (its meshes are loaded already).
@@ -261,9 +217,10 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
 
     ``writer``: a ``concurrent.futures`` executor; the PNG encoding and file writing then run
     there (overlapping the next frame) and the returned record carries the future as
-    ``"_written"`` (the caller must wait for it). The frame's record file is still written
-    last, after its other files. ``prepared``: :func:`prepare_frame`'s result (or a future
-    of it) when the caller read the frame ahead.
+    ``"_written"`` (the caller must wait for it; its result is the complete record). The
+    frame's record (``OUT/.render/``) is not written here: the runner journals it once the
+    frame's files are written. ``prepared``: :func:`prepare_frame`'s result (or a future of
+    it) when the caller read the frame ahead.
     """
     from augkit.augment.png import encode_png
     from augkit.render import get_renderer
@@ -283,7 +240,7 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
     t3 = time.perf_counter()
     rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
 
-    def write() -> None:
+    def write() -> dict:
         from augkit.augment.lidar import frame_outputs
 
         # The scan (--lidar resim) and the road plane: here, so that with a writer thread the
@@ -313,22 +270,36 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
             from augkit.augment.preview import draw_before_after
 
             draw_before_after(frame, res, out / "preview" / f"{frame_id}.png")
-        # The record last: a frame is done when its record exists.
-        atomic_write_text(out / _RECORDS / f"{frame_id}.json", json.dumps(rec, sort_keys=True) + "\n")
         t["write"] = t.get("write", 0.0) + time.perf_counter() - tw
+        return rec
 
     t["load"] = t.get("load", 0.0) + dt_load
     t["depth_completion"] = t.get("depth_completion", 0.0) + dt_depth
     t["scene"] = t.get("scene", 0.0) + dt_scene
     t["augment_total"] = t.get("augment_total", 0.0) + t3 - t2
     if writer is None:
-        write()
-        return rec
+        return write()
     return {**rec, "_written": writer.submit(write)}
 
 
-def _job(frame_id: str) -> tuple[str, dict]:
-    return frame_id, process_frame(frame_id)
+def _done(frame_id: str, rec: dict) -> list[Done]:
+    # The frame's record, journaled last: a frame is done when OUT/.render/NNNNNN.json exists.
+    return [Done(frame_id, json.dumps(rec, sort_keys=True) + "\n", rec)]
+
+
+def _job(frame_id: str) -> list[Done]:
+    return _done(frame_id, process_frame(frame_id))
+
+
+def _overlapped(frame_id: str, prepared, writer):
+    written = process_frame(frame_id, writer=writer, prepared=prepared)["_written"]
+    # (the writes complete the record, with the resimulated scan's fields: the future's result)
+    return written, lambda: _done(frame_id, written.result())
+
+
+#: render's in-process pipeline: frame i + 1 is read (and its depth completed) on a reader
+#: thread and frame i - 1's PNGs encoded and written on a writer thread while frame i renders.
+_OVERLAP = Overlap(prepare_frame, _overlapped)
 
 
 # -- the run --------------------------------------------------------------------------------
@@ -350,7 +321,7 @@ class RenderSummary:
 def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
                    workers: int = 1, shard: tuple[int, int] = (1, 1), frames: list[str] | None = None,
                    depth_dir=None, preview: bool = False, progress: bool = True,
-                   redo_if_changed: bool = False, lidar=None, planes: bool = False) -> RenderSummary:
+                   redo_if_changed: bool = False, lidar=None, planes: bool = False, executor=None) -> RenderSummary:
     """Render an augmented KITTI set into ``out`` (see the module docstring for the layout).
 
     Parameters
@@ -369,6 +340,7 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
         start over instead of failing (build-dataset, whose library grows with its frames).
     lidar : :class:`augkit.augment.lidar.LidarConfig` (default: resimulated returns, ``mode="resim"``).
     planes : write ``training/planes/NNNNNN.txt`` (the road plane) for frames that have one.
+    executor : :mod:`augkit.pipeline.executors` executor (default: ``LocalExecutor(workers)``).
 
     Raises
     ------
@@ -388,6 +360,10 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
         raise RenderError(f"shard must satisfy 1 <= K <= N, got {k}/{n}")
     if workers < 1:
         raise RenderError(f"--workers must be >= 1, got {workers}")
+    if executor is None:
+        from augkit.pipeline.executors import LocalExecutor
+
+        executor = LocalExecutor(workers)
     all_frames = sorted(set(frames if frames is not None else list_frames(root)))
     if not all_frames:
         raise RenderError(f"{root}: no frames to render")
@@ -424,55 +400,21 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     if vehicles is not None:
         settings["label_vehicles"] = {"sha256": vehicles.sha256, "n": len(vehicles), "files": vehicles.n_files}
     out.mkdir(parents=True, exist_ok=True)
-    _check_settings(out, settings, all_frames, redo_if_changed)
-    _clean_temporaries(out)
+    open_settings(out / "render_config.json", settings, prior=(out / "render_config.json").is_file(),
+                  error=RenderError, on_change=(lambda: _start_over(out, all_frames)) if redo_if_changed else None)
+    clean_temporaries(_temporary_folders(out))
     mine = shard_frames(all_frames, k, n)
     rec_dir = out / _RECORDS
-    done_before = [f for f in mine if (rec_dir / f"{f}.json").is_file()]
+    journal = FileJournal(rec_dir)
+    done_before = [f for f in mine if journal.has(f)]
     todo = [f for f in mine if f not in set(done_before)]
 
-    init = (str(library.root), cfg, str(root), str(out), int(seed), None if depth_dir is None else str(depth_dir),
-            bool(preview))
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(mine), initial=len(done_before), unit="frame", desc="render", disable=not progress,
-               dynamic_ncols=True)
-    results = []
-    try:
-        if workers == 1 or len(todo) <= 1:
-            from concurrent.futures import ThreadPoolExecutor
-
-            _init_worker(library, *init[1:], None, lidar, planes)
-            # One writer thread (frame i's PNGs are encoded while frame i + 1 is computed) and
-            # one reader thread (frame i + 1 is read and its depth completed meanwhile).
-            with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(1) as reader:
-                pending = []
-                ahead = reader.submit(prepare_frame, todo[0]) if todo else None
-                for i, f in enumerate(todo):
-                    cur = ahead
-                    ahead = reader.submit(prepare_frame, todo[i + 1]) if i + 1 < len(todo) else None
-                    rec = process_frame(f, writer=writer, prepared=cur)
-                    pending.append(rec.pop("_written"))
-                    results.append(rec)
-                    while len(pending) > 1 or (pending and pending[0].done()):
-                        pending.pop(0).result()
-                        bar.update()
-                for fut in pending:
-                    fut.result()
-                    bar.update()
-        else:
-            import multiprocessing as mp
-
-            threads = max(1, (os.cpu_count() or 1) // workers)
-            # Spawned children read these when they import numpy (see cli/render_cmd.py).
-            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-            ctx = mp.get_context("spawn")  # forking a process that holds a GL context hangs
-            with ctx.Pool(min(workers, len(todo)), initializer=_init_worker, initargs=(*init, threads, lidar, planes)) as pool:
-                for _, rec in pool.imap_unordered(_job, todo):
-                    results.append(rec)
-                    bar.update()
-    finally:
-        bar.close()
+    init = (cfg, str(root), str(out), int(seed), None if depth_dir is None else str(depth_dir), bool(preview), lidar,
+            planes)
+    # In this process the library validated above is handed over (its meshes are loaded).
+    run_items(_job, todo, journal=journal, executor=executor, init=_init_worker, init_args=(str(library.root), *init),
+              local_init_args=(library, *init), overlap=_OVERLAP, desc="render", unit="frame", total=len(mine),
+              initial=len(done_before), progress=progress, shared=out)
 
     complete = all((rec_dir / f"{f}.json").is_file() for f in all_frames)
     if complete:

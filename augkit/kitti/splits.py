@@ -32,3 +32,28 @@ def read_split(path: str | os.PathLike) -> list[str]:
 def write_split(path: str | os.PathLike, ids) -> None:
     """Write frame ids (ints or strings) one per line, zero-padded to 6 digits, atomically."""
     atomic_write_text(path, "".join(f"{int(i):06d}\n" for i in ids))
+
+
+def parse_frame_ids(spec: str | None, root: str | os.PathLike | None = None, *, option: str = "--frames") -> list[str] | None:
+    """A ``--frames`` value -> 6-digit frame ids: a split file (:func:`read_split`) or a
+    comma-separated list (``4,000008``). None: every frame of ``root``
+    (:func:`~augkit.kitti.list_frames`), or None when no root is given (the caller's default).
+
+    Raises :class:`~augkit.errors.OptionError` (one line) for anything else; a malformed
+    split file is a :class:`~augkit.errors.KittiFormatError` naming its line.
+    """
+    from augkit.errors import OptionError
+
+    if spec is None:
+        if root is None:
+            return None
+        from augkit.kitti.dataset import list_frames
+
+        return list_frames(root)
+    p = Path(spec)
+    if p.is_file():
+        return read_split(p)
+    ids = [s.strip() for s in str(spec).split(",") if s.strip()]
+    if not ids or not all(s.isdigit() for s in ids):
+        raise OptionError(f"{option}: expected comma-separated frame ids or a split file, got {spec!r}")
+    return [f"{int(s):06d}" for s in ids]

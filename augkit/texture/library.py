@@ -190,14 +190,18 @@ def _check_record(rec: ShapeRecord, labels, label_path: Path, space, space_sha: 
 
 
 def _mesh_frame(job: dict) -> list:
-    """Texture the selected records of one frame; returns [(position, entry dict | RecordError)]."""
+    """Texture the selected records of one frame: writes their GLBs and returns one
+    :class:`~augkit.pipeline.runner.Done` per record, valued ``(position, entry dict |
+    RecordError)``; a mesh's journal text is its resume state (the runner writes
+    ``MESHLIB/.work/NNNNNN_K.json`` after the GLB: a state file always names a complete mesh)."""
     from augkit.errors import EmptyIsosurfaceError, KittiFormatError
     from augkit.kitti import load_frame
     from augkit.texture.glb import glb_bytes
     from augkit.texture.texturing import texture_mesh
     from augkit.texture.visibility import object_rasters, occluder_map
     from augkit.augment.lidar import reflectance_fields
-    from augkit.io import atomic_write_bytes, atomic_write_text
+    from augkit.io import atomic_write_bytes
+    from augkit.pipeline.runner import Done
 
     targets: list[tuple[int, ShapeRecord, str]] = job["targets"]
     frame_recs: list[ShapeRecord] = job["frame_records"]
@@ -208,7 +212,7 @@ def _mesh_frame(job: dict) -> list:
     results = []
 
     def fail(pos, rec, reason):
-        results.append((pos, RecordError(rec.where, reason, rec.frame, rec.label_index)))
+        results.append(Done(rec.stem, None, (pos, RecordError(rec.where, reason, rec.frame, rec.label_index))))
 
     files = [kitti_dir / "image_2" / f"{fid}.png", kitti_dir / "calib" / f"{fid}.txt",
              kitti_dir / "label_2" / f"{fid}.txt"]
@@ -272,17 +276,16 @@ def _mesh_frame(job: dict) -> list:
         glb_path = out_dir / entry["file"]
         atomic_write_bytes(glb_path, data)
         state = {"key": key, "glb_sha256": hashlib.sha256(data).hexdigest(), "entry": entry}
-        # The state is written after the GLB: a state file always names a complete mesh.
-        atomic_write_text(out_dir / ".work" / f"{rec.stem}.json", _json_line(state) + "\n")
-        results.append((pos, entry))
+        results.append(Done(rec.stem, _json_line(state) + "\n", (pos, entry)))
     return results
 
 
-def _reusable(out_dir: Path, rec: ShapeRecord, key: str) -> dict | None:
-    state_path = out_dir / ".work" / f"{rec.stem}.json"
+def _reusable(out_dir: Path, journal, rec: ShapeRecord, key: str) -> dict | None:
+    """The index entry of a mesh an earlier run made from the same inputs (its resume state in
+    ``journal`` has this input key and its GLB the recorded SHA-256), else None."""
+    state = journal.read(rec.stem)
     try:
-        state = json.loads(state_path.read_text(encoding="utf-8"))
-        if state.get("key") != key:
+        if not isinstance(state, dict) or state.get("key") != key:
             return None
         glb = out_dir / state["entry"]["file"]
         if not glb.is_file() or sha256_file(glb) != state["glb_sha256"]:
@@ -295,7 +298,8 @@ def _reusable(out_dir: Path, rec: ShapeRecord, key: str) -> dict | None:
 def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLike, out_dir: str | os.PathLike, *,
                     space_path: str | os.PathLike | None = None, min_quality: Literal["ok", "all"] = "ok",
                     workers: int = 1, cfg: TextureConfig = TextureConfig(), masks_dir: str | os.PathLike | None = None,
-                    progress: bool = True, on_error: Callable[[RecordError], None] | None = None) -> LibraryResult:
+                    progress: bool = True, on_error: Callable[[RecordError], None] | None = None,
+                    executor=None) -> LibraryResult:
     """Build (or complete) a mesh library from SHAPES.jsonl.
 
     Parameters
@@ -314,6 +318,7 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         own mask's pixels (besides the depth tests). Frames without one use the depth tests alone.
     progress : show a tqdm bar.
     on_error : called with each :class:`RecordError` as it is found (the CLI prints them).
+    executor : :mod:`augkit.pipeline.executors` executor (default: ``LocalExecutor(workers)``).
 
     Returns
     -------
@@ -360,6 +365,10 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
     by_frame: dict[str, list[ShapeRecord]] = {}
     for r in records:
         by_frame.setdefault(r.frame, []).append(r)
+    from augkit.pipeline.runner import FileJournal, clean_temporaries, run_items
+
+    clean_temporaries([out_dir / "meshes", out_dir / ".work", out_dir])
+    journal = FileJournal(out_dir / ".work")
     entries: dict[int, dict] = {}
     fails: dict[int, RecordError] = {}
     jobs = []
@@ -372,7 +381,7 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         todo = []
         for pos, r in items:
             key = _input_key(r, by_frame[fid], files, space_sha, cfg)
-            done = _reusable(out_dir, r, key)
+            done = _reusable(out_dir, journal, r, key)
             if done is not None:
                 entries[pos] = done
                 n_reused += 1
@@ -383,36 +392,22 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
                          "out_dir": str(out_dir), "space_path": str(space_path), "space_sha": space_sha, "cfg": cfg,
                          "masks_dir": None if masks_dir is None else str(masks_dir)})
 
-    from tqdm import tqdm
+    def collect(d) -> None:
+        pos, out = d.value
+        if isinstance(out, RecordError):
+            from tqdm import tqdm
 
-    bar = tqdm(total=len(selected), initial=n_reused, unit="mesh", desc="extract-meshes", disable=not progress,
-               dynamic_ncols=True)
-
-    def collect(res):
-        for pos, out in res:
-            if isinstance(out, RecordError):
-                fails[pos] = out
-                with tqdm.external_write_mode():
-                    report(out)
-            else:
-                entries[pos] = out
-        bar.update(len(res))
-
-    try:
-        if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                collect(_mesh_frame(job))
+            fails[pos] = out
+            with tqdm.external_write_mode():
+                report(out)
         else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
+            entries[pos] = out
 
-            # spawn: a worker must never inherit a GL context or torch's thread pool by fork.
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
-                futs = [ex.submit(_mesh_frame, job) for job in jobs]
-                for fut in as_completed(futs):
-                    collect(fut.result())
-    finally:
-        bar.close()
+    from augkit.pipeline.executors import LocalExecutor
+
+    run_items(_mesh_frame, jobs, journal=journal, executor=executor or LocalExecutor(workers), on_done=collect,
+              desc="extract-meshes", unit="mesh", total=len(selected), initial=n_reused, progress=progress,
+              shared=out_dir)
 
     ordered = [entries[p] for p in sorted(entries)]
     all_errors = errors + [fails[p] for p in sorted(fails)]
