@@ -11,18 +11,17 @@ tests do not race a polling loop.
 Planted bugs, each run once and seen to fail the test named (then reverted):
 
 * ``FileJournal.has`` true for every key once the journal folder exists (a resume skips frames
-  never rendered): test_render_killed_mid_run_resumes_to_the_same_bytes (no 000008 outputs,
-  "0 done before" is not "1 done before");
-* ``LineJournal.start`` dropping the kept lines (``kept_text`` ignored, the file truncated): the
-  killed annotate run's record is refitted, not kept:
-  test_annotate_killed_mid_frame_resumes_to_the_same_records (the kept record's marker is gone);
+  never rendered): test_render_killed_mid_run_resumes_to_the_same_bytes (the resume fails,
+  000008 has no record);
+* ``LineJournal.add`` buffering the line instead of one ``os.write`` per record (lost at the
+  kill): test_annotate_killed_mid_frame_resumes_to_the_same_records (the journal is empty);
 * ``settings_mismatch`` without the flattening of nested settings (it names ``config``, with the
   whole config dict twice): test_resume_with_other_settings_is_refused_naming_the_key;
 * ``shard_frames`` off by one (``sorted(frames)[k::n]``):
-  test_shards_and_workers_give_the_bytes_of_one_run (shard 2/2 empty, frame 000001 never done);
+  test_shards_and_workers_give_the_bytes_of_one_run (even the one-shard reference misses a frame);
 * render's in-process overlap journaling the record it had before the writes completed it
   (the resimulated scan's fields missing): test_shards_and_workers_give_the_bytes_of_one_run
-  (``--workers 2`` differs from ``--workers 1`` in the records).
+  (``--workers 2`` differs from the in-process run in the records).
 """
 
 from __future__ import annotations
@@ -63,11 +62,17 @@ def _render(meshlib, out, *extra, env=None):
                 "--frames", FRAMES, *extra, env=env)
 
 
+def _render_here(meshlib, out, **kw):
+    """The same run in this process (the CLI's defaults are AugmentConfig's)."""
+    from augkit.augment import render_dataset
+
+    return render_dataset(KITTI_ROOT, meshlib, out, seed=5, frames=FRAMES.split(","), progress=False, **kw)
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory, meshlib, renderer):  # noqa: F811
     out = tmp_path_factory.mktemp("ref") / "out"
-    r = _render(meshlib, out)
-    assert r.returncode == 0, r.stderr
+    assert _render_here(meshlib, out).complete
     recs = [json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()]
     assert [x["frame"] for x in recs] == FRAMES.split(",") and sum(len(x["cars"]) for x in recs) > 0
     return out
@@ -103,18 +108,18 @@ def test_resume_with_other_settings_is_refused_naming_the_key(reference, meshlib
 
 @pytest.mark.render
 def test_shards_and_workers_give_the_bytes_of_one_run(reference, meshlib, tmp_path):
+    from augkit.pipeline.executors import LocalExecutor
+    from augkit.pipeline.runner import parse_shard
+
     ref = _tree(reference)
     out = tmp_path / "shards"
-    r = _render(meshlib, out, "--shard", "2/2")
-    assert r.returncode == 0, r.stderr
+    assert not _render_here(meshlib, out, shard=parse_shard("2/2")).complete
     assert sorted(p.name for p in (out / ".render").iterdir()) == ["000008.json"]
     assert not (out / "manifest.jsonl").exists()  # the manifest waits for every shard
-    r = _render(meshlib, out, "--shard", "1/2")
-    assert r.returncode == 0, r.stderr
+    assert _render_here(meshlib, out, shard=parse_shard("1/2")).complete
     assert _tree(out) == ref
     out2 = tmp_path / "w2"
-    r = _render(meshlib, out2, "--workers", "2")
-    assert r.returncode == 0, r.stderr
+    assert _render_here(meshlib, out2, executor=LocalExecutor(2)).complete
     assert _tree(out2) == ref
 
 
@@ -128,8 +133,10 @@ def test_annotate_killed_mid_frame_resumes_to_the_same_records(tmp_path):
     def run(out, env=None):
         return _cli("annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000004", env=env)
 
+    from augkit.annotate.pipeline import annotate_frames
+
     ref = tmp_path / "ref.jsonl"
-    assert run(ref).returncode == 0
+    annotate_frames(KITTI_ROOT, ["000004"], ref, progress=False)
     out = tmp_path / "S.jsonl"
     r = run(out, env={"AUGKIT_TEST_CRASH_AFTER": "1"})
     assert r.returncode == -9, (r.returncode, r.stderr)
