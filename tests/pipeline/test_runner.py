@@ -153,3 +153,31 @@ def test_annotate_killed_mid_frame_resumes_to_the_same_records(tmp_path):
     assert marked in got  # kept, not refitted
     assert [without_seconds(x) for x in got] == [without_seconds(x) for x in want]
     assert not journal.exists()
+
+
+def _no_ray_cli(*args):
+    """The CLI as on an install without the 'cluster' extra (ray cannot be imported)."""
+    code = "import sys; sys.modules['ray'] = None; from cli.main import main; main()"
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("command", ["annotate-shapes", "extract-meshes", "render", "build-dataset"])
+def test_executor_options_bad_use_is_one_line(command, tmp_path):
+    """--executor ray without Ray: the project's missing-extra line naming 'cluster', exit 2; and
+    --ray-address without --executor ray: one usage line. Nothing written in either case.
+    Planted bug: cli_executor without its Ray check (the executor's own ImportError message
+    instead of the extra line) fails the first assertion."""
+    out = tmp_path / "o"
+    args = {"annotate-shapes": ["--out", str(out / "S.jsonl")],
+            "extract-meshes": ["--shapes", str(REPO / "data" / "missing.jsonl"), "--out", str(out)],
+            "render": ["--meshes", str(tmp_path), "--out", str(out)],
+            "build-dataset": ["--out", str(out)]}[command]
+    r = _no_ray_cli(command, "--kitti", str(KITTI_ROOT), *args, "--executor", "ray")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == (f"augkit: error: augkit {command} needs the 'cluster' extra (no module named 'ray'): "
+                                "pip install 'augkit[cluster]'"), r.stderr
+    r = _cli(command, "--kitti", str(KITTI_ROOT), *args, "--ray-address", "localhost:6379")
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "--ray-address needs --executor ray" in err[0], r.stderr
+    assert not out.exists()
