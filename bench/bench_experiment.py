@@ -53,7 +53,7 @@ def smoke() -> None:
                "--device", "cpu"]
         print("== the whole command:", " ".join(cmd[3:]).replace(str(tmp), "TMP"))
         t = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO,
+        r = subprocess.run(cmd, check=False, capture_output=True, text=True, cwd=REPO,
                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         wall = time.perf_counter() - t
         if r.returncode != 0:

@@ -34,16 +34,22 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from augkit.experiment.arms import ARMS, arm_config, scaled_preset, uses_synthetic
 from augkit.experiment.errors import ExperimentError
-from augkit.experiment.splits import Split, check_frames_present, resolve_split, velodyne_note
+from augkit.experiment.splits import (
+    Split,
+    check_frames_present,
+    resolve_split,
+    velodyne_note,
+)
 from augkit.io import atomic_write_text, check_writable, sha256_file
 
 __all__ = ["AblationSummary", "library_sources", "run_ablation"]
@@ -75,6 +81,14 @@ def _fmt_s(s: float) -> str:
     return f"{s / 3600:.1f} h"
 
 
+def _eta(spent: list[float], left: int, elapsed: float = 0.0) -> str:
+    """The ETA of the ``left`` runs (the current one included, ``elapsed`` into it): the mean time of
+    the runs finished in this session times ``left``."""
+    if not spent:
+        return "ETA after the first run"
+    return f"ETA {_fmt_s(sum(spent) / len(spent) * left - elapsed)} for {left} run(s)"
+
+
 def hash_frames(kitti_dir: Path, ids, *, progress: bool = False, desc: str = "hash") -> str:
     """sha256 (16 hex) over every present file of :data:`FRAME_FILES` of the frames, in id order."""
     from tqdm import tqdm
@@ -95,8 +109,9 @@ def git_commit() -> dict:
     if not (here / ".git").exists():
         return {"commit": None, "dirty": None}
     try:
-        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=20)
-        st = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], check=False, capture_output=True,
+                             text=True, timeout=20)
+        st = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], check=False,
                             capture_output=True, text=True, timeout=20)
     except (OSError, subprocess.TimeoutExpired):
         return {"commit": None, "dirty": None}
@@ -106,19 +121,18 @@ def git_commit() -> dict:
 
 
 def library_sources(aug_dir: Path) -> dict[str, list[str]]:
-    """Source frames of the build's annotation (SHAPES.jsonl) and mesh library (MESHLIB/index.jsonl)."""
-    out = {}
-    for key, path in (("shapes", aug_dir / "SHAPES.jsonl"), ("meshlib", aug_dir / "MESHLIB" / "index.jsonl")):
-        frames = set()
-        if path.is_file():
-            for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-                if line.strip():
-                    try:
-                        frames.add(str(json.loads(line)["frame"]))
-                    except (ValueError, KeyError, TypeError):
-                        raise ExperimentError(f"{path}:{n}: not a record with a 'frame' field") from None
-        out[key] = sorted(frames)
-    return out
+    """Source frames of the build's annotation (SHAPES.jsonl) and mesh library (MESHLIB/index.jsonl),
+    read through the contracts' readers (augkit.formats)."""
+    from augkit.formats.meshlib import read_index
+    from augkit.formats.shapes import read_shapes
+
+    shapes = {r.frame for r in read_shapes(aug_dir / "SHAPES.jsonl")}
+    meshes = set()
+    for r in read_index(aug_dir / "MESHLIB"):
+        if not isinstance(r.raw.get("frame"), str):
+            raise ExperimentError(f"{r.where}: mesh record names no source frame ('frame')")
+        meshes.add(r.raw["frame"])
+    return {"shapes": sorted(shapes), "meshlib": sorted(meshes)}
 
 
 def _link_train_view(kitti_dir: Path, view: Path, ids) -> None:
@@ -181,10 +195,10 @@ def _evaluate_run(kitti_dir: Path, pred_dir: Path, val_ids) -> dict:
         raise ExperimentError(f"{pred_dir}: no prediction for {len(missing)} val frames ({', '.join(missing[:5])})")
     ap = evaluate_labels(gt, pred, ["Car"])["Car"]
     bins = recall_by_bins(gt, pred, cls="Car", difficulty=RECALL_DIFFICULTY, min_iou=0.5)
-    rec = {k: {"edges": [None if not b.edges[i] < float("inf") else float(b.edges[i]) for i in range(len(b.edges))],
+    rec = {k: {"edges": [None if math.isinf(e) else float(e) for e in b.edges],
                "labels": b.labels, "quantity": b.quantity, "n_gt": [int(x) for x in b.n_gt],
                "n_recalled": [int(x) for x in b.n_recalled],
-               "recall": [None if not (x == x) else round(float(x), 6) for x in b.recall]} for k, b in bins.items()}
+               "recall": [None if math.isnan(x) else round(float(x), 6) for x in b.recall]} for k, b in bins.items()}
     return {"ap": ap, "recall": rec, "n_val": len(val_ids)}
 
 
@@ -198,7 +212,7 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
     from augkit.kitti import resolve_root
 
     t_start = time.perf_counter()
-    say = lambda m: echo(f"ablation: {m}")  # noqa: E731
+    say = lambda m: echo(f"ablation: {m}")
     arms, seeds = tuple(arms), tuple(int(s) for s in seeds)
     if not arms or not seeds:
         raise ExperimentError("ablation needs at least one arm and one seed")
@@ -309,17 +323,17 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
             say(f"{tag}: done before")
             continue
         left = sum(1 for j in jobs[k - 1:] if j not in done)
-        eta = f"ETA {_fmt_s(sum(spent) / len(spent) * left)} for {left} run(s)" if spent else "ETA after the first run"
         cfg = arm_config(base, a, s)
         rd = run_dir(a, s)
         data = [view] + ([aug] if uses_synthetic(a) else [])
         shapes = [aug / "SHAPES.jsonl"]
-        say(f"{tag}: train {cfg.max_iters} iterations on {'train + augmented' if uses_synthetic(a) else 'train'} frames "
-            f"({'per-term losses' if a == 'baseline' else f'lifting loss from iteration {cfg.lift_warmup_iters}'}); {eta}")
+        loss = "per-term losses" if a == "baseline" else f"lifting loss from iteration {cfg.lift_warmup_iters}"
+        say(f"{tag}: train {cfg.max_iters} iterations on {'train + augmented' if uses_synthetic(a) else 'train'} "
+            f"frames ({loss}); {_eta(spent, left)}")
         t0 = time.perf_counter()
         ts = train(data, rd / "train", cfg, device=device, resume=True, shapes_files=shapes, progress=progress, threads=threads)
         t1 = time.perf_counter()
-        say(f"{tag}: predict {len(sp.val)} val frames")
+        say(f"{tag}: predict {len(sp.val)} val frames; {_eta(spent, left, t1 - t0)}")
         ps = predict(ts.checkpoint, kitti_dir, rd / "pred", frames=list(sp.val), device=device, progress=progress)
         t2 = time.perf_counter()
         ev = _evaluate_run(kitti_dir, rd / "pred", sp.val)

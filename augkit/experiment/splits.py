@@ -34,7 +34,7 @@ class Split:
 
     def digest(self) -> dict:
         """sha256 (16 hex) of each id list, as written one id per line: what a resume compares."""
-        h = lambda ids: hashlib.sha256("".join(f"{i}\n" for i in ids).encode()).hexdigest()[:16]  # noqa: E731
+        h = lambda ids: hashlib.sha256("".join(f"{i}\n" for i in ids).encode()).hexdigest()[:16]
         return {"name": self.name, "n_train": len(self.train), "n_val": len(self.val),
                 "train_sha256": h(self.train), "val_sha256": h(self.val)}
 

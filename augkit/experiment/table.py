@@ -75,11 +75,12 @@ def table_markdown(table: dict) -> str:
     n = len(table["seeds"])
     spread = (f"mean ± sample standard deviation over {n} seeds ({', '.join(map(str, table['seeds']))})" if n > 1
               else f"one seed ({table['seeds'][0]}): no spread")
-    lines = [f"# Ablation: {table['class']} on the {s['split']['name']} split "
-             f"({s['split']['n_train']} train / {s['split']['n_val']} val frames)", "",
-             f"Preset `{s['preset']}`, {s['max_iters']} iterations per run, device `{s['device']}`; augmented set: "
+    title = (f"# Ablation: {table['class']} on the {s['split']['name']} split "
+             f"({s['split']['n_train']} train / {s['split']['n_val']} val frames)")
+    intro = (f"Preset `{s['preset']}`, {s['max_iters']} iterations per run, device `{s['device']}`; augmented set: "
              f"up to {s['num_cars']} cars per train frame from a mesh library of the train frames. AP in percent "
-             f"(official KITTI protocol, augkit.eval), {spread}.", ""]
+             f"(official KITTI protocol, augkit.eval), {spread}.")
+    lines = [title, "", intro, ""]
 
     def paper_table(r):
         head = "| Arm | BEV Easy | BEV Moderate | BEV Hard | 3D Easy | 3D Moderate | 3D Hard |"
@@ -99,8 +100,8 @@ def table_markdown(table: dict) -> str:
             for arm, t in ap.items():
                 lines.append(f"| {arm} | " + " | ".join(_cell(t[iou][r][m][d]) for m in METRICS for d in DIFFICULTIES) + " |")
             lines.append("")
-    lines += ["Recall per depth and orientation bin (every labelled val car, BEV IoU > 0.5): `recall.png`; "
-              "every run's config, commit and data hashes: `runs.jsonl`.", ""]
+    lines += [("Recall per depth and orientation bin (every labelled val car, BEV IoU > 0.5): `recall.png`; "
+               "every run's config, commit and data hashes: `runs.jsonl`."), ""]
     return "\n".join(lines)
 
 

@@ -63,7 +63,7 @@ def _cmd(exp, split, *extra):
 def reference(split, tmp_path_factory):
     exp = tmp_path_factory.mktemp("ref") / "EXP"
     t = time.perf_counter()
-    r = subprocess.run(_cmd(exp, split), capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600)
+    r = subprocess.run(_cmd(exp, split), check=False, capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     return exp, r.stderr, time.perf_counter() - t
 
@@ -138,7 +138,7 @@ def test_kill_and_resume_gives_the_same_table(reference, split, tmp_path):
     assert p.returncode == -signal.SIGKILL
     assert not (exp / "table.json").exists() and runs.read_text().count("\n") == 1
     first = runs.read_text()
-    r = subprocess.run(_cmd(exp, split, "--resume"), capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600)
+    r = subprocess.run(_cmd(exp, split, "--resume"), check=False, capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "[1/2] baseline seed 0: done before" in r.stderr and "build: done before" in r.stderr
     assert runs.read_text().startswith(first)  # the finished run was not redone

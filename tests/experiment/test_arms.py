@@ -18,7 +18,13 @@ import numpy as np
 import pytest
 
 from augkit.experiment import ExperimentError
-from augkit.experiment.arms import ARMS, CPU_SMOKE_MAX_ITERS, arm_config, parse_arms, scaled_preset
+from augkit.experiment.arms import (
+    ARMS,
+    CPU_SMOKE_MAX_ITERS,
+    arm_config,
+    parse_arms,
+    scaled_preset,
+)
 from augkit.train.config import paper_gpu
 from tests.conftest import KITTI_ROOT
 
@@ -49,7 +55,7 @@ def _terms_at_last_iteration(cfg):
     from augkit.train.trainer import build_model
 
     torch.set_num_threads(1)
-    ref = [r for r in list_frame_refs([KITTI_ROOT]) if r.frame_id == "000008"][0]
+    ref = next(r for r in list_frame_refs([KITTI_ROOT]) if r.frame_id == "000008")
     sample = load_sample(ref, cfg, np.random.default_rng(0), train=True)
     model = build_model(cfg)
     _, terms = compute_losses(model, [sample], collate([sample]), cfg.max_iters - 1, np.random.default_rng(1))

@@ -21,7 +21,12 @@ import sys
 import pytest
 
 from augkit.experiment import ExperimentError
-from augkit.experiment.splits import bundled_split_dir, check_frames_present, resolve_split, velodyne_note
+from augkit.experiment.splits import (
+    bundled_split_dir,
+    check_frames_present,
+    resolve_split,
+    velodyne_note,
+)
 from augkit.kitti import resolve_root
 from tests.conftest import KITTI_PARTIAL, KITTI_ROOT, REPO
 
@@ -45,7 +50,7 @@ def test_split_lists_are_in_the_wheel_layout(tmp_path):
     for name in ("setup.py", "pyproject.toml", "MANIFEST.in", "README.md"):
         shutil.copy(REPO / name, src / name)
     lib = tmp_path / "lib"
-    r = subprocess.run([sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)], cwd=src,
+    r = subprocess.run([sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)], check=False, cwd=src,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     for f in ("train.txt", "val.txt", "PROVENANCE.md"):
@@ -55,7 +60,7 @@ def test_split_lists_are_in_the_wheel_layout(tmp_path):
             "s = resolve_split('chen')\n"
             "print(len(s.train), len(s.val), s.train_file)\n")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AUGKIT_DATA")}
-    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", code], check=False, cwd=tmp_path, capture_output=True, text=True,
                        env={**env, "PYTHONPATH": str(lib)})
     assert r.returncode == 0, r.stderr
     n_train, n_val, path = r.stdout.split()

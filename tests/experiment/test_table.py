@@ -21,7 +21,12 @@ import numpy as np
 import pytest
 
 from augkit.eval import evaluate_labels, read_eval_labels, recall_by_bins
-from augkit.experiment.table import aggregate, plot_arms_recall, table_markdown, write_table
+from augkit.experiment.table import (
+    aggregate,
+    plot_arms_recall,
+    table_markdown,
+    write_table,
+)
 from augkit.kitti import Labels
 from tests.conftest import REPO
 
