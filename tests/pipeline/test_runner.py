@@ -35,6 +35,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import FRAMES as FRAMES_ALL
 from tests.conftest import KITTI_ROOT, REPO
 from tests.render.conftest import renderer  # noqa: F401  (skips without offscreen GL)
 
@@ -180,4 +181,29 @@ def test_executor_options_bad_use_is_one_line(command, tmp_path):
     assert r.returncode == 2, r.stderr
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and "--ray-address needs --executor ray" in err[0], r.stderr
+    assert not out.exists()
+
+
+def test_one_frames_parser_for_every_command(tmp_path):
+    """--frames of annotate-shapes, render, build-dataset and predict: one parser
+    (augkit.kitti.parse_frame_ids), one message (render's used to be annotate's AnnotateError,
+    predict's its own split on commas, unpadded). Known answers: '4, 000008' is frames 000004
+    and 000008, a split file is its lines. Planted bug: the ids not zero-padded
+    (``return ids``) fails the first assertion."""
+    from augkit.errors import OptionError
+    from augkit.kitti import parse_frame_ids
+
+    assert parse_frame_ids("4, 000008") == ["000004", "000008"]
+    split = tmp_path / "val.txt"
+    split.write_text("000002\n8\n")
+    assert parse_frame_ids(str(split)) == ["000002", "000008"]
+    assert parse_frame_ids(None) is None and parse_frame_ids(None, KITTI_ROOT) == list(FRAMES_ALL)
+    with pytest.raises(OptionError):
+        parse_frame_ids("4,x")
+    want = "augkit: error: --frames: expected comma-separated frame ids or a split file, got '4,x'"
+    out = tmp_path / "o"
+    for args in (["render", "--kitti", str(KITTI_ROOT), "--meshes", str(tmp_path), "--out", str(out)],
+                 ["predict", "--checkpoint", str(tmp_path / "c.pt"), "--data", str(KITTI_ROOT), "--out", str(out)]):
+        r = _cli(*args, "--frames", "4,x")
+        assert r.returncode == 2 and r.stderr.strip() == want, (args[0], r.stderr)
     assert not out.exists()
