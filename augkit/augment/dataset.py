@@ -37,6 +37,7 @@ import numpy as np
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.errors import KittiFormatError, RenderError
+from augkit.formats.manifest import read_frame_record, record_text, write_manifest
 from augkit.io import atomic_path, atomic_write_text, sha256_16
 from augkit.pipeline.runner import Done, FileJournal, Overlap, clean_temporaries, open_settings, run_items, shard_frames
 
@@ -284,7 +285,7 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
 
 def _done(frame_id: str, rec: dict) -> list[Done]:
     # The frame's record, journaled last: a frame is done when OUT/.render/NNNNNN.json exists.
-    return [Done(frame_id, json.dumps(rec, sort_keys=True) + "\n", rec)]
+    return [Done(frame_id, record_text(rec), rec)]
 
 
 def _job(frame_id: str) -> list[Done]:
@@ -419,9 +420,9 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     complete = all((rec_dir / f"{f}.json").is_file() for f in all_frames)
     if complete:
         _finish(out, all_frames, preview)
-    recs = [json.loads((rec_dir / f"{f}.json").read_text()) for f in mine]
-    return RenderSummary(out, len(mine), len(done_before), sum(r["status"] == "augmented" for r in recs),
-                         sum(r["status"] != "augmented" for r in recs), sum(len(r["cars"]) for r in recs),
+    recs = [read_frame_record(rec_dir / f"{f}.json") for f in mine]
+    return RenderSummary(out, len(mine), len(done_before), sum(r.augmented for r in recs),
+                         sum(not r.augmented for r in recs), sum(len(r.cars) for r in recs),
                          complete, time.perf_counter() - t_start)
 
 
@@ -429,8 +430,7 @@ def _finish(out: Path, frames: list[str], preview: bool) -> None:
     """manifest.jsonl and ImageSets/train.txt, in frame order (the same bytes for any shard)."""
     from augkit.kitti import write_split
 
-    lines = [(out / _RECORDS / f"{f}.json").read_text() for f in frames]
-    atomic_write_text(out / "manifest.jsonl", "".join(lines))
+    write_manifest(out / "manifest.jsonl", [read_frame_record(out / _RECORDS / f"{f}.json") for f in frames])
     write_split(out / "ImageSets" / "train.txt", frames)
     if preview:
         from augkit.augment.preview import draw_histograms
