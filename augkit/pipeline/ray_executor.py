@@ -105,7 +105,8 @@ def _check_token(path: str, token: str) -> None:
     if seen != token:
         raise RayExecutorError(
             f"{p.parent} is not visible from the Ray worker on {socket.gethostname()} (a file written there by the "
-            "driver is missing): --executor ray needs the output folder on a filesystem every node mounts at the same path")
+            "driver is missing): --executor ray needs the output folder on a filesystem every node mounts at the "
+            "same path")
 
 
 def _write_token(folder: Path) -> tuple[str, str]:
@@ -162,9 +163,9 @@ class RayExecutor:
             raise RayExecutorError(f"--workers {self.workers} but the Ray cluster has {cpus:g} CPUs")
 
     def check_shared(self, path) -> None:
-        """Before the next :meth:`map`'s first job, every worker must see ``path`` (a folder the
-        jobs write): it reads a token file this process writes there, or the map fails with a
-        :class:`RayExecutorError`."""
+        """From the next :meth:`map` on, before its first job, every worker must see ``path`` (a
+        folder the jobs write, or a file in it): each worker reads a token file this process has
+        just written there (then removed), or the map fails with a :class:`RayExecutorError`."""
         self._shared.append(Path(path))
 
     def map(self, job: Callable[[Any], Any], items: Iterable[Any], *, init: Callable[..., None] | None = None,

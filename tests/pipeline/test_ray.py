@@ -9,16 +9,18 @@ Planted bugs, each run once and seen to fail the test named (then reverted):
   test_init_runs_once_per_worker_process (a count above 1);
 * ``map_unordered`` used when ``ordered``: test_results_in_item_order_and_errors_as_the_job_raised
   (the calibrations come back in finishing order; 40 items of unequal cost);
-* the job's exception re-raised as a ``RuntimeError`` of its traceback (Ray's own error, no
-  ``_pack``): test_results_in_item_order_and_errors_as_the_job_raised and
-  test_job_error_is_one_line_at_the_cli (a multi-line message, exit 1);
+* the job's exception left to Ray (``_Worker.run`` catching nothing but ZeroDivisionError):
+  test_results_in_item_order_and_errors_as_the_job_raised (a RayExecutorError, not the
+  KittiFormatError) and test_job_error_is_one_line_at_the_cli (one line, but Ray's
+  ``RayTaskError(KittiFormatError): ray::_Worker.run() (pid=...)`` instead of ``calib/000004.txt:3``);
 * the token check skipped (``_check_token`` returning at once):
   test_output_folder_not_visible_from_the_workers_is_one_line;
 * OPENBLAS_NUM_THREADS left out of the forwarded environment: test_workers_get_the_thread_settings;
-* the frames' seeds drawn from the worker (``frame_rng`` seeded by the pid):
-  test_build_dataset_same_bytes_as_local_workers (the images differ);
-* the render journal written before the frame's files (the runner's ``take`` before the job's
-  writes): test_kill_driver_mid_run_then_rerun_same_bytes.
+* the executor skipping an item (``items[1:]`` into the actor pool):
+  test_build_dataset_same_bytes_as_local_workers (the Ray build fails: annotate-shapes misses a record);
+* render ignoring its journal on a rerun (``done_before = []`` in ``render_dataset``):
+  test_kill_driver_mid_run_then_rerun_same_bytes ("0 done before"; the bytes alone would not
+  tell, a rerun of every frame writes the same files).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ from augkit.errors import KittiFormatError  # noqa: E402
 from augkit.pipeline.ray_executor import RayExecutor, RayExecutorError  # noqa: E402
 from tests.conftest import KITTI_ROOT, REPO  # noqa: E402
 
-#: The frames of the build-dataset runs: two, for time (each run is annotate + extract + render).
-FRAMES = "000004,000008"
+#: The frames of the build-dataset runs: the three with fewest cars (4), for time.
+FRAMES = "000001,000002,000004"
 #: Keys of the outputs that hold wall-clock times (as /work/notes/cmp.sh leaves out).
 TIMING = {"seconds", "elapsed_s", "timings", "wall_s", "time_s"}
 
@@ -152,15 +154,8 @@ def test_output_folder_not_visible_from_the_workers_is_one_line(ray_address, tmp
 
 # -- build-dataset through the CLI -----------------------------------------------------------
 
-def _has_executor_option() -> bool:
-    from cli.main import augkit
 
-    return any(p.name == "executor" for p in augkit.commands["build-dataset"].params)
-
-
-cli_wired = pytest.mark.skipif(not _has_executor_option(), reason="build-dataset has no --executor yet (issue 18)")
-
-def _cli(*args, ray_address=None, **kw):
+def _cli(*args, ray_address=None):
     extra = ["--executor", "ray", "--ray-address", ray_address] if ray_address else []
     cmd = [sys.executable, "-m", "cli.main", "build-dataset", "--kitti", str(KITTI_ROOT), "--frames", FRAMES,
            "--num-cars", "2", "--workers", "2", *extra, *args]
@@ -197,22 +192,37 @@ def local_build(tmp_path_factory):
     return _tree(out)
 
 
+@pytest.fixture(scope="module")
+def ray_build(ray_address, tmp_path_factory):
+    """build-dataset --executor ray: the three stages on Ray actors (joining the module's Ray)."""
+    out = tmp_path_factory.mktemp("ray") / "out"
+    r = subprocess.run(_cli("--out", str(out), ray_address=ray_address), cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
 def _differences(a: dict, b: dict) -> list[str]:
     return sorted(set(a) ^ set(b)) + sorted(k for k in set(a) & set(b) if a[k] != b[k])
 
 
-@cli_wired
-def test_build_dataset_same_bytes_as_local_workers(ray_address, local_build, tmp_path):
-    out = tmp_path / "ray"
-    r = subprocess.run(_cli("--out", str(out), ray_address=ray_address), cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert len(local_build) > 20 and any(k.startswith("training/image_2/") for k in local_build)
+def test_build_dataset_same_bytes_as_local_workers(ray_build, local_build):
+    out, r = ray_build
+    n_images = sum(k.startswith("training/image_2/") for k in local_build)
+    assert len(local_build) > 20 and n_images == len(FRAMES.split(","))
+    assert sum(len(c["cars"]) for c in local_build["manifest.jsonl"]) > 0  # cars were inserted
     assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
+    assert not list(out.rglob(".augkit-ray-token-*"))  # the shared-folder tokens are gone
 
 
-@cli_wired
-def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, local_build, tmp_path):
+def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, ray_build, local_build, tmp_path):
+    # The first two stages' outputs of the Ray build are kept (build-dataset reuses them), so
+    # the driver is killed in the render stage, after its first frame record.
     out = tmp_path / "killed"
+    out.mkdir()
+    src = ray_build[0]
+    for f in ("SHAPES.jsonl", "SHAPES.jsonl.settings.json"):
+        shutil.copy2(src / f, out / f)
+    shutil.copytree(src / "MESHLIB", out / "MESHLIB")
     cmd = _cli("--out", str(out), ray_address=ray_address)
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.time()
@@ -221,28 +231,28 @@ def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, local_build, tmp
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert list(records.glob("[0-9]*.json")), "the run ended before a frame record appeared"
-    assert not (out / "manifest.jsonl").exists()  # killed mid-run, not after it
+    n_done = len(list(records.glob("[0-9]*.json")))
+    assert 0 < n_done < len(FRAMES.split(",")), n_done  # killed mid-run, not before nor after
+    assert not (out / "manifest.jsonl").exists()
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert "done before" in r.stdout and "0 done before" not in r.stdout, r.stdout
+    assert f"{n_done} done before" in r.stdout + r.stderr, r.stdout + r.stderr
     assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
 
 
-@cli_wired
-def test_job_error_is_one_line_at_the_cli(ray_address, tmp_path):
-    # A copy of the bundled frames with frame 000008's calibration broken on line 3: annotate-shapes
-    # reads it in a worker, so the error crosses from a Ray actor to the CLI.
+def test_job_error_is_one_line_at_the_cli(ray_address, ray_build, tmp_path):
+    # The bundled frames with 000004's calibration broken on line 3 (P2), rendered with the Ray
+    # build's library: the frame is read in a worker, so the error crosses from a Ray actor.
     root = tmp_path / "kitti"
     shutil.copytree(KITTI_ROOT, root)
-    calib = root / "training" / "calib" / "000008.txt"
+    calib = root / "training" / "calib" / "000004.txt"
     lines = calib.read_text().splitlines()
-    lines[2] = lines[2].split(":")[0] + ": 1 2 3"
+    lines[2] = "P2: 1 2 3"
     calib.write_text("\n".join(lines) + "\n")
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "cli.main", "build-dataset", "--kitti", str(root), "--out", str(out),
-           "--frames", FRAMES, "--workers", "2", "--executor", "ray", "--ray-address", ray_address]
+    cmd = [sys.executable, "-m", "cli.main", "render", "--kitti", str(root), "--meshes", str(ray_build[0] / "MESHLIB"),
+           "--out", str(out), "--frames", FRAMES, "--workers", "2", "--executor", "ray", "--ray-address", ray_address]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
-    err = r.stderr.strip().splitlines()
+    err = [ln for ln in r.stderr.strip().splitlines() if "|" not in ln]  # (a progress bar aside)
     assert r.returncode == 2 and len(err) == 1, r.stderr
     assert err[0].startswith("augkit: error: ") and f"{calib}:3" in err[0], err
