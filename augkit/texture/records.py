@@ -15,7 +15,7 @@ import os
 from dataclasses import dataclass
 
 from augkit.formats.shapes import ShapeRecord, read_shapes as read_shape_records
-from augkit.io import sha256_16 as file_sha256_16  # noqa: F401  (re-exported)
+from augkit.io import sha256_16 as file_sha256_16  # (re-exported: tests and the library use it)
 
 __all__ = ["RecordError", "ShapeRecord", "file_sha256_16", "read_shapes"]
 

@@ -15,7 +15,6 @@ record whose quality has no score passed, to fail later in render's gate).
 import json
 import shutil
 
-import numpy as np
 import pytest
 
 from augkit.errors import KittiFormatError, MeshLibraryError
