@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from augkit.geometry import box_dims_lhw, box_extents, points_in_boxes, project, ray_box_slabs, yaw_to_matrix
@@ -153,8 +154,6 @@ def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size,
             if foreign.any():
                 zb = np.full((y2 - y1 + 1, x2 - x1 + 1), np.inf, np.float32)
                 np.minimum.at(zb, (pix[foreign, 1] - y1, pix[foreign, 0] - x1), depth[foreign].astype(np.float32))
-                import cv2
-
                 zb = cv2.erode(zb, np.ones((2 * r + 1, 2 * r + 1), np.uint8), borderType=cv2.BORDER_CONSTANT,
                                borderValue=np.inf)
                 near = zb[pix[cand, 1] - y1, pix[cand, 0] - x1] < depth[cand] - cfg.occlusion_depth_m

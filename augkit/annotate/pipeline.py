@@ -20,14 +20,20 @@ import numpy as np
 
 from augkit.annotate.instances import ExtractConfig, extract_instances
 from augkit.annotate.objective import FitConfig, build_problem
+from augkit.annotate.preview import draw_preview
 from augkit.annotate.records import record_line, space_sha256
 from augkit.annotate.search import greedy_search, refine_gradient
 from augkit.annotate.segment import MaskConfig, depth_order, derive_masks, occluder_pixels
-from augkit.errors import AnnotateError, EmptyIsosurfaceError
+from augkit.errors import AnnotateError, AugkitError, EmptyIsosurfaceError
 from augkit.formats.shapes import read_shapes, write_shapes
 from augkit.geometry import box_dims_lhw
-from augkit.shape.mesh import mesh_silhouette
-from augkit.shape.space import DECODE_THREADS, decoding_space
+from augkit.io import atomic_path
+from augkit.kitti import load_frame, read_label, read_mask, resolve_root
+from augkit.pipeline.executors import LocalExecutor
+from augkit.pipeline.runner import Done, LineJournal, open_settings, run_items
+from augkit.resources import bundled_space_path
+from augkit.shape.mesh import mesh_silhouette, point_to_mesh_distance, tsdf_to_mesh
+from augkit.shape.space import DECODE_THREADS, decoding_space, ShapeSpace
 
 
 @dataclass(frozen=True)
@@ -62,8 +68,6 @@ def masked_iou(a: np.ndarray, b: np.ndarray, ignore: np.ndarray | None) -> float
 
 def _measures(space, latent_tsdf, dims, box, points_obj, mask, ignore, P2, image_size):
     """(points_to_surface_m or None, mask_iou or None, mesh or None) of one decoded shape."""
-    from augkit.shape.mesh import point_to_mesh_distance, tsdf_to_mesh
-
     try:
         mesh = tsdf_to_mesh(latent_tsdf, space.grid, dims)
     except EmptyIsosurfaceError:
@@ -94,15 +98,15 @@ class ShapeFit:
 class FitSetup:
     """What every instance fit of a run shares (:func:`fit_instance`)."""
 
-    #: The shape space (:class:`augkit.shape.space.ShapeSpace`).
     space: object
+    """The shape space (:class:`augkit.shape.space.ShapeSpace`)."""
     cfg: AnnotateConfig
-    #: The space file's sha256, for the records.
     sha: str
-    #: (X, Y, Z) float32 ``space.decode_tsdf(space.medians["all"])[0]``, the mean shape every
-    #: record is compared with (the same for every instance: decode it once; None decodes it
-    #: per instance).
+    """The space file's sha256, for the records."""
     mean_tsdf: np.ndarray | None = None
+    """(X, Y, Z) float32 ``space.decode_tsdf(space.medians["all"])[0]``, the mean shape every
+    record is compared with (the same for every instance: decode it once; None decodes it
+    per instance)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,20 +114,20 @@ class FitInstance:
     """One labelled instance and what its frame shows of it (:func:`fit_instance`)."""
 
     frame_id: str
-    #: Its label line, in ``labels`` (:class:`augkit.kitti.Labels` of the frame).
     k: int
+    """Its label line, in ``labels`` (:class:`augkit.kitti.Labels` of the frame)."""
     labels: object
-    #: Its LIDAR evidence (:class:`augkit.annotate.instances.InstanceEvidence`).
     lidar: object
-    #: (H, W) bool mask (None: none) and where it came from (``"given"``, ``"derived"``, ``"none"``).
+    """Its LIDAR evidence (:class:`augkit.annotate.instances.InstanceEvidence`)."""
     mask: np.ndarray | None
+    """(H, W) bool mask (None: none) and where it came from (``"given"``, ``"derived"``, ``"none"``)."""
     mask_source: str
-    #: (H, W) bool pixels other (nearer) objects hide, left out of the mask IoU; or None.
     ignore: np.ndarray | None
+    """(H, W) bool pixels other (nearer) objects hide, left out of the mask IoU; or None."""
     P2: np.ndarray
     image_size: tuple
-    #: Whether the frame has a velodyne scan.
     has_scan: bool
+    """Whether the frame has a velodyne scan."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,8 +229,6 @@ def _quality_reasons(cfg: AnnotateConfig, inst: FitInstance, fit: _Fitted, mesh)
 
 def frame_masks(frame, evidence, cfg: AnnotateConfig, masks_dir: Path | None):
     """{label_index: (mask or None, source)} for every labelled object, and the depth order."""
-    from augkit.kitti import read_mask
-
     labels = frame.labels
     real = [i for i in range(len(labels)) if labels.type[i] != "DontCare"]
     order = depth_order(labels, real)
@@ -251,8 +253,6 @@ def instance_rng(seed: int, frame_id: str, k: int) -> np.random.Generator:
 def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int, sha: str,
                    masks_dir: Path | None = None, skip: frozenset = frozenset()) -> list[ShapeFit]:
     """Fit every selected instance of one frame (label lines in ``skip`` are left out)."""
-    from augkit.kitti import load_frame
-
     frame = load_frame(root, frame_id)
     labels = frame.labels
     sel = [i for i in range(len(labels)) if labels.type[i] in cfg.classes]
@@ -285,7 +285,6 @@ def _worker_init(space):
         import torch
 
         torch.set_num_threads(DECODE_THREADS)
-        from augkit.shape.space import ShapeSpace
 
         space = decoding_space(ShapeSpace.load(space))
     _WORKER["space"] = space
@@ -293,9 +292,6 @@ def _worker_init(space):
 
 def _frame_job(args):
     """One frame: fit its instances still to do, write their meshes / preview, return their records."""
-    from augkit.errors import AugkitError
-    from augkit.pipeline.runner import Done
-
     root, fid, cfg, seed, sha, masks_dir, skip, export_dir, preview_dir = args
     try:
         fits = annotate_frame(_WORKER["space"], root, fid, cfg, seed=seed, sha=sha, masks_dir=masks_dir, skip=skip)
@@ -306,16 +302,12 @@ def _frame_job(args):
 
 
 def _write_outputs(root, fid, fits, export_dir, preview_dir):
-    from augkit.io import atomic_path
-
     if export_dir is not None:
         for f in fits:
             if f.mesh is not None:
                 with atomic_path(Path(export_dir) / f"{fid}_{f.record['label_index']}.ply") as tmp:
                     f.mesh.export(tmp, file_type="ply")
     if preview_dir is not None:
-        from augkit.annotate.preview import draw_preview
-
         draw_preview(root, fid, fits, Path(preview_dir) / f"{fid}.png")
 
 
@@ -323,8 +315,6 @@ def _check_masks(r: Path, frame_ids, masks_dir: Path) -> None:
     """Read every given mask once before any fitting, so a bad one fails the run up front
     (``r``: the resolved KITTI root)."""
     import cv2
-
-    from augkit.kitti import read_label, read_mask
 
     for fid in frame_ids:
         p = masks_dir / f"{fid}.png"
@@ -336,8 +326,6 @@ def _check_masks(r: Path, frame_ids, masks_dir: Path) -> None:
 
 
 def _selected_instances(r: Path, frame_ids, classes) -> dict[str, list[int]]:
-    from augkit.kitti import read_label
-
     out = {}
     for fid in frame_ids:
         labels = read_label(r / "label_2" / f"{fid}.txt", with_score=False)
@@ -373,12 +361,6 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     -------
     list of records (dicts), in file order.
     """
-    from augkit.kitti import resolve_root
-    from augkit.pipeline.executors import LocalExecutor
-    from augkit.pipeline.runner import LineJournal, open_settings, run_items
-    from augkit.resources import bundled_space_path
-    from augkit.shape.space import ShapeSpace
-
     root = resolve_root(root)
     space_path = Path(bundled_space_path() if space_path is None else space_path)
     space = decoding_space(ShapeSpace.load(space_path))

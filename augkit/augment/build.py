@@ -17,8 +17,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+from augkit.annotate.pipeline import annotate_frames
 from augkit.augment.dataset import RenderSummary, check_out_dir, render_dataset
-from augkit.augment.frame import AugmentConfig
+from augkit.augment.frame import AugmentConfig, check_road_masks
+from augkit.errors import RenderError
+from augkit.io import check_writable
+from augkit.kitti import list_frames, resolve_root
+from augkit.pipeline.executors import LocalExecutor
+from augkit.texture import extract_library
 
 
 def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0, workers: int = 1,
@@ -31,12 +37,6 @@ def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed
     140 meshes from the training split it augments). ``executor``
     (:mod:`augkit.pipeline.executors`, default ``LocalExecutor(workers)``) runs every stage.
     """
-    from augkit.annotate.pipeline import annotate_frames
-    from augkit.io import check_writable
-    from augkit.kitti import list_frames, resolve_root
-    from augkit.pipeline.executors import LocalExecutor
-    from augkit.texture import extract_library
-
     root = resolve_root(kitti_root)
     out = Path(out)
     check_out_dir(root, out)
@@ -44,8 +44,6 @@ def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed
     executor = executor or LocalExecutor(workers)
     ids = sorted(frames if frames is not None else list_frames(root))
     if cfg.road_masks is not None:  # render's input, checked before the (long) first two stages
-        from augkit.augment.frame import check_road_masks
-        from augkit.errors import RenderError
 
         if not Path(cfg.road_masks).is_dir():
             raise RenderError(f"--road-masks {cfg.road_masks}: not a directory")

@@ -15,6 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from augkit.geometry import split_P
+from augkit.geometry import (
+    box_dims_lhw,
+    box_extents,
+    box_to_corners,
+    points_in_boxes,
+    project,
+    ray_box_slabs,
+    yaw_to_matrix,
+)
 from augkit.placement import GroundPlane
 
 
@@ -163,8 +172,6 @@ def real_object_region(box, box2d, scene_depth, ground, P2, image_size, *, margi
     """
     import cv2
 
-    from augkit.geometry import box_to_corners, points_in_boxes, project
-
     W, H = image_size
     sl = rect_slices(box2d, image_size)
     if sl is None:
@@ -265,8 +272,6 @@ def _enclosed(m) -> np.ndarray:
 
 def box_entry_depth(box, us, vs, P2) -> np.ndarray:
     """Depth (third row of ``P2 X``) where the rays of pixels ``(us, vs)`` enter the 3D box, NaN on a miss."""
-    from augkit.geometry import box_dims_lhw, box_extents, ray_box_slabs, yaw_to_matrix
-
     X1, X2 = _points_at_depths_1_and_2(us, vs, P2)
     R = yaw_to_matrix(box[6])
     o = (X1 - box[:3]) @ R

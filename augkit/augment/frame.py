@@ -33,6 +33,9 @@ from augkit.augment.composite import (
     visible_cars,
 )
 from augkit.augment.shading import ShadingConfig, calibrate_frame, shade_and_blend
+from augkit.errors import KittiFormatError
+from augkit.geometry import box_to_corners, project
+from augkit.kitti import format_labels, Labels, resolve_root
 from augkit.placement import (
     GroundConfig,
     GroundPlane,
@@ -277,8 +280,6 @@ def read_road_mask(folder, frame_id: str, image_size) -> np.ndarray:
     naming the file when it is missing, unreadable or not the image's size."""
     from pathlib import Path
 
-    from augkit.errors import KittiFormatError
-
     path = Path(folder) / f"{frame_id}.png"
     if not path.is_file():
         raise KittiFormatError(path, "--road-masks has no mask for this frame")
@@ -314,9 +315,6 @@ def check_frame_pngs(folder, root, frame_ids, *, option: str, missing: str, noun
     from pathlib import Path
 
     from PIL import Image
-
-    from augkit.errors import KittiFormatError
-    from augkit.kitti import resolve_root
 
     folder, img_dir = Path(folder), Path(resolve_root(root)) / "image_2"
     no_mask = [f for f in frame_ids if not (folder / f"{f}.png").is_file()]
@@ -633,8 +631,6 @@ def _full_counts(cars, items, layers, renderer, P2, clock: StepClock | None = No
     """In-image silhouette size of each new car, ignoring the other new cars: the joint
     render's count unless another car that may be nearer (its nearest corner nearer than this
     car's farthest) has a 2D box coming within 3 px; then a render of the car alone."""
-    from augkit.geometry import box_to_corners, project
-
     out = []
     boxes = [p.box2d for p in cars]
     depths = [project(box_to_corners(p.box), P2)[1] for p in cars]
@@ -718,8 +714,6 @@ class FrameLabels:
 def _labels(inputs: FrameInputs, cfg: AugmentConfig, scene: Scene, rendered: Rendered, shading: list) -> FrameLabels:
     """The labels step: the labelled objects' lines with the occlusion (and, ``--bbox2d mask``,
     the 2D box) that the new cars change, one ``Car`` line per new car, and mask_2."""
-    from augkit.kitti import format_labels
-
     frame = inputs.frame
     lines = _label_lines(frame)
     if len(lines) != len(frame.labels):
@@ -766,8 +760,6 @@ def _new_car_labels(rendered: Rendered, scene: Scene, shading: list, first_index
     """The new cars' :class:`augkit.kitti.Labels` (occlusion from visible / full pixels,
     truncation, 2D box by ``cfg.bbox2d``) and their manifest ``cars`` entries (label lines from
     ``first_index``)."""
-    from augkit.kitti import Labels
-
     cars, tries = rendered.placed.cars, rendered.placed.tries
     counts, boxes2d, full = rendered.visible.counts, rendered.visible.boxes, rendered.full
     n = len(cars)

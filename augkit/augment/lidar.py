@@ -51,7 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from augkit.geometry import split_P
+from augkit.errors import MeshLibraryError
+from augkit.geometry import points_in_boxes, split_P
 from augkit.geometry.rays import keep_nearest
 
 MODES = ("resim", "copy")
@@ -377,8 +378,6 @@ def box_reflectance(points_velo, calib, boxes) -> tuple[list | None, int]:
     """The 0, 10, ..., 100 % quantiles (11 values, 4 decimals) of the reflectance of the
     scan's returns inside label boxes (rectified frame, the lowest 10 cm left out: road
     returns), and how many there were; None below :data:`MIN_REFLECTANCE_POINTS` returns."""
-    from augkit.geometry import points_in_boxes
-
     b = np.atleast_2d(np.asarray(boxes, dtype=np.float64)).copy()
     if len(b) == 0 or points_velo is None or len(points_velo) == 0:
         return None, 0
@@ -412,8 +411,6 @@ def check_record_reflectance(record_raw: dict, where: str) -> None:
     """Raise MeshLibraryError naming ``where`` when a present ``reflectance_median`` is not a
     number in [0, 1], or ``reflectance_deciles`` not 11 non-decreasing numbers in [0, 1]."""
     import math
-
-    from augkit.errors import MeshLibraryError
 
     def num(v):
         return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= 1.0

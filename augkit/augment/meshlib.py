@@ -24,6 +24,7 @@ from augkit.formats.meshlib import MeshRecord, read_index
 from augkit.geometry import box_extents
 from augkit.geometry.body import car_body_box
 from augkit.placement import MeshChoice
+from augkit.texture.grading import reasons
 
 __all__ = ["MeshLibrary", "MeshRecord"]
 
@@ -87,7 +88,6 @@ class MeshLibrary:
             return None
         if score >= self.min_quality:
             return None
-        from augkit.texture.grading import reasons
 
         return f"quality {score:.2f} < {self.min_quality:g}" + (f" ({r})" if (r := reasons(rec.raw, self.min_quality)) else "")
 

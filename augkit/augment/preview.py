@@ -6,16 +6,17 @@ from pathlib import Path
 
 import numpy as np
 
+from augkit.formats.manifest import read_frame_record, record_path
+from augkit.geometry import box_to_corners
+from augkit.geometry.conventions import BOX_EDGES
 from augkit.io import atomic_path
+from augkit.kitti import read_label, write_image
 
 _RED, _GREEN = (230, 40, 40), (40, 220, 60)
 
 
 def _draw_boxes(img: np.ndarray, boxes, P2, color, thickness=2) -> None:
     import cv2
-
-    from augkit.geometry import box_to_corners
-    from augkit.geometry.conventions import BOX_EDGES
 
     for b in np.atleast_2d(boxes):
         c = box_to_corners(b)
@@ -48,8 +49,6 @@ def before_after_image(frame, res) -> np.ndarray:
 
 def draw_before_after(frame, res, path) -> None:
     """Write :func:`before_after_image` as a PNG, atomically."""
-    from augkit.kitti import write_image
-
     write_image(path, before_after_image(frame, res))
 
 
@@ -60,9 +59,6 @@ def draw_histograms(out: Path, frames: list[str], path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from augkit.formats.manifest import read_frame_record, record_path
-    from augkit.kitti import read_label
 
     before_a, before_z, new_a, new_z = [], [], [], []
     for f in frames:

@@ -44,6 +44,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from augkit.augment.composite import _rays, add_object_occluders, blend_window, grow_window, rect_slices
+from augkit.errors import KittiFormatError
+from augkit.geometry import box_to_corners, corners_to_box2d, project
+from augkit.kitti import read_calib, read_image, read_label
 
 #: Luma weights (ITU-R BT.601) of the statistics: ``Y = 0.299 R + 0.587 G + 0.114 B``.
 LUMA = np.array([0.299, 0.587, 0.114])
@@ -263,8 +267,6 @@ def border_band(mask) -> np.ndarray:
 
 
 def _box2d(box, P2, image_size):
-    from augkit.geometry import box_to_corners, corners_to_box2d
-
     return corners_to_box2d(box_to_corners(np.asarray(box, dtype=np.float64)), P2, image_size)[0]
 
 
@@ -272,8 +274,6 @@ def real_car_boxes(labels, P2, image_size, *, min_height_px: float = 25.0) -> li
     """Label indices of the real cars the calibration uses: ``Car``, untruncated, fully
     visible (occluded 0), projected box at least ``min_height_px`` tall, whose contact strips
     fit in the image and whose road strip lies on no other labelled object's 2D box."""
-    from augkit.augment.composite import rect_slices
-
     out = []
     for k in range(len(labels)):
         if labels.type[k] != "Car" or labels.truncated[k] > 0 or labels.occluded[k] != 0:
@@ -342,7 +342,6 @@ def calibrate_frame(image, labels, P2, cfg: ShadingConfig, lum=None) -> FrameCal
     else:
         ratio, src = float(cfg.default_contact_ratio), "default"
     ratio = min(max(ratio, 0.05), 1.0)
-    from augkit.augment.composite import grow_window, rect_slices
 
     pooled = []
     for k in range(len(labels)):
@@ -381,8 +380,6 @@ class _Luma:
 def _pixel_rays(us, vs, P2):
     """Rays ``r`` and offset ``t2`` with ``X = depth r - t2`` for pixels ``(us, vs)`` (as
     ``augkit.augment.composite.pixels_to_points``)."""
-    from augkit.augment.composite import _rays
-
     x, y, t2 = _rays(us, vs, P2)
     return x, y, np.asarray(t2)
 
@@ -423,8 +420,6 @@ def occupancy(d, cfg: ShadingConfig) -> np.ndarray:
 def shadow_window(box, ground, P2, image_size, cfg: ShadingConfig) -> tuple[slice, slice] | None:
     """Pixel window holding the footprint grown by the reach of the occupancy (where it
     falls under 1/512: no pixel outside changes by a grey level)."""
-    from augkit.geometry import project
-
     reach = cfg.shadow_outer_m * np.log(256.0) + max(0.0, -cfg.footprint_inset_m) + 0.05
     b = np.asarray(box, dtype=np.float64)
     c, s = np.cos(b[6]), np.sin(b[6])
@@ -577,8 +572,6 @@ def road_rgb(image, box, normal, offset, P2, *, exclude=None, occ=None, min_px: 
 
 def boxes_mask(box2d_list, image_size) -> np.ndarray:
     """(H, W) bool: the union of 2D boxes ``x1 y1 x2 y2``."""
-    from augkit.augment.composite import rect_slices
-
     W, H = image_size
     m = np.zeros((H, W), bool)
     for b in box2d_list:
@@ -632,9 +625,6 @@ def source_road_rgb(library, index: int, kitti_root) -> tuple[np.ndarray | None,
 
 def _source_from_frame(rec, kitti_root):
     from pathlib import Path
-
-    from augkit.errors import KittiFormatError
-    from augkit.kitti import read_calib, read_image, read_label
 
     fid, k, box = rec.get("frame"), rec.get("label_index"), rec.get("box")
     if not (isinstance(fid, str) and isinstance(k, int) and isinstance(box, list) and len(box) == 7):
@@ -739,8 +729,6 @@ def blend_blurred(first, image, color, covered, windows: dict, sigma: float, all
     """
     import cv2
 
-    from augkit.augment.composite import grow_window
-
     out = first  # (shade_and_blend's own array: written in place)
     counts = {k: 0 for k in windows}
     if sigma <= 0:
@@ -778,7 +766,6 @@ def occluders_or_boxes(occ, labels, P2, image_size) -> np.ndarray:
     soft edges never reach onto a labelled object in front of them."""
     if occ is not None:
         return occ
-    from augkit.augment.composite import add_object_occluders
 
     W, H = image_size
     m = np.full((H, W), np.inf, np.float32)
@@ -792,8 +779,6 @@ def _behind_cars(occ, depth, covered, window, reach: int) -> np.ndarray:
     nearest car surface within ``reach`` px (where a car's soft edge may spread: onto what
     the car stands in front of, never onto a nearer object)."""
     import cv2
-
-    from augkit.augment.composite import grow_window
 
     out = np.zeros(covered.shape, bool)
     if reach <= 0:
@@ -828,8 +813,6 @@ def shade_and_blend(image, color, vis, window, placements, *, calibration: Frame
     -------
     The composited image and one record per car (JSON-ready).
     """
-    from augkit.augment.composite import blend_window
-
     H, W = image.shape[:2]
     size = (W, H)
     occ_any = occluders_or_boxes(occ, labels, P2, size)
@@ -881,7 +864,6 @@ def shade_and_blend(image, color, vis, window, placements, *, calibration: Frame
         timings["shading_blend"] = timings.get("shading_blend", 0.0) + time.perf_counter() - t0
     if not cfg.sharpness_match:
         return first, recs
-    from augkit.augment.composite import grow_window
 
     befores = []
     for k in range(len(placements)):

@@ -46,6 +46,7 @@ import numpy as np
 
 from augkit.errors import EvaluationError
 from augkit.geometry.iou import bev_iou_pairs, box3d_iou_pairs
+from augkit.kitti import Labels, read_label
 
 DIFFICULTIES = ("easy", "moderate", "hard")
 MIN_HEIGHT = (40, 25, 25)
@@ -137,8 +138,6 @@ def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None, *, allo
     KittiFormatError : a bad line (``path:line: ...``), e.g. a prediction without a score, or
         a ground-truth file missing for an id of the split.
     """
-    from augkit.kitti import Labels, read_label
-
     gt_dir, pred_dir = Path(gt_dir), Path(pred_dir)
     for name, d in (("ground-truth", gt_dir), ("prediction", pred_dir)):
         if not d.is_dir():

@@ -27,6 +27,7 @@ from augkit.eval.kitti_eval import (
     _frame_pairs,
 )
 from augkit.geometry.iou import bev_iou_pairs
+from augkit.io import atomic_path
 
 DEPTH_EDGES_M = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, np.inf)
 ORIENTATION_EDGES_DEG = tuple(float(a) for a in range(-180, 181, 30))
@@ -149,8 +150,6 @@ def plot_recall(bins: dict[str, RecallBins], path: str | os.PathLike, *, title: 
     Written atomically: a failed save leaves no file.
     """
     from matplotlib.figure import Figure
-
-    from augkit.io import atomic_path
 
     fig = Figure(figsize=(12, 4.2), dpi=110, layout="constrained")
     panels = [k for k in ("depth", "orientation") if k in bins]

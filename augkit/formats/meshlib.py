@@ -35,18 +35,18 @@ class MeshRecord:
 
     source: str
     line: int
-    #: 0-based position among the records of ``index.jsonl`` (the manifest's ``mesh_index``).
     position: int
+    """0-based position among the records of ``index.jsonl`` (the manifest's ``mesh_index``)."""
     file: str
     dims_lhw: np.ndarray
     alpha: float
-    #: Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``.
     source_depth: float | None = None
-    #: The shape latent (d,) float64, or None when absent.
+    """Depth z (m) of the source label box (``box[2]``), or None when the record has no usable ``box``."""
     latent: np.ndarray | None = None
+    """The shape latent (d,) float64, or None when absent."""
     space_sha256: str | None = None
-    #: ``quality.score``, or None for an ungraded record (no ``quality``).
     quality_score: float | None = None
+    """``quality.score``, or None for an ungraded record (no ``quality``)."""
     raw: dict = field(default_factory=dict, repr=False)
 
     @property

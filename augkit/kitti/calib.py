@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
-from augkit.kitti._text import parse_finite, read_ascii
+from augkit.geometry.camera import velo_to_rect
 from augkit.io import atomic_write_text
+from augkit.kitti._text import parse_finite, read_ascii
 
 CALIB_KEYS = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
 
@@ -40,8 +41,6 @@ class Calib:
 
     def velo_to_rect(self, points_velo: np.ndarray) -> np.ndarray:
         """(N, 3+) velodyne points -> (N, 3) rectified camera frame."""
-        from augkit.geometry.camera import velo_to_rect
-
         return velo_to_rect(np.asarray(points_velo)[:, :3], self.Tr_velo_to_cam, self.R0_rect)
 
 

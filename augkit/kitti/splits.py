@@ -5,9 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from augkit.errors import KittiFormatError
-from augkit.kitti._text import read_ascii
+from augkit.errors import KittiFormatError, OptionError
 from augkit.io import atomic_write_text
+from augkit.kitti._text import read_ascii
+from augkit.kitti.dataset import list_frames
 
 
 def read_split(path: str | os.PathLike) -> list[str]:
@@ -42,12 +43,9 @@ def parse_frame_ids(spec: str | None, root: str | os.PathLike | None = None, *, 
     Raises :class:`~augkit.errors.OptionError` (one line) for anything else; a malformed
     split file is a :class:`~augkit.errors.KittiFormatError` naming its line.
     """
-    from augkit.errors import OptionError
-
     if spec is None:
         if root is None:
             return None
-        from augkit.kitti.dataset import list_frames
 
         return list_frames(root)
     p = Path(spec)

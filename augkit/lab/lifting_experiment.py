@@ -29,6 +29,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from augkit.io import atomic_path
 from augkit.train.config import TrainConfig
 from augkit.train.lifting import box_to_allo_targets, lift_allocentric, lifting_loss, quat_distance
 
@@ -177,8 +178,6 @@ def plot_lifting_experiment(results: list[LiftingExperimentResult], path, *, tit
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from augkit.io import atomic_path
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     colours = {"lifting": "C0", "separate": "C3", "weighted": "C2"}

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from augkit.geometry import box_to_corners, corners_to_box2d
+from augkit.kitti import format_labels, Labels
 
 #: P2 of KITTI training frame 000000.
 P2_KITTI = np.array([
@@ -34,8 +35,6 @@ def _project(boxes, P=P2_KITTI):
 
 
 def _labels(types, trunc, occ, boxes, box2d, score=None):
-    from augkit.kitti import Labels
-
     alpha = _wrap(boxes[:, 6] - np.arctan2(boxes[:, 0], boxes[:, 2]))
     # KITTI files keep two decimals; rounding here makes a written and re-read set identical.
     r = lambda a: np.round(a, 2)  # noqa: E731
@@ -90,8 +89,6 @@ def make_ground_truth(n_frames: int, rng: np.random.Generator, *, objects_per_fr
 
 
 def _append_dontcare(lab, box):
-    from augkit.kitti import Labels
-
     dc = Labels(np.array(["DontCare"], dtype="<U16"), np.array([-1.0]), np.array([-1]), np.array([-10.0]),
                 np.round(box[None], 2), -np.ones((1, 3)), np.full((1, 3), -1000.0), np.array([-10.0]))
     return Labels.concatenate([lab, dc])
@@ -99,8 +96,6 @@ def _append_dontcare(lab, box):
 
 def make_detections(gt: list, rng: np.random.Generator, *, fp_per_frame: float = 2.0):
     """Noisy detections of ``gt`` (16-column labels with scores), one Labels per frame."""
-    from augkit.kitti import Labels
-
     out = []
     for lab in gt:
         sel = np.flatnonzero(np.isin(lab.type, ("Car", "Van")))
@@ -149,8 +144,6 @@ def write_dirs(root, gt: list, pred: list | None = None, ids: list[str] | None =
 
     Plain writes (no fsync): these are scratch sets for tests and benchmarks.
     """
-    from augkit.kitti import format_labels
-
     root = Path(root)
     ids = ids or [f"{i:06d}" for i in range(len(gt))]
     (root / "gt").mkdir(parents=True, exist_ok=True)

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from augkit.kitti import read_label, resolve_root
 
 #: Label types whose headings make the prior (and whose positions make the labels placement prior).
 VEHICLE_TYPES = ("Car", "Van", "Truck")
@@ -75,8 +76,6 @@ class DatasetVehicles:
     def from_root(root) -> "DatasetVehicles":
         """Read ``label_2/*.txt`` of ``root`` (every file: the prior does not depend on which
         frames a run or shard does). A bad file raises ``KittiFormatError`` naming it."""
-        from augkit.kitti import read_label, resolve_root
-
         lab_dir = Path(resolve_root(root)) / "label_2"
         az, z, h = [], [], []
         files = sorted(lab_dir.glob("*.txt"))

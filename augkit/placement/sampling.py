@@ -43,6 +43,18 @@ from typing import Literal
 
 import numpy as np
 
+from augkit.geometry import (
+    bev_iou,
+    box_to_corners,
+    corners_to_box2d,
+    iou_2d,
+    points_in_boxes,
+    project,
+    wrap_angle,
+    yaw_allo_to_ego,
+    yaw_ego_to_allo,
+    yaw_to_matrix,
+)
 from augkit.placement.ground import GroundPlane
 from augkit.placement.support import SupportConfig, footprint_points
 
@@ -211,8 +223,6 @@ def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: G
 
     Everything is rounded to label precision first (see the module docstring).
     """
-    from augkit.geometry import box_to_corners, corners_to_box2d, wrap_angle, yaw_allo_to_ego, yaw_ego_to_allo, yaw_to_matrix
-
     y = float(ground.y_at(x, z))
     ry = float(yaw_allo_to_ego(alpha, x, z))
     (l, h, w), c_obj = mesh.tight_box()
@@ -270,8 +280,6 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     support : :class:`augkit.placement.support.SupportMap` of the frame, or None (no test).
     road_mask : (H, W) bool — ``--road-masks``: True on the road, or None (no test).
     """
-    from augkit.geometry import box_to_corners, iou_2d, points_in_boxes, project
-
     lo, hi = cfg.depth_range
     if not lo <= p.box[2] <= hi:
         return f"depth {p.box[2]:.2f} m outside [{lo:g}, {hi:g}]"
@@ -343,8 +351,6 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
 def _on_road(p: Placement, road_mask, P2) -> float:
     """Share of the footprint's sample points (on the road at the box's bottom) that project
     onto True pixels of ``road_mask``, over those that project into the image (0 when none does)."""
-    from augkit.geometry import project
-
     xz = footprint_points(p.box, (5, 3))
     pts = np.stack([xz[:, 0], np.full(len(xz), p.box[1]), xz[:, 1]], 1)
     uv, d = project(pts, P2)
@@ -380,8 +386,6 @@ def _bev_overlap(mine, others) -> int:
     else -1: what ``bev_iou(mine[None], others)[0]`` decides, without its polygon clipping
     where a separating-axis test settles it (pairs apart, or exactly one overlapping, by more
     than ``_SAT_EPS_M``); pairs whose circumcircles do not meet are 0, as in ``bev_iou``."""
-    from augkit.geometry import bev_iou
-
     ra = 0.5 * np.hypot(mine[4], mine[5])
     rb = 0.5 * np.hypot(others[:, 4], others[:, 5])
     d = np.hypot(mine[0] - others[:, 0], mine[2] - others[:, 2])

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from augkit.geometry import points_in_boxes
 from augkit.placement.ground import GroundPlane
 
 
@@ -89,8 +90,6 @@ class SupportConfig:
 def _in_boxes(pts, boxes, margin) -> np.ndarray:
     """(N,) bool: points inside any of ``boxes`` (B, 7) grown by ``margin`` (bird's-eye
     circumcircle prefilter, then :func:`augkit.geometry.points_in_boxes`)."""
-    from augkit.geometry import points_in_boxes
-
     out = np.zeros(len(pts), bool)
     rad = 0.5 * np.hypot(boxes[:, 4] + 2 * margin, boxes[:, 5] + 2 * margin) + 1e-6
     for j in range(len(boxes)):

@@ -30,7 +30,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from augkit.errors import MissingDependencyError
-from augkit.geometry import split_P
+from augkit.geometry import project, split_P, yaw_to_matrix
 from augkit.render.gl import import_pyrender
 
 
@@ -75,8 +75,6 @@ def T_from_box(box) -> np.ndarray:
     The object frame is the one of ``docs/pipeline_formats.md`` (x forward, y down, z left,
     origin at the bottom-face centre), so ``X_cam = R_y(ry) X_obj + (x, y, z)``.
     """
-    from augkit.geometry import yaw_to_matrix
-
     b = np.asarray(box, dtype=np.float64)
     if b.shape != (7,):
         raise ValueError(f"box must be (7,) as (x, y, z, h, w, l, ry), got {b.shape}")
@@ -253,8 +251,6 @@ class Renderer:
         """Projected bounding box ``(lo, hi)`` (2,) px of one item's mesh bounds, ``"near"``
         when it reaches the near plane (its projection is unbounded) or None when it lies
         wholly beyond the far plane."""
-        from augkit.geometry import project
-
         b = np.asarray(mesh.bounds, dtype=np.float64)
         corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
         # depth: the camera's z (P2 = K [I | t2], K's last row 0 0 1)

@@ -27,6 +27,7 @@ the bottom centre of its body box: :func:`augkit.shape.assets.body_box`), metres
 from __future__ import annotations
 
 import numpy as np
+from augkit.shape.mesh import sample_surface
 
 PROFILE_PARAMS = ("hood_frac", "windshield_frac", "rear_window_frac", "deck_frac", "nose_height_frac",
                   "hood_front_height_frac", "cowl_height_frac", "deck_height_frac", "tail_height_frac")
@@ -45,7 +46,6 @@ def measure_car(mesh, dims_lhw, width_mirrors: float | None = None) -> dict[str,
     """
     from scipy.optimize import least_squares
 
-    from augkit.shape.mesh import sample_surface
     from augkit.shape.parametric import CarParams, _profiles
 
     L, H, W = (float(v) for v in dims_lhw)

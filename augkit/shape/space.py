@@ -40,8 +40,11 @@ import numpy as np
 
 from augkit.errors import ShapeSpaceError
 from augkit.io import save_npz
+from augkit.resources import bundled_space_path as _p
+from augkit.shape.ae_config import AutoencoderConfig
 from augkit.shape.grid import GridSpec
 from augkit.shape.median import weiszfeld_sphere
+from augkit.shape.mesh import tsdf_to_mesh
 
 #: Version 2: KITTI boxes without mirrors, resize-then-convolve decoder with a mean-shape
 #: template, per-asset training weights. Version 1 files are refused (rebuild them).
@@ -51,8 +54,6 @@ CLASSES = ("small_car", "car", "large_car", "suv")
 
 def bundled_space_path() -> Path:
     """Path of the shape space shipped in the repository (``data/shape_space/default.npz``)."""
-    from augkit.resources import bundled_space_path as _p
-
     return _p()
 
 
@@ -198,8 +199,6 @@ class ShapeSpace:
 
         Raises :class:`EmptyIsosurfaceError` when the decoded TSDF has no surface.
         """
-        from augkit.shape.mesh import tsdf_to_mesh
-
         return tsdf_to_mesh(self.decode_tsdf(latent)[0], self.grid, dims_lhw)
 
     def slerp(self, a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
@@ -252,8 +251,6 @@ class ShapeSpace:
     @classmethod
     def load(cls, path: str | os.PathLike | None = None) -> "ShapeSpace":
         """Read a space written by :meth:`save` (``None``: the bundled one); raise ShapeSpaceError if malformed."""
-        from augkit.shape.ae_config import AutoencoderConfig
-
         path = bundled_space_path() if path is None else Path(path)
         if not path.is_file():
             hint = " (build it with `make shape-space`)" if path == bundled_space_path() else ""

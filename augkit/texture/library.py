@@ -31,13 +31,31 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from augkit.errors import AugkitError, MeshLibraryError
+from augkit.augment.lidar import reflectance_fields
+from augkit.errors import AugkitError, EmptyIsosurfaceError, KittiFormatError, MeshLibraryError
 from augkit.formats import meshlib as meshlib_format
 from augkit.formats.meshlib import write_index
 from augkit.geometry import box_dims_lhw
-from augkit.io import sha256_file
+from augkit.geometry import (
+    box_center,
+    box_to_corners,
+    ego_to_allo,
+    matrix_to_quat,
+    project,
+    yaw_ego_to_allo,
+    yaw_to_matrix,
+)
+from augkit.io import atomic_write_bytes, sha256_file
+from augkit.kitti import load_frame, read_mask, resolve_root
+from augkit.pipeline.executors import LocalExecutor
+from augkit.pipeline.runner import clean_temporaries, Done, FileJournal, run_items
+from augkit.resources import bundled_space_path
+from augkit.shape.space import decoding_space, ShapeSpace
+from augkit.texture.glb import glb_bytes
+from augkit.texture.grading import grade
 from augkit.texture.records import RecordError, ShapeRecord, file_sha256_16, read_shapes
-from augkit.texture.texturing import TextureConfig
+from augkit.texture.texturing import texture_mesh, TextureConfig
+from augkit.texture.visibility import object_rasters, occluder_map
 
 #: Version of the texturing; part of every resume key (bump it when the output changes).
 #: 2: clean-pixel texel selection (no foreign pixels) and the quality fields of the index.
@@ -86,8 +104,6 @@ def source_figures(rec: ShapeRecord, labels, P2: np.ndarray, stats: dict, crop) 
     """The quality fields of a mesh's index record (``docs/pipeline_formats.md``, "MESHLIB/"):
     the source's size in the image, the label's and the measured truncation / occlusion, the
     texture's contamination estimate and crop, and the fit figures of its SHAPES.jsonl record."""
-    from augkit.geometry import box_to_corners, project
-
     box = rec.box
     uv, d = project(box_to_corners(box), P2)
     height = float(uv[:, 1].max() - uv[:, 1].min()) if (d > 0.05).all() else 0.0
@@ -117,8 +133,6 @@ def index_entry(rec: ShapeRecord, coverage: dict, n_faces: int, occluders: str, 
 
     ``figures`` (:func:`source_figures`) adds the quality fields and the ``quality`` verdict
     (:func:`augkit.texture.grading.grade`)."""
-    from augkit.geometry import box_center, ego_to_allo, matrix_to_quat, yaw_ego_to_allo, yaw_to_matrix
-
     box = rec.box
     c = box_center(box)
     q = matrix_to_quat(ego_to_allo(yaw_to_matrix(box[6]), c))
@@ -144,8 +158,6 @@ def index_entry(rec: ShapeRecord, coverage: dict, n_faces: int, occluders: str, 
 
 
 def _graded(figures: dict, seen: float, mirrored: float) -> dict:
-    from augkit.texture.grading import grade
-
     out = dict(figures)
     out["quality"] = grade({**out, "coverage": {"filled": round(1.0 - seen - mirrored, 6)}})
     return out
@@ -157,8 +169,6 @@ _SPACES: dict = {}
 
 
 def _space(path: str):
-    from augkit.shape.space import ShapeSpace, decoding_space
-
     if path not in _SPACES:
         # One decode thread in every process, as annotate-shapes does: with two torch threads
         # the decoded TSDF differed in its last bits between runs (vertices by ~1e-6 m), so
@@ -194,15 +204,6 @@ def _mesh_frame(job: dict) -> list:
     :class:`~augkit.pipeline.runner.Done` per record, valued ``(position, entry dict |
     RecordError)``; a mesh's journal text is its resume state (the runner writes
     ``MESHLIB/.work/NNNNNN_K.json`` after the GLB: a state file always names a complete mesh)."""
-    from augkit.errors import EmptyIsosurfaceError, KittiFormatError
-    from augkit.kitti import load_frame
-    from augkit.texture.glb import glb_bytes
-    from augkit.texture.texturing import texture_mesh
-    from augkit.texture.visibility import object_rasters, occluder_map
-    from augkit.augment.lidar import reflectance_fields
-    from augkit.io import atomic_write_bytes
-    from augkit.pipeline.runner import Done
-
     targets: list[tuple[int, ShapeRecord, str]] = job["targets"]
     frame_recs: list[ShapeRecord] = job["frame_records"]
     kitti_dir = Path(job["kitti_dir"])
@@ -249,8 +250,6 @@ def _mesh_frame(job: dict) -> list:
     occluders = "labels+lidar" if points is not None else "labels"
     inst = None
     if job["masks_dir"] is not None and (Path(job["masks_dir"]) / f"{fid}.png").is_file():
-        from augkit.kitti import read_mask
-
         try:
             inst = read_mask(Path(job["masks_dir"]) / f"{fid}.png", frame.image_size, len(frame.labels))
         except KittiFormatError as e:
@@ -329,9 +328,6 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
     MeshLibraryError : SHAPES.jsonl unreadable, no record selected, or not one mesh could be
         written (the message gives the count and the first reason; ``.errors`` lists all).
     """
-    from augkit.kitti import resolve_root
-    from augkit.resources import bundled_space_path
-
     t0 = time.perf_counter()
     if min_quality not in ("ok", "all"):
         raise MeshLibraryError(f"min_quality must be 'ok' or 'all', got {min_quality!r}")
@@ -365,7 +361,6 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
     by_frame: dict[str, list[ShapeRecord]] = {}
     for r in records:
         by_frame.setdefault(r.frame, []).append(r)
-    from augkit.pipeline.runner import FileJournal, clean_temporaries, run_items
 
     clean_temporaries([out_dir / "meshes", out_dir / ".work", out_dir])
     journal = FileJournal(out_dir / ".work")
@@ -402,8 +397,6 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
                 report(out)
         else:
             entries[pos] = out
-
-    from augkit.pipeline.executors import LocalExecutor
 
     run_items(_mesh_frame, jobs, journal=journal, executor=executor or LocalExecutor(workers), on_done=collect,
               desc="extract-meshes", unit="mesh", total=len(selected), initial=n_reused, progress=progress,

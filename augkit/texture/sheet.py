@@ -17,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from augkit.io import atomic_path
+from augkit.kitti import load_frame, read_mask
 from augkit.texture.cpu_render import render_textured
 from augkit.texture.glb import read_glb
+from augkit.texture.grading import DEFAULT_GATE, reasons
 from augkit.texture.library import read_index
 from augkit.texture.quality import reproduce_frame
 
@@ -59,12 +62,7 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
     """
     import cv2
 
-    from augkit.texture.grading import DEFAULT_GATE, reasons
-
     gate = DEFAULT_GATE if gate is None else float(gate)
-
-    from augkit.io import atomic_path
-    from augkit.kitti import load_frame
 
     lib_dir = Path(lib_dir)
     entries = read_index(lib_dir)[:max_meshes]
@@ -77,8 +75,6 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
         W, H = frame.image_size
         refs = None if ref_masks is None else {k: m for (f, k), m in ref_masks.items() if f == fid}
         if masks_dir is not None and (Path(masks_dir) / f"{fid}.png").is_file():
-            from augkit.kitti import read_mask
-
             inst = read_mask(Path(masks_dir) / f"{fid}.png", frame.image_size, len(frame.labels))
             refs = {**(refs or {}), **{e["label_index"]: inst == e["label_index"] + 1 for e in es}}
         res = reproduce_frame(es, lib_dir, frame, ref_masks=refs)

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from augkit.geometry import project, split_P, yaw_to_matrix
-from augkit.texture.raster import Raster, rasterize, window_of
+from augkit.texture.raster import Raster, rasterize, sample_bilinear, window_of
 
 SEEN, MIRRORED, FILLED = 0, 1, 2
 
@@ -456,8 +456,6 @@ def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, cent
     from scipy.sparse.csgraph import connected_components
     from scipy.sparse.linalg import splu
 
-    from augkit.texture.raster import sample_bilinear
-
     F = len(faces)
     col = np.zeros((F, 3))
     col[:] = np.asarray(neutral_rgb, dtype=np.float64)
@@ -559,21 +557,21 @@ def _checked_inputs(verts_obj, faces, image, occluder_depth, visible_mask) -> tu
 class _Views:
     """The mesh and its mirror image seen from camera 2 (:func:`_views`)."""
 
-    #: (V, 2) pixels and (V,) depths of the vertices; (V, 2) pixels of the mirrored vertices.
     uv_v: np.ndarray
+    """(V, 2) pixels and (V,) depths of the vertices; (V, 2) pixels of the mirrored vertices."""
     d_v: np.ndarray
     uv_vm: np.ndarray
-    #: (V,) bool: vertices in front of the camera.
     front: np.ndarray
-    #: (3,) camera 2's centre.
+    """(V,) bool: vertices in front of the camera."""
     cam_c: np.ndarray
-    #: The car's own z-buffer (of its camera-facing triangles) and the indices of those triangles.
+    """(3,) camera 2's centre."""
     self_raster: Raster
+    """The car's own z-buffer (of its camera-facing triangles) and the indices of those triangles."""
     towards_idx: np.ndarray
-    #: The two visibility tests, own side first: ``(centres_cam, normals_cam, extra_tol, source)``.
     tests: tuple
-    #: (F, 2) pixels and (F,) depths of the triangles' centres.
+    """The two visibility tests, own side first: ``(centres_cam, normals_cam, extra_tol, source)``."""
     uv_own: np.ndarray
+    """(F, 2) pixels and (F,) depths of the triangles' centres."""
     d_own: np.ndarray
 
 

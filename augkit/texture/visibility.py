@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from augkit.depth import sparse_depth
 from augkit.geometry import box_to_corners, points_in_boxes, project
 from augkit.geometry.conventions import BOX_FACES
 from augkit.texture.raster import Raster, rasterize, window_of
+from augkit.texture.texturing import camera_centre, face_normals, object_to_camera
 
 #: The 12 triangles of a box (two per face of :data:`BOX_FACES`), corner indices.
 BOX_TRIANGLES = np.concatenate([BOX_FACES[:, [0, 1, 2]], BOX_FACES[:, [0, 2, 3]]])
@@ -39,8 +41,6 @@ def mesh_depth(verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_s
         triangles facing the camera are drawn, the nearest surface being one of them.
     """
     if closed_outward and len(faces):
-        from augkit.texture.texturing import camera_centre, face_normals
-
         n = face_normals(verts_cam, faces)
         faces = faces[(n * (camera_centre(P2) - verts_cam[faces].mean(1))).sum(1) > 0]
     uv, d = project(verts_cam, P2)
@@ -77,8 +77,6 @@ def lidar_occluder_depth(points_rect: np.ndarray, box: np.ndarray, P2: np.ndarra
     """
     import cv2
 
-    from augkit.depth import sparse_depth
-
     W, H = (int(s) for s in image_size)
     p = np.asarray(points_rect, dtype=np.float64)[:, :3]
     if len(p) == 0:
@@ -108,8 +106,6 @@ def object_rasters(labels, meshes_obj: dict, P2: np.ndarray, image_size) -> dict
     meshes_obj : {label line: (vertices (V, 3) object frame, faces (F, 3))} — the objects that
         have a mesh (closed, outward normals); every other object is drawn as its label box.
     """
-    from augkit.texture.texturing import object_to_camera
-
     boxes = labels.boxes
     out = {}
     for j in range(len(labels)):

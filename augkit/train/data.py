@@ -25,9 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from augkit import formats
+from augkit.depth import complete_depth
 from augkit.errors import KittiFormatError
-from augkit.geometry import split_P
+from augkit.geometry import split_P, wrap_angle, yaw_ego_to_allo
 from augkit.kitti import Calib, Labels
+from augkit.kitti import (
+    check_frame_consistency,
+    read_calib,
+    read_depth,
+    read_image,
+    read_label,
+    read_velodyne,
+)
 from augkit.train.lifting import box_to_allo_targets
 
 PAD = 32
@@ -96,8 +105,6 @@ def check_frames(refs: list[FrameRef], *, need_labels: bool) -> list[Labels]:
     :class:`KittiFormatError` of the first bad frame. Returns the labels read, one per ref
     (empty for a frame without a label file).
     """
-    from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label
-
     empty = Labels.empty(with_score=False)
     out = []
     for ref in refs:
@@ -200,8 +207,6 @@ def flip_labels(labels: Labels, P2: np.ndarray, width: int) -> Labels:
     2D boxes ``x1' = W - 1 - x2``, ``x2' = W - 1 - x1``. DontCare rows keep their
     placeholder 3D values.
     """
-    from augkit.geometry import wrap_angle, yaw_ego_to_allo
-
     loc = mirror_points(labels.location, P2) if len(labels) else labels.location.copy()
     ry = wrap_angle(np.pi - labels.rotation_y)
     alpha = yaw_ego_to_allo(ry, loc[:, 0], loc[:, 2])
@@ -245,8 +250,6 @@ class Sample:
 
 def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, source: str, folder: str) -> np.ndarray | None:
     """Depth supervision of a frame ((H, W) float32 metres, 0 = unknown), or None."""
-    from augkit.kitti import read_depth
-
     W, H = image_size
     path = None
     if source in ("auto", "depth_2"):
@@ -264,15 +267,12 @@ def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, sour
         return d
     if points_velo is None:
         return None
-    from augkit.depth import complete_depth
 
     return complete_depth(calib.velo_to_rect(points_velo), calib.P2, image_size)
 
 
 def _read_frame(ref: FrameRef, cfg, *, train: bool, need_labels: bool):
     """(image, calib, labels or None, depth or None) of a frame, cross-checked."""
-    from augkit.kitti import check_frame_consistency, read_calib, read_image, read_label, read_velodyne
-
     calib = read_calib(ref.root / "calib" / f"{ref.frame_id}.txt")
     image_path = ref.root / "image_2" / f"{ref.frame_id}.png"
     image = read_image(image_path)

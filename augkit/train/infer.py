@@ -12,7 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from augkit.depth import complete_depth
 from augkit.errors import KittiFormatError
+from augkit.geometry import bev_iou, wrap_angle, yaw_ego_to_allo
+from augkit.io import atomic_write_text
+from augkit.kitti import format_labels, Labels, read_calib, read_velodyne
+from augkit.train.trainer import config_from_dict, load_checkpoint
 
 
 @dataclass(frozen=True)
@@ -25,8 +30,6 @@ class PredictSummary:
 
 def bev_nms(boxes7: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Greedy NMS on rotated bird's-eye-view IoU (``augkit.geometry.bev_iou``); kept indices by score."""
-    from augkit.geometry import bev_iou
-
     order = np.argsort(-scores, kind="stable")
     if len(order) == 0:
         return order
@@ -50,7 +53,6 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
     """
     import torch
 
-    from augkit.geometry import wrap_angle
     from augkit.train.data import collate
     from augkit.train.detection import decode, nms
     from augkit.train.lifting import corners_to_kitti_box
@@ -107,9 +109,6 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
 
 def detections_to_labels(det: dict, cls: str):
     """KITTI prediction labels (16 columns) of :func:`detect`'s output."""
-    from augkit.geometry import yaw_ego_to_allo
-    from augkit.kitti import Labels
-
     n = len(det["score"])
     b = det["boxes"]
     return Labels(
@@ -121,9 +120,6 @@ def detections_to_labels(det: dict, cls: str):
 def oracle_log_depth(ref, sample) -> np.ndarray:
     """(1, 1, H/4, W/4) log-depth of the frame's completed LIDAR at the stride-4 cell centres (NaN = no value)."""
     import cv2
-
-    from augkit.depth import complete_depth
-    from augkit.kitti import read_calib, read_velodyne
 
     vpath = ref.root / "velodyne" / f"{ref.frame_id}.bin"
     if not vpath.is_file():
@@ -145,11 +141,8 @@ def predict(checkpoint, data_root, out_dir, *, frames=None, device: str = "cpu",
     import torch
     from tqdm import tqdm
 
-    from augkit.io import atomic_write_text
-    from augkit.kitti import format_labels
     from augkit.train.data import check_frames, list_frame_refs, load_sample
     from augkit.train.model import ROI10D
-    from augkit.train.trainer import config_from_dict, load_checkpoint
 
     ck = load_checkpoint(checkpoint, None, device)
     cfg = config_from_dict(ck["config"])

@@ -19,6 +19,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from augkit.geometry import (
+    box_center,
+    box_to_corners,
+    box_to_lift_params,
+    ego_to_allo,
+    matrix_to_quat,
+    quat_to_matrix,
+)
 from augkit.geometry.conventions import CORNER_SIGNS
 
 # Same table as augkit.geometry.boxes: paper_x = -kitti_z, paper_y = kitti_y + h/2, paper_z = kitti_x.
@@ -144,8 +152,6 @@ def box_to_allo_targets(boxes: np.ndarray, P2: np.ndarray) -> dict[str, np.ndarr
     dict with ``q_allo`` (N, 4) w >= 0, ``uv`` (N, 2) px, ``depth`` (N,) m, ``dims_whl`` (N, 3),
     ``corners`` (N, 8, 3) (exactly :func:`augkit.geometry.box_to_corners`), all float64.
     """
-    from augkit.geometry import box_center, box_to_corners, box_to_lift_params, ego_to_allo, matrix_to_quat, quat_to_matrix
-
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     q_ego, uv, depth, whl = box_to_lift_params(boxes, P2)
     q_allo = matrix_to_quat(ego_to_allo(quat_to_matrix(q_ego), box_center(boxes)))

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import TrainConfigError, TrainingDataError
-from augkit.io import atomic_path, atomic_write_text
-from augkit.train.config import MODEL_KEYS, TrainConfig
+from augkit.io import atomic_path, atomic_write_text, sha256_16
+from augkit.train.config import MODEL_KEYS, override, TrainConfig
 
 
 @dataclass(frozen=True)
@@ -90,16 +90,12 @@ def load_checkpoint(path: str | os.PathLike, cfg: TrainConfig | None = None, dev
 
 
 def config_from_dict(d: dict) -> TrainConfig:
-    from augkit.train.config import override
-
     return override(TrainConfig(), {k: v for k, v in d.items()}, "checkpoint config")
 
 
 def run_inputs(data_roots, shapes_files) -> dict:
     """What a run trained on, as ``--resume`` compares it: the ``--data`` roots (resolved
     paths, in order) and the ``--shapes`` files (resolved paths and content digests)."""
-    from augkit.io import sha256_16
-
     return {"data": [str(Path(r).resolve()) for r in data_roots],
             "shapes": [[str(Path(p).resolve()), sha256_16(p) if Path(p).is_file() else None] for p in shapes_files]}
 

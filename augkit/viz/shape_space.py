@@ -8,6 +8,9 @@ car faces front-left.
 from __future__ import annotations
 
 import numpy as np
+from augkit.errors import EmptyIsosurfaceError
+from augkit.io import atomic_path
+from augkit.shape.mesh import ground_contact
 
 #: Body colour per class (RGB in [0, 1]); "all" is grey.
 CLASS_RGB = {
@@ -59,10 +62,6 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from augkit.io import atomic_path
-
-    from augkit.errors import EmptyIsosurfaceError
 
     if steps < 2:
         raise ValueError(f"steps must be >= 2, got {steps}")
@@ -157,9 +156,6 @@ def render_medians_side(space, out_png, *, dpi: int = 90) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from augkit.io import atomic_path
-    from augkit.shape.mesh import ground_contact
-
     names = list(space.medians)
     fig, axs = plt.subplots(1, len(names), figsize=(3.1 * len(names), 1.55))
     out = {}
@@ -192,8 +188,6 @@ def render_reconstructions(rows, out_png, *, dpi: int = 80) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from augkit.io import atomic_path
 
     fig = plt.figure(figsize=(3 * 2.6, 1.9 * len(rows) + 0.3))
     extent = max(float(r[1].extents[0]) for r in rows) * 1.05
