@@ -11,7 +11,7 @@
    vertex (front-facing, depth-tested vertices take their pixel, the rest their mirrored
    vertex's colour, else grey), drawn the same way.
 5. The quality figures of every index record and the verdict of render's default gate
-   (``--min-mesh-quality 0.5``, ``augkit.texture.grading``) with its reasons. ``--legacy``: the
+   (``--min-mesh-quality 0.5``, ``augkit.formats.quality``) with its reasons. ``--legacy``: the
    whole run with format 1's texel selection (the code before the clean-pixel rule).
 
 The source-pose PSNR measures that the UVs are right; since the clean-pixel rule the texture no
@@ -268,7 +268,7 @@ def main(argv=None) -> int:
           f"{pooled('psnr_self') - pooled('psnr_base'):+.1f} dB pooled, {mean('psnr_self') - mean('psnr_base'):+.1f} dB mean")
 
     # The quality figures of the index and render's default gate on them.
-    from augkit.texture.grading import DEFAULT_GATE, reasons
+    from augkit.formats.quality import DEFAULT_GATE, reasons
 
     print(f"\nquality figures (index.jsonl) and render's default gate --min-mesh-quality {DEFAULT_GATE} "
           f"(selection: {cfg.selection}; annotate-shapes ok = the records extract-meshes takes by default)")

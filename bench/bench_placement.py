@@ -63,7 +63,7 @@ def _library(tmp: Path) -> Path:
     if (demo / "index.jsonl").is_file():
         return demo
     from augkit.augment import AugmentConfig
-    from augkit.augment.build import build_dataset
+    from augkit.build import build_dataset
     from augkit.resources import bundled_kitti_root
 
     print("building the mesh library (build-dataset --num-cars 0) ...", flush=True)

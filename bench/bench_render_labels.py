@@ -137,7 +137,7 @@ def main() -> None:
     import trimesh
 
     from augkit.augment import render_dataset
-    from augkit.augment.build import build_dataset
+    from augkit.build import build_dataset
     from augkit.geometry import box_to_corners, corners_to_box2d, iou_2d, project
     from augkit.kitti import list_frames, load_frame
     from augkit.resources import bundled_kitti_root, bundled_space_path

@@ -93,7 +93,7 @@ def main() -> None:
     root = bundled_kitti_root()
     lib_dir = os.environ.get("AUGKIT_BENCH_MESHLIB")
     if lib_dir is None:
-        from augkit.augment.build import build_dataset
+        from augkit.build import build_dataset
 
         tmp = Path(tempfile.mkdtemp(prefix="bench_shading_"))
         print("building a mesh library from the bundled frames (augkit build-dataset) ...", flush=True)

@@ -49,7 +49,7 @@ def extract_meshes(kitti_root, shapes_path, out_dir, space_path, old_space_path,
     res = extract_library(kitti_root, shapes_path, out_dir, space_path=space_path, min_quality=min_quality,
                           workers=workers, masks_dir=masks_dir, on_error=report, executor=cli_executor(workers))
     cov = {k: sum(e["coverage"][k] for e in res.entries) / len(res.entries) for k in ("seen", "mirrored", "filled")}
-    from augkit.texture.grading import DEFAULT_GATE
+    from augkit.formats.quality import DEFAULT_GATE
 
     low = sum(e["quality"]["score"] < DEFAULT_GATE for e in res.entries)
     wrote = ""

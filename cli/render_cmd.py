@@ -222,7 +222,7 @@ def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, 
                       min_mesh_quality, **placement) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
     _quiet_blas()  # (build_dataset resolves --kitti and checks --out, once, before any stage)
-    from augkit.augment.build import build_dataset
+    from augkit.build import build_dataset
     from augkit.kitti import parse_frame_ids
 
     cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,

@@ -116,26 +116,9 @@ def test_every_package_is_on_the_diagram():
     assert units <= set(rank), f"packages not on docs/architecture.md's diagram: {sorted(units - set(rank))}"
 
 
-#: Stage-to-stage imports still being moved (issue 18), as (file, imported module) so that an
-#: edit elsewhere in the file does not move the entry; each entry is removed with its import.
-MOVING = {
-    ("augkit/augment/build.py", "augkit.annotate.pipeline"), ("augkit/augment/build.py", "augkit.texture"),
-    ("augkit/augment/meshlib.py", "augkit.texture.grading"),  # the gate's reasons(): texture's quality terms
-    ("augkit/texture/library.py", "augkit.augment.lidar"),
-}
-
-
-def _moving_key(violation: str) -> tuple[str, str]:
-    where, rest = violation.split(": ", 1)
-    return where.rsplit(":", 1)[0], rest.split(" imports ", 1)[-1].split(" ", 1)[0]
-
-
 def test_imports_follow_the_diagram():
-    found = violations(DOC.read_text())
-    bad = [b for b in found if _moving_key(b) not in MOVING]
+    bad = violations(DOC.read_text())
     assert not bad, "imports against docs/architecture.md:\n" + "\n".join(bad)
-    stale = MOVING - {_moving_key(b) for b in found}
-    assert not stale, f"MOVING lists imports that are gone (remove them): {sorted(stale)}"
 
 
 def test_planted_violations_are_caught(tmp_path):

@@ -1,6 +1,6 @@
 """Synthetic augmentation of KITTI frames (section 3.4 of ROI-10D): compositing with an exact
 depth test, labels (new cars and updated real ones), masks, depth, the resumable dataset run
-(:func:`render_dataset`) and the one-command pipeline (:func:`build_dataset`)."""
+(:func:`render_dataset`); the one-command pipeline is :func:`augkit.build.build_dataset`."""
 
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.augment.dataset import RenderSummary, render_dataset

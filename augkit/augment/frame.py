@@ -89,7 +89,7 @@ class AugmentConfig:
     ``updated_labels`` record the 2D box written (kept as it was with ``"projected"``)."""
     min_mesh_quality: float = 0.5
     """Quality gate of the mesh library: draw only meshes whose index ``quality.score`` is at
-    least this (``augkit.texture.grading``; 0: every mesh, the old behaviour)."""
+    least this (``augkit.formats.quality``; 0: every mesh, the old behaviour)."""
 
     def __post_init__(self):
         if not 0.0 <= self.min_mesh_quality <= 1.0:

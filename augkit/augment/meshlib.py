@@ -5,7 +5,7 @@ Every record is checked when the library is opened and every GLB is loaded once 
 start with one line naming ``index.jsonl:LINE`` and the file, never half-way through.
 
 The quality gate (``render --min-mesh-quality``): a record whose ``quality.score`` (written
-by extract-meshes, :mod:`augkit.texture.grading`) is below ``min_quality`` is left out of the
+by extract-meshes, :mod:`augkit.formats.quality`) is below ``min_quality`` is left out of the
 library (:attr:`MeshLibrary.excluded` says which and why). A record without ``quality`` (a
 library from before format 2) is *ungraded*: it passes (:attr:`MeshLibrary.n_ungraded` counts
 them; ``augkit render`` prints :meth:`MeshLibrary.ungraded_message` as one warning line after
@@ -24,7 +24,7 @@ from augkit.formats.meshlib import MeshRecord, read_index
 from augkit.geometry import box_extents
 from augkit.geometry.body import car_body_box
 from augkit.placement import MeshChoice
-from augkit.texture.grading import reasons
+from augkit.formats.quality import reasons
 
 __all__ = ["MeshLibrary", "MeshRecord"]
 

@@ -5,7 +5,7 @@ Stages, in order (each a progress line; the runs' lines carry an ETA)::
     check     the split against ROOT (every frame present), the output folder, the settings of a resume
     hash      content digests of ROOT's split frames (image_2, calib, label_2, velodyne)
     build     the augmented set ONCE from the train frames only: annotate-shapes -> extract-meshes
-              -> render (augkit.augment.build.build_dataset with frames = the train ids), so the mesh
+              -> render (augkit.build.build_dataset with frames = the train ids), so the mesh
               library's sources are train frames; checked after the build (a val frame in
               MESHLIB/index.jsonl or SHAPES.jsonl stops the experiment)
     runs      for every arm x seed: train (augkit.train) -> predict on val -> evaluate (augkit.eval)
@@ -277,7 +277,7 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
         build = json.loads(build_json.read_text(encoding="utf-8"))
         say(f"build: done before ({build['n_frames']} train frames, {build['n_meshes']} meshes, {build['n_cars']} new cars)")
     else:
-        from augkit.augment.build import build_dataset
+        from augkit.build import build_dataset
         from augkit.augment.frame import AugmentConfig
 
         say(f"build: the augmented set of the {len(sp.train)} train frames (annotate-shapes -> extract-meshes -> render)")

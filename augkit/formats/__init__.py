@@ -5,6 +5,8 @@
 * :mod:`augkit.formats.shapes`: SHAPES.jsonl (annotate-shapes -> extract-meshes, train).
 * :mod:`augkit.formats.meshlib`: ``MESHLIB/index.jsonl`` (extract-meshes -> render, train).
 * :mod:`augkit.formats.manifest`: render's per-frame records and ``manifest.jsonl`` (-> train).
+* :mod:`augkit.formats.quality`: the MESHLIB record's quality verdict (written by extract-meshes,
+  the gate of render).
 
 Stages read and write these files only through here; this package imports nothing of the
 stages (it sits beside :mod:`augkit.io` and :mod:`augkit.errors`).

@@ -31,7 +31,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from augkit.augment.lidar import reflectance_fields
+from augkit.kitti.reflectance import reflectance_fields
 from augkit.errors import AugkitError, EmptyIsosurfaceError, KittiFormatError, MeshLibraryError
 from augkit.formats import meshlib as meshlib_format
 from augkit.formats.meshlib import write_index
@@ -52,7 +52,7 @@ from augkit.pipeline.runner import clean_temporaries, Done, FileJournal, run_ite
 from augkit.resources import bundled_space_path
 from augkit.shape.space import decoding_space, ShapeSpace
 from augkit.texture.glb import glb_bytes
-from augkit.texture.grading import grade
+from augkit.formats.quality import grade
 from augkit.texture.records import RecordError, ShapeRecord, file_sha256_16, read_shapes
 from augkit.texture.texturing import texture_mesh, TextureConfig
 from augkit.texture.visibility import object_rasters, occluder_map
@@ -132,7 +132,7 @@ def index_entry(rec: ShapeRecord, coverage: dict, n_faces: int, occluders: str, 
     """The index record of a mesh (``docs/pipeline_formats.md``; extra keys ``occluders``, ``texture_wh``).
 
     ``figures`` (:func:`source_figures`) adds the quality fields and the ``quality`` verdict
-    (:func:`augkit.texture.grading.grade`)."""
+    (:func:`augkit.formats.quality.grade`)."""
     box = rec.box
     c = box_center(box)
     q = matrix_to_quat(ego_to_allo(yaw_to_matrix(box[6]), c))

@@ -6,7 +6,7 @@ and filled parts where the car was hidden), and the GLB turned by 180 deg about 
 axis in the same place (the hidden side, made by mirroring). The caption gives frame / label
 line, PSNR and silhouette IoU of the re-render (:mod:`augkit.texture.quality`) and the
 seen / mirrored / filled coverage, and a second line the quality score
-(:mod:`augkit.texture.grading`): a mesh that ``render``'s default gate (``gate``) leaves out
+(:mod:`augkit.formats.quality`): a mesh that ``render``'s default gate (``gate``) leaves out
 is framed in red and its line says why (``EXCLUDED: resolution 18.9 px/m < 20``).
 """
 
@@ -21,7 +21,7 @@ from augkit.io import atomic_path
 from augkit.kitti import load_frame, read_mask
 from augkit.texture.cpu_render import render_textured
 from augkit.texture.glb import read_glb
-from augkit.texture.grading import DEFAULT_GATE, reasons
+from augkit.formats.quality import DEFAULT_GATE, reasons
 from augkit.texture.library import read_index
 from augkit.texture.quality import reproduce_frame
 
@@ -58,7 +58,7 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
         (then the caption gives no IoU: it would only check the round trip).
     masks_dir : ``mask_2``-format instance masks ``NNNNNN.png``, the reference where a frame has one.
     gate : the quality gate the sheet marks excluded meshes by (default ``render``'s,
-        :data:`augkit.texture.grading.DEFAULT_GATE`).
+        :data:`augkit.formats.quality.DEFAULT_GATE`).
     """
     import cv2
 

@@ -108,7 +108,7 @@ def test_build_dataset_checks_the_masks_before_annotating(tmp_path):
     import pytest
 
     from augkit.augment import AugmentConfig
-    from augkit.augment.build import build_dataset
+    from augkit.build import build_dataset
     from augkit.errors import KittiFormatError, RenderError
 
     masks = tmp_path / "masks"

@@ -358,7 +358,7 @@ def test_build_dataset_real_pipeline(tmp_path):
     space; the real GLBs obey the same exactness checks; a second run reuses everything."""
     import trimesh
 
-    from augkit.augment.build import build_dataset
+    from augkit.build import build_dataset
     from augkit.geometry import project
 
     from augkit.augment import AugmentConfig

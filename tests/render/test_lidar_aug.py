@@ -376,7 +376,7 @@ def test_reflectance_fields_match_openpcdet_box_points():
     """The MESHLIB reflectance fields of a source car: the deciles of the reflectance of its
     returns (OpenPCDet's in-box test on the label box with its lowest 10 cm cut), and the median
     is the middle decile."""
-    from augkit.augment.lidar import reflectance_fields
+    from augkit.kitti.reflectance import reflectance_fields
     from augkit.kitti import load_frame
 
     f = load_frame(KITTI_ROOT, "000008")

@@ -32,7 +32,7 @@ def graded(tmp_path_factory):
 def test_quality_fields_are_written_and_read_back(graded):
     from augkit.kitti import load_frame
     from augkit.texture import read_index
-    from augkit.texture.grading import grade
+    from augkit.formats.quality import grade
 
     lib, res = graded
     idx = read_index(lib)
