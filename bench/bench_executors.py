@@ -14,7 +14,7 @@ whether both executors wrote the same bytes (every file; timing keys of JSON lef
 
 Needs the ``[cluster]`` extra (``make setup`` installs it). The mesh library is
 ``$AUGKIT_BENCH_MESHLIB`` if set (e.g. ``out/demo/augmented/MESHLIB``), otherwise the toy
-library of augkit/lab/toy_meshlib.py (4 textured cars). About 2-3 minutes on 2 free cores.
+library of augkit/lab/toy_meshlib.py (4 textured cars). 75 s on 2 free cores (several times that on a loaded machine).
 """
 
 from __future__ import annotations
@@ -92,11 +92,20 @@ def main() -> None:
 
     def run(kind: str, i: int):
         a = time.perf_counter()
-        D.render_dataset(big.parent, lib_dir, tmp / f"{kind}_few_{i}", cfg=cfg, workers=workers, progress=False,
-                         frames=few, executor=make[kind]())
+        D.render_dataset(
+            big.parent,
+            lib_dir,
+            tmp / f"{kind}_few_{i}",
+            cfg=cfg,
+            workers=workers,
+            progress=False,
+            frames=few,
+            executor=make[kind](),
+        )
         b = time.perf_counter()
-        s = D.render_dataset(big.parent, lib_dir, tmp / f"{kind}_{i}", cfg=cfg, workers=workers, progress=False,
-                             executor=make[kind]())
+        s = D.render_dataset(
+            big.parent, lib_dir, tmp / f"{kind}_{i}", cfg=cfg, workers=workers, progress=False, executor=make[kind]()
+        )
         c = time.perf_counter()
         n = s.n_frames
         return (c - b) / n, (c - b - (b - a)) / (n - len(few)), (c - b) - n * (c - b - (b - a)) / (n - len(few)), n
@@ -122,18 +131,26 @@ def main() -> None:
 
     med = {k: np.median(np.array([r[:3] for r in v]), axis=0) for k, v in rows.items()}
     n = rows["local"][0][3]
-    print(f"render stage, --workers {workers}, {n} frames (5 bundled frames under 8 ids), 3 cars/frame, {lib_note}; "
-          f"{pairs} runs per executor (paired, median); load average {load:.1f} on {os.cpu_count()} cores")
+    print(
+        f"render stage, --workers {workers}, {n} frames (5 bundled frames under 8 ids), 3 cars/frame, {lib_note}; "
+        f"{pairs} runs per executor (paired, median); load average {load:.1f} on {os.cpu_count()} cores"
+    )
     for k in ("local", "ray"):
         whole, steady, start = med[k]
-        print(f"  {k:5s}: {whole * 1e3:6.1f} ms/frame with start-up, {steady * 1e3:6.1f} ms/frame steady, "
-              f"start-up {start:5.2f} s")
+        print(
+            f"  {k:5s}: {whole * 1e3:6.1f} ms/frame with start-up, {steady * 1e3:6.1f} ms/frame steady, "
+            f"start-up {start:5.2f} s"
+        )
     (wl, sl, ul), (wr, sr, ur) = med["local"], med["ray"]
-    print(f"  ray / local: x{wr / wl:.3f} with start-up, x{sr / sl:.3f} steady; overhead "
-          f"{(sr - sl) * 1e3:+.1f} ms/frame steady, {(wr - wl) * 1e3:+.1f} ms/frame with start-up, "
-          f"start-up {ur - ul:+.2f} s")
-    print(f"  a job that does nothing (abs), 1000 items: local {noop['local'][1]:.3f} ms/item (start-up "
-          f"{noop['local'][0]:.2f} s), ray {noop['ray'][1]:.3f} ms/item (start-up {noop['ray'][0]:.2f} s)")
+    print(
+        f"  ray / local: x{wr / wl:.3f} with start-up, x{sr / sl:.3f} steady; overhead "
+        f"{(sr - sl) * 1e3:+.1f} ms/frame steady, {(wr - wl) * 1e3:+.1f} ms/frame with start-up, "
+        f"start-up {ur - ul:+.2f} s"
+    )
+    print(
+        f"  a job that does nothing (abs), 1000 items: local {noop['local'][1]:.3f} ms/item (start-up "
+        f"{noop['local'][0]:.2f} s), ray {noop['ray'][1]:.3f} ms/item (start-up {noop['ray'][0]:.2f} s)"
+    )
     print(f"  starting the local Ray (once, ray.init num_cpus={workers}): {ray_start:.2f} s")
     print(f"  same bytes, local vs ray (every file, timing keys left out): {'yes' if same else 'NO'}")
     shutil.rmtree(tmp, ignore_errors=True)
