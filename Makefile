@@ -65,7 +65,10 @@ demo: $(STAMP)
 	# space; previews (before / after, histogram) in $(DEMO_OUT)/augmented/preview/
 	$(BIN)/augkit build-dataset --kitti data/kitti --out $(DEMO_OUT)/augmented --num-cars 3 --preview
 
+# Lint first (seconds): line length, unused imports, import order, formatting (pyproject's [tool.ruff]).
 test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q tests
 
 bench: $(STAMP)

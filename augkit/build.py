@@ -27,10 +27,22 @@ from augkit.pipeline.executors import LocalExecutor
 from augkit.texture import extract_library
 
 
-def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0, workers: int = 1,
-                  frames: list[str] | None = None, space_path=None, preview: bool = False, progress: bool = True,
-                  echo: Callable[[str], None] = print, lidar=None, planes: bool = False,
-                  executor=None) -> RenderSummary:
+def build_dataset(
+    kitti_root,
+    out,
+    *,
+    cfg: AugmentConfig = AugmentConfig(),
+    seed: int = 0,
+    workers: int = 1,
+    frames: list[str] | None = None,
+    space_path=None,
+    preview: bool = False,
+    progress: bool = True,
+    echo: Callable[[str], None] = print,
+    lidar=None,
+    planes: bool = False,
+    executor=None,
+) -> RenderSummary:
     """Run the three stages on ``frames`` of ``kitti_root`` into ``out`` (see the module docstring).
 
     The mesh library is built from the same frames that are augmented (the paper textures its
@@ -44,7 +56,6 @@ def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed
     executor = executor or LocalExecutor(workers)
     ids = sorted(frames if frames is not None else list_frames(root))
     if cfg.road_masks is not None:  # render's input, checked before the (long) first two stages
-
         if not Path(cfg.road_masks).is_dir():
             raise RenderError(f"--road-masks {cfg.road_masks}: not a directory")
         check_road_masks(cfg.road_masks, root, ids)
@@ -52,9 +63,28 @@ def build_dataset(kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), seed
     meshlib = out / "MESHLIB"
     recs = annotate_frames(root, ids, shapes, space_path=space_path, seed=seed, progress=progress, executor=executor)
     echo(f"build-dataset: annotate-shapes: {len(recs)} records in {shapes}")
-    res = extract_library(root, shapes, meshlib, space_path=space_path, progress=progress, executor=executor,
-                          on_error=lambda e: echo(f"build-dataset: extract-meshes skipped {e}"))
+    res = extract_library(
+        root,
+        shapes,
+        meshlib,
+        space_path=space_path,
+        progress=progress,
+        executor=executor,
+        on_error=lambda e: echo(f"build-dataset: extract-meshes skipped {e}"),
+    )
     echo(f"build-dataset: extract-meshes: {len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused)")
     # A library that changed (more frames, another space) makes every rendered frame stale.
-    return render_dataset(root, meshlib, out, cfg=cfg, seed=seed, frames=ids, preview=preview, progress=progress,
-                          redo_if_changed=True, lidar=lidar, planes=planes, executor=executor)
+    return render_dataset(
+        root,
+        meshlib,
+        out,
+        cfg=cfg,
+        seed=seed,
+        frames=ids,
+        preview=preview,
+        progress=progress,
+        redo_if_changed=True,
+        lidar=lidar,
+        planes=planes,
+        executor=executor,
+    )

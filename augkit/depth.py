@@ -124,7 +124,6 @@ def complete_depth(points_rect, P2, image_size, *, max_depth_m: float = 100.0) -
     import cv2
 
     sparse = sparse_depth(points_rect, P2, image_size)
-    H = sparse.shape[0]
     sparse[sparse > max_depth_m] = 0.0
     # The filters run on the rows from _ROW_PAD above the highest return down: the rows
     # above hold zeros before and after every filter (their reach is 13 rows in all), so

@@ -48,8 +48,17 @@ REPO = Path(__file__).resolve().parents[1]
 CACHE = REPO / "out" / "bench_cache" / "annotate"
 HELD_OUT_CC0 = ("quaternius_NormalCar2", "quaternius_SUV", "quaternius_Taxi")
 TEST_PARAMETRIC_SEED = 7
-TEST_PARAMETRIC = (("small_car", 0), ("small_car", 1), ("car", 0), ("car", 1), ("car", 2), ("large_car", 0),
-                   ("large_car", 1), ("suv", 0), ("suv", 1))
+TEST_PARAMETRIC = (
+    ("small_car", 0),
+    ("small_car", 1),
+    ("car", 0),
+    ("car", 1),
+    ("car", 2),
+    ("large_car", 0),
+    ("large_car", 1),
+    ("suv", 0),
+    ("suv", 1),
+)
 CALIB_FRAME = "000008"
 CARS_PER_SCENE = 3
 CHAMFER_POINTS = 3000
@@ -124,7 +133,9 @@ def bench_space(use_cache: bool, which: str = "bundled"):
     else:
         recs = [r for r in assets.bundled_manifest() if r.name not in HELD_OUT_CC0]
     # Keyed by the assets, grid and config; a cached space the current code cannot decode is rebuilt.
-    key = hashlib.sha1(f"{[r.name for r in recs]}|{grid}|{cfg}|{_code_hash('augkit/shape/parametric.py')}".encode()).hexdigest()[:12]
+    key = hashlib.sha1(
+        f"{[r.name for r in recs]}|{grid}|{cfg}|{_code_hash('augkit/shape/parametric.py')}".encode()
+    ).hexdigest()[:12]
     path = CACHE / f"space_{key}.npz"
     if use_cache and path.is_file():
         try:
@@ -136,8 +147,16 @@ def bench_space(use_cache: bool, which: str = "bundled"):
     print(f"building the benchmark space from {len(recs)} assets (cached afterwards) ...", flush=True)
     t0 = time.perf_counter()
     tsdfs = np.stack([tsdf_cached(r, assets.load_asset(r), grid, use_cache) for r in recs])
-    space = build_space(tsdfs, [r.name for r in recs], [r.car_class for r in recs], [r.dims_lhw for r in recs],
-                        grid, cfg, seed=0, progress=True)
+    space = build_space(
+        tsdfs,
+        [r.name for r in recs],
+        [r.car_class for r in recs],
+        [r.dims_lhw for r in recs],
+        grid,
+        cfg,
+        seed=0,
+        progress=True,
+    )
     space.save(path)
     return path, ShapeSpace.load(path), time.perf_counter() - t0
 
@@ -160,8 +179,8 @@ def make_scenes(cars, out_root: Path, seed: int = 0):
     from augkit.geometry import bev_iou
     from augkit.kitti import Labels, load_frame, write_label, write_mask, write_velodyne
     from augkit.kitti.calib import write_calib
-    from augkit.resources import bundled_kitti_root
     from augkit.lab.lidar_sim import Hdl64e, render, scan
+    from augkit.resources import bundled_kitti_root
 
     rng = np.random.default_rng(seed)
     ref = load_frame(bundled_kitti_root(), CALIB_FRAME)
@@ -183,7 +202,11 @@ def make_scenes(cars, out_root: Path, seed: int = 0):
             for _ in range(200):
                 z = rng.uniform(*[(6, 12), (12, 22), (20, 32)][j % 3])
                 x = rng.uniform(-0.36 + 0.24 * thirds[j], -0.36 + 0.24 * (thirds[j] + 1)) * z
-                ry = rng.choice([np.pi / 2, -np.pi / 2]) + rng.normal(0, 0.15) if rng.random() < 0.5 else rng.uniform(-np.pi, np.pi)
+                ry = (
+                    rng.choice([np.pi / 2, -np.pi / 2]) + rng.normal(0, 0.15)
+                    if rng.random() < 0.5
+                    else rng.uniform(-np.pi, np.pi)
+                )
                 ry = float((ry + np.pi) % (2 * np.pi) - np.pi)
                 b = np.array([x, ground_y, z, h, w, l, ry])
                 grown = b.copy()
@@ -214,13 +237,21 @@ def make_scenes(cars, out_root: Path, seed: int = 0):
             ys, xs = np.nonzero(o1 >= 0)
             bb.append([xs.min(), ys.min(), xs.max(), ys.max()])
             full = (o1 >= 0).sum()
-            vis = ((obj == len(bb) - 1)).sum()
+            vis = (obj == len(bb) - 1).sum()
             occl.append(0 if vis > 0.8 * full else 1 if vis > 0.5 * full else 2)
             trunc.append(0.0)
         n = len(meshes)
         alpha = boxes[:, 6] - np.arctan2(boxes[:, 0], boxes[:, 2])
-        labels = Labels(np.array(["Car"] * n), np.array(trunc), np.array(occl), alpha,
-                        np.array(bb, np.float64), boxes[:, 3:6].copy(), boxes[:, :3].copy(), boxes[:, 6].copy())
+        labels = Labels(
+            np.array(["Car"] * n),
+            np.array(trunc),
+            np.array(occl),
+            alpha,
+            np.array(bb, np.float64),
+            boxes[:, 3:6].copy(),
+            boxes[:, :3].copy(),
+            boxes[:, 6].copy(),
+        )
         write_label(tr / "label_2" / f"{fid}.txt", labels)
         write_calib(tr / "calib" / f"{fid}.txt", calib)
         write_velodyne(tr / "velodyne" / f"{fid}.bin", pts)
@@ -263,15 +294,28 @@ def main() -> None:
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--sweep", action="store_true", help="also sweep the objective's weights (slow)")
     ap.add_argument("--quick", action="store_true", help="only the default fit (no LIDAR-only / mask-only / refine)")
-    ap.add_argument("--try", dest="tries", action="append", default=[],
-                    help="extra fit variant as FIELD=VALUE[,FIELD=VALUE] of FitConfig (repeatable)")
-    ap.add_argument("--real", action="store_true",
-                    help="instead: the bundled real frames with --space (default: the bundled space), the README "
-                         "table and the docs/ previews")
+    ap.add_argument(
+        "--try",
+        dest="tries",
+        action="append",
+        default=[],
+        help="extra fit variant as FIELD=VALUE[,FIELD=VALUE] of FitConfig (repeatable)",
+    )
+    ap.add_argument(
+        "--real",
+        action="store_true",
+        help="instead: the bundled real frames with --space (default: the bundled space), the README "
+        "table and the docs/ previews",
+    )
     ap.add_argument("--space", default=None, help="shape space for --real")
-    ap.add_argument("--set", dest="which", choices=("bundled", "apollo"), default="bundled",
-                    help="test cars: 3 CC0 + 9 parametric left out of a bundled-asset space (default), or 12 "
-                         "ApolloScape CAD cars left out of a space of the other 55 (needs ../shared)")
+    ap.add_argument(
+        "--set",
+        dest="which",
+        choices=("bundled", "apollo"),
+        default="bundled",
+        help="test cars: 3 CC0 + 9 parametric left out of a bundled-asset space (default), or 12 "
+        "ApolloScape CAD cars left out of a space of the other 55 (needs ../shared)",
+    )
     args = ap.parse_args()
     use_cache = not args.no_cache
     if args.real:
@@ -293,16 +337,22 @@ def main() -> None:
     root = CACHE / ("scenes" if args.which == "bundled" else f"scenes_{args.which}")
     import inspect
 
-    key = (_code_hash("augkit/lab/lidar_sim.py") + hashlib.sha1(inspect.getsource(make_scenes).encode()).hexdigest()[:10]
-           + str([(r.name, r.dims_lhw) for r, _ in cars]))
+    key = (
+        _code_hash("augkit/lab/lidar_sim.py")
+        + hashlib.sha1(inspect.getsource(make_scenes).encode()).hexdigest()[:10]
+        + str([(r.name, r.dims_lhw) for r, _ in cars])
+    )
     stamp = root / "scenes.json"
     if use_cache and stamp.is_file() and json.loads(stamp.read_text())["key"] == key:
         scenes = [(f, [tuple(p) for p in pairs]) for f, pairs in json.loads(stamp.read_text())["scenes"]]
     else:
         scenes = make_scenes(cars, root)
         stamp.write_text(json.dumps({"key": key, "scenes": scenes}))
-    print(f"space {space_path.name} ({len(space.names)} assets, built in {t_build:.0f} s); "
-          f"{len(cars)} unseen test cars in {len(scenes)} scenes; setup {time.perf_counter() - t0:.0f} s", flush=True)
+    print(
+        f"space {space_path.name} ({len(space.names)} assets, built in {t_build:.0f} s); "
+        f"{len(cars)} unseen test cars in {len(scenes)} scenes; setup {time.perf_counter() - t0:.0f} s",
+        flush=True,
+    )
 
     # Baselines per car.
     rows = []
@@ -312,14 +362,26 @@ def main() -> None:
             rec, mesh = cars[ci]
             dims = np.array([labels.dims_hwl[k, 2], labels.dims_hwl[k, 0], labels.dims_hwl[k, 1]])
             true_dims = np.asarray(rec.dims_lhw)
-            r = {"car": rec.name, "frame": fid, "k": k, "ci": ci, "dims": dims,
-                 "dist": float(np.linalg.norm(labels.location[k]))}
+            r = {
+                "car": rec.name,
+                "frame": fid,
+                "k": k,
+                "ci": ci,
+                "dims": dims,
+                "dist": float(np.linalg.norm(labels.location[k])),
+            }
             r["median_all"] = shape_scores(space, space.medians["all"], mesh, true_tsdf[ci], true_dims)
             per = {n: shape_scores(space, z, mesh, true_tsdf[ci], true_dims) for n, z in space.medians.items()}
             r["best_median"] = min(per.values(), key=lambda v: v[0])
-            r["box"] = (chamfer_distance(box_mesh(true_dims), mesh, CHAMFER_POINTS), tsdf_iou(box_tsdf(space.grid), true_tsdf[ci]))
+            r["box"] = (
+                chamfer_distance(box_mesh(true_dims), mesh, CHAMFER_POINTS),
+                tsdf_iou(box_tsdf(space.grid), true_tsdf[ci]),
+            )
             r["encoder"] = shape_scores(space, space.encode(true_tsdf[ci])[0], mesh, true_tsdf[ci], true_dims)
-            r["ceiling"] = (chamfer_distance(tsdf_to_mesh(true_tsdf[ci], space.grid, true_dims), mesh, CHAMFER_POINTS), 1.0)
+            r["ceiling"] = (
+                chamfer_distance(tsdf_to_mesh(true_tsdf[ci], space.grid, true_dims), mesh, CHAMFER_POINTS),
+                1.0,
+            )
             rows.append(r)
 
     base = AnnotateConfig()
@@ -342,7 +404,11 @@ def main() -> None:
         kv = {}
         for part in t.split(","):
             k, v = part.split("=")
-            kv[k] = type(getattr(base.fit, k))(float(v) if isinstance(getattr(base.fit, k), (int, float)) and not isinstance(getattr(base.fit, k), bool) else v)
+            kv[k] = type(getattr(base.fit, k))(
+                float(v)
+                if isinstance(getattr(base.fit, k), (int, float)) and not isinstance(getattr(base.fit, k), bool)
+                else v
+            )
         variants[t] = with_weights(base, **kv)
     secs = {}
     for name, cfg in variants.items():
@@ -350,22 +416,44 @@ def main() -> None:
         for p in (out, out.with_name(out.name + ".partial")):
             p.unlink(missing_ok=True)
         t = time.perf_counter()
-        recs = annotate_frames(root, [s[0] for s in scenes], out, space_path=space_path, cfg=cfg, seed=0,
-                               workers=args.workers, masks_dir=root / "training" / "mask_2", progress=False)
+        recs = annotate_frames(
+            root,
+            [s[0] for s in scenes],
+            out,
+            space_path=space_path,
+            cfg=cfg,
+            seed=0,
+            workers=args.workers,
+            masks_dir=root / "training" / "mask_2",
+            progress=False,
+        )
         wall = time.perf_counter() - t
         by = {(r["frame"], r["label_index"]): r for r in recs}
         for row in rows:
             rr = by[(row["frame"], row["k"])]
-            row[name] = shape_scores(space, np.array(rr["latent"]), cars[row["ci"]][1], true_tsdf[row["ci"]],
-                                     np.asarray(cars[row["ci"]][0].dims_lhw))
+            row[name] = shape_scores(
+                space,
+                np.array(rr["latent"]),
+                cars[row["ci"]][1],
+                true_tsdf[row["ci"]],
+                np.asarray(cars[row["ci"]][0].dims_lhw),
+            )
             row[name + "/rec"] = rr
-        secs[name] = (wall / len(recs), float(np.median([r["seconds"] for r in recs])),
-                      float(np.median([r["decodes"] for r in recs])))
+        secs[name] = (
+            wall / len(recs),
+            float(np.median([r["seconds"] for r in recs])),
+            float(np.median([r["decodes"] for r in recs])),
+        )
         print(f"  ran {name}: {wall:.1f} s for {len(recs)} instances", flush=True)
 
     cols = ["median_all", "best_median", "box", "encoder", "ceiling"] + list(variants)
-    short = {"median_all": "overall median", "best_median": "best median*", "box": "label box",
-             "encoder": "encoder oracle", "ceiling": "resolution ceiling"}
+    short = {
+        "median_all": "overall median",
+        "best_median": "best median*",
+        "box": "label box",
+        "encoder": "encoder oracle",
+        "ceiling": "resolution ceiling",
+    }
     print("\nPer car: chamfer-L1 cm / volumetric IoU (* = oracle pick per car)")
     head = f"{'car':<34} {'dist':>5} {'pts':>5} " + " ".join(f"{short.get(c, c)[:18]:>18}" for c in cols)
     print(head)
@@ -381,16 +469,22 @@ def main() -> None:
         if c in variants:
             med = np.array([r["median_all"][0] for r in rows])
             worse = (ch - med).max()
-            extra = (f"  beats median on {int((ch < med).sum())}/{len(rows)} cars; worst loss {100 * worse:+.2f} cm; "
-                     f"{secs[c][0]:.2f} s/instance wall (median {secs[c][1]:.2f} s, {secs[c][2]:.0f} decodes)")
+            extra = (
+                f"  beats median on {int((ch < med).sum())}/{len(rows)} cars; worst loss {100 * worse:+.2f} cm; "
+                f"{secs[c][0]:.2f} s/instance wall (median {secs[c][1]:.2f} s, {secs[c][2]:.0f} decodes)"
+            )
         print(f"  {short.get(c, c):<22} {100 * ch.mean():6.2f} cm  IoU {io.mean():.3f}{extra}")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; torch threads 2 (workers {args.workers})")
-    summary = {c: {"chamfer_cm": float(100 * np.mean([r[c][0] for r in rows])),
-                   "iou": float(np.mean([r[c][1] for r in rows]))} for c in cols}
+    summary = {
+        c: {"chamfer_cm": float(100 * np.mean([r[c][0] for r in rows])), "iou": float(np.mean([r[c][1] for r in rows]))}
+        for c in cols
+    }
     (CACHE / f"summary_{args.which}.json").write_text(json.dumps(summary, indent=1))
     if args.which == "bundled":
-        print("\n(the `apollo` columns: python bench/bench_annotate.py --set apollo; needs the ApolloScape CAD "
-              "cars in ../shared, research use only)")
+        print(
+            "\n(the `apollo` columns: python bench/bench_annotate.py --set apollo; needs the ApolloScape CAD "
+            "cars in ../shared, research use only)"
+        )
         # The README's real-frame tables are cheap (the bundled space, ~1 min): `make bench` prints them too.
         print("\n== real frames (the bundled 10 cars; also `--real`, which writes the docs/ previews)")
         real_frames(None, args.workers, write_docs=False)
@@ -414,9 +508,14 @@ def real_frames(space_path, workers: int, write_docs: bool = True) -> None:
     t = time.perf_counter()
     recs = annotate_frames(root, ids, out, space_path=space_path, workers=workers, preview_dir=prev, progress=False)
     wall = time.perf_counter() - t
-    print(f"{len(recs)} cars of {len(ids)} bundled frames in {wall:.1f} s ({wall / len(recs):.2f} s/car incl. previews; "
-          f"median fit {np.median([r['seconds'] for r in recs]):.2f} s, {np.median([r['decodes'] for r in recs]):.0f} decodes)")
-    print("\n| frame | line | points | mask | points-to-surface fit / mean (cm) | mask IoU fit / mean | start | quality |")
+    print(
+        f"{len(recs)} cars of {len(ids)} bundled frames in {wall:.1f} s ({wall / len(recs):.2f} s/car incl. previews; "
+        f"median fit {np.median([r['seconds'] for r in recs]):.2f} s, {np.median([r['decodes'] for r in recs]):.0f} "
+        "decodes)"
+    )
+    print(
+        "\n| frame | line | points | mask | points-to-surface fit / mean (cm) | mask IoU fit / mean | start | quality |"
+    )
     print("|---|---|---|---|---|---|---|---|")
 
     def cm(x):
@@ -428,19 +527,28 @@ def real_frames(space_path, workers: int, write_docs: bool = True) -> None:
     for r in recs:
         m = r["mean_shape"]
         q = "ok" if r["quality"]["ok"] else r["quality"]["reason"]
-        print(f"| {r['frame']} | {r['label_index']} | {r['n_points']} | {r['mask_source']} | "
-              f"{cm(r['points_to_surface_m'])} / {cm(m['points_to_surface_m'])} | {iou(r['mask_iou'])} / {iou(m['mask_iou'])} | "
-              f"{r['start_median']} | {q} |")
-    both = [r for r in recs if r["points_to_surface_m"] is not None and r["mean_shape"]["points_to_surface_m"] is not None]
+        print(
+            f"| {r['frame']} | {r['label_index']} | {r['n_points']} | {r['mask_source']} | "
+            f"{cm(r['points_to_surface_m'])} / {cm(m['points_to_surface_m'])} | {iou(r['mask_iou'])} / "
+            f"{iou(m['mask_iou'])} | "
+            f"{r['start_median']} | {q} |"
+        )
+    both = [
+        r for r in recs if r["points_to_surface_m"] is not None and r["mean_shape"]["points_to_surface_m"] is not None
+    ]
     if both:
         better = sum(r["points_to_surface_m"] < r["mean_shape"]["points_to_surface_m"] for r in both)
-        print(f"\nfit closer to the points than the mean shape on {better}/{len(both)} cars; median "
-              f"{100 * np.median([r['points_to_surface_m'] for r in both]):.1f} cm vs "
-              f"{100 * np.median([r['mean_shape']['points_to_surface_m'] for r in both]):.1f} cm")
+        print(
+            f"\nfit closer to the points than the mean shape on {better}/{len(both)} cars; median "
+            f"{100 * np.median([r['points_to_surface_m'] for r in both]):.1f} cm vs "
+            f"{100 * np.median([r['mean_shape']['points_to_surface_m'] for r in both]):.1f} cm"
+        )
     ious = [r for r in recs if r["mask_iou"] is not None and r["mean_shape"]["mask_iou"] is not None]
     if ious:
-        print(f"mask IoU: fit {np.mean([r['mask_iou'] for r in ious]):.3f} vs mean shape "
-              f"{np.mean([r['mean_shape']['mask_iou'] for r in ious]):.3f} (average over {len(ious)} cars)")
+        print(
+            f"mask IoU: fit {np.mean([r['mask_iou'] for r in ious]):.3f} vs mean shape "
+            f"{np.mean([r['mean_shape']['mask_iou'] for r in ious]):.3f} (average over {len(ious)} cars)"
+        )
     if not write_docs:
         return
     docs = REPO / "docs"
@@ -491,8 +599,10 @@ def real_frames_held_out(space_path, workers: int, held_share: float = 0.2) -> N
     space = ShapeSpace.load(space_path or bundled_space_path())
     mean = space.medians["all"]
     print(f"\nHeld-out points ({held_share:.0%} of each car's points left out of the scan the fit sees):")
-    print("| frame | line | fit points | held-out points | held-out points-to-surface fit / mean shape (cm) | "
-          "fit points: fit / mean shape (cm) |")
+    print(
+        "| frame | line | fit points | held-out points | held-out points-to-surface fit / mean shape (cm) | "
+        "fit points: fit / mean shape (cm) |"
+    )
     print("|---|---|---|---|---|---|")
     rows = []
     for r in recs:
@@ -504,12 +614,16 @@ def real_frames_held_out(space_path, workers: int, held_share: float = 0.2) -> N
         fit = float(np.median(point_to_mesh_distance(h, space.decode_mesh(np.array(r["latent"]), dims))))
         mn = float(np.median(point_to_mesh_distance(h, space.decode_mesh(mean, dims))))
         rows.append((fit, mn))
-        print(f"| {r['frame']} | {r['label_index']} | {r['n_points']} | {len(h)} | {100 * fit:.1f} / {100 * mn:.1f} | "
-              f"{100 * r['points_to_surface_m']:.1f} / {100 * r['mean_shape']['points_to_surface_m']:.1f} |")
+        print(
+            f"| {r['frame']} | {r['label_index']} | {r['n_points']} | {len(h)} | {100 * fit:.1f} / {100 * mn:.1f} | "
+            f"{100 * r['points_to_surface_m']:.1f} / {100 * r['mean_shape']['points_to_surface_m']:.1f} |"
+        )
     if rows:
         a = np.array(rows)
-        print(f"\nheld out: fit closer than the mean shape on {int((a[:, 0] < a[:, 1]).sum())}/{len(a)} cars; median "
-              f"{100 * np.median(a[:, 0]):.1f} cm vs {100 * np.median(a[:, 1]):.1f} cm")
+        print(
+            f"\nheld out: fit closer than the mean shape on {int((a[:, 0] < a[:, 1]).sum())}/{len(a)} cars; median "
+            f"{100 * np.median(a[:, 0]):.1f} cm vs {100 * np.median(a[:, 1]):.1f} cm"
+        )
 
 
 if __name__ == "__main__":

@@ -139,9 +139,23 @@ def main() -> None:
             runs.append((t2 - t0, t1 - t0, t2 - t1))
         # The command a user runs: interpreter start, imports, parsing, evaluation, JSON.
         t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-m", "cli.main", "evaluate", "--gt", os.path.join(root, "gt"),
-                            "--pred", os.path.join(root, "pred"), "--json", os.path.join(root, "ap.json")],
-                           capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "evaluate",
+                "--gt",
+                os.path.join(root, "gt"),
+                "--pred",
+                os.path.join(root, "pred"),
+                "--json",
+                os.path.join(root, "ap.json"),
+            ],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parents[1],
+        )
         t_cli = time.perf_counter() - t0
         if r.returncode != 0:
             raise SystemExit(r.stderr)
@@ -150,30 +164,43 @@ def main() -> None:
         n_pairs, t_ak, t_sh, dev = overlap_phase(g, p)
     except ImportError:
         n_pairs = None
-    print(f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}, "
-          f"load average {os.getloadavg()[0]:.1f} (times scale with it on a shared machine)")
+    print(
+        f"{N_FRAMES} frames, {n_cars} cars, {n_det} detections; cpus: {os.cpu_count()}, "
+        f"load average {os.getloadavg()[0]:.1f} (times scale with it on a shared machine)"
+    )
     print(format_table(res))
-    print(f"augkit evaluate: {total:.2f} s (parse {parse:.2f} s + evaluate {ev:.2f} s; best of {len(runs)}, "
-          f"first run {runs[0][0]:.2f} s)")
+    print(
+        f"augkit evaluate: {total:.2f} s (parse {parse:.2f} s + evaluate {ev:.2f} s; best of {len(runs)}, "
+        f"first run {runs[0][0]:.2f} s)"
+    )
     print(f"augkit evaluate (CLI, fresh interpreter, JSON written): {t_cli:.2f} s")
     if n_pairs is not None:
-        print(f"overlap phase ({n_pairs} same-frame Car pairs, circumcircle prefilter, BEV + 3D IoU): augkit "
-              f"{t_ak * 1e3:.0f} ms, shapely 2 vectorised with the same prefilter {t_sh * 1e3:.0f} ms "
-              f"-> augkit {t_sh / t_ak:.1f}x faster; max |diff| {dev:.1e}")
+        print(
+            f"overlap phase ({n_pairs} same-frame Car pairs, circumcircle prefilter, BEV + 3D IoU): augkit "
+            f"{t_ak * 1e3:.0f} ms, shapely 2 vectorised with the same prefilter {t_sh * 1e3:.0f} ms "
+            f"-> augkit {t_sh / t_ak:.1f}x faster; max |diff| {dev:.1e}"
+        )
     n40, moved = height_limit_effect(gt, pred)
-    print(f"height limit: {n40} easy cars at exactly 40.00 px move R40 easy (strict) by "
-          + ", ".join(f"{m} {v:.3f}" for m, v in moved.items()) + " AP between `<=` (devkit R40) and `<` (old R11 copy)")
+    print(
+        f"height limit: {n40} easy cars at exactly 40.00 px move R40 easy (strict) by "
+        + ", ".join(f"{m} {v:.3f}" for m, v in moved.items())
+        + " AP between `<=` (devkit R40) and `<` (old R11 copy)"
+    )
     print(REFERENCE)
     lo, hi = REFERENCE_S
     worst = max(total, t_cli)  # conservative: the slower of library and CLI
     print(f"ratio to the reference (on {worst:.2f} s): {lo / worst:.1f}x - {hi / worst:.1f}x")
     print("README rows:")
-    print(f"| `augkit evaluate`, {N_FRAMES} frames / {n_cars:,} cars / {n_det:,} detections (bench_eval) | "
-          f"{total:.2f} s in-process, {t_cli:.2f} s CLI (fresh interpreter, JSON) |")
+    print(
+        f"| `augkit evaluate`, {N_FRAMES} frames / {n_cars:,} cars / {n_det:,} detections (bench_eval) | "
+        f"{total:.2f} s in-process, {t_cli:.2f} s CLI (fresh interpreter, JSON) |"
+    )
     if n_pairs is not None:
-        print(f"| its BEV + 3D overlaps, {n_pairs:,} pairs (bench_eval) | {t_ak * 1e3:.0f} ms; shapely 2 vectorised, "
-              f"same prefilter: {t_sh * 1e3:.0f} ms ({t_sh / t_ak:.1f}×); max deviation {dev:.0e} |")
-    print(f"| numba Python port on the same size (reference measured elsewhere, not by `make bench`) | 21–28 s |")
+        print(
+            f"| its BEV + 3D overlaps, {n_pairs:,} pairs (bench_eval) | {t_ak * 1e3:.0f} ms; shapely 2 vectorised, "
+            f"same prefilter: {t_sh * 1e3:.0f} ms ({t_sh / t_ak:.1f}×); max deviation {dev:.0e} |"
+        )
+    print("| numba Python port on the same size (reference measured elsewhere, not by `make bench`) | 21–28 s |")
 
 
 if __name__ == "__main__":

@@ -48,13 +48,28 @@ def smoke() -> None:
         (tmp / "train.txt").write_text("".join(f"{i}\n" for i in TRAIN))
         (tmp / "val.txt").write_text("".join(f"{i}\n" for i in VAL))
         exp = tmp / "EXP"
-        cmd = [sys.executable, "-m", "cli.main", "experiment", "ablation", "--kitti", str(bundled_kitti_root()),
-               "--out", str(exp), "--split", f"{tmp / 'train.txt'},{tmp / 'val.txt'}", "--preset", "cpu_smoke",
-               "--device", "cpu"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "experiment",
+            "ablation",
+            "--kitti",
+            str(bundled_kitti_root()),
+            "--out",
+            str(exp),
+            "--split",
+            f"{tmp / 'train.txt'},{tmp / 'val.txt'}",
+            "--preset",
+            "cpu_smoke",
+            "--device",
+            "cpu",
+        ]
         print("== the whole command:", " ".join(cmd[3:]).replace(str(tmp), "TMP"))
         t = time.perf_counter()
-        r = subprocess.run(cmd, check=False, capture_output=True, text=True, cwd=REPO,
-                           env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+        r = subprocess.run(
+            cmd, check=False, capture_output=True, text=True, cwd=REPO, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        )
         wall = time.perf_counter() - t
         if r.returncode != 0:
             sys.exit(r.stderr[-4000:])
@@ -62,14 +77,20 @@ def smoke() -> None:
         runs = [json.loads(ln) for ln in (exp / "runs.jsonl").read_text().splitlines()]
         s_it = []
         for ru in runs:
-            recs = [json.loads(ln) for ln in (exp / "runs" / ru["arm"] / f"seed_{ru['seed']}" / "train" / "metrics.jsonl")
-                    .read_text().splitlines()]
+            recs = [
+                json.loads(ln)
+                for ln in (exp / "runs" / ru["arm"] / f"seed_{ru['seed']}" / "train" / "metrics.jsonl")
+                .read_text()
+                .splitlines()
+            ]
             s_it += [x["sec_per_iter"] for x in recs[1:]]  # the first window holds the frames' first decode
         sec = {k: [ru["seconds"][k] for ru in runs] for k in ("train", "predict", "evaluate")}
         load = os.getloadavg()[0]
         print(f"wall {wall:.0f} s ({wall / 60:.1f} min) for {len(runs)} runs, load average {load:.1f} at the end")
-        print(f"build (annotate-shapes -> extract-meshes -> render, 3 train frames): {build['seconds']:.0f} s, "
-              f"{build['n_meshes']} meshes, {build['n_cars']} new cars")
+        print(
+            f"build (annotate-shapes -> extract-meshes -> render, 3 train frames): {build['seconds']:.0f} s, "
+            f"{build['n_meshes']} meshes, {build['n_cars']} new cars"
+        )
         for k, v in sec.items():
             print(f"{k:9s} per run: median {sorted(v)[len(v) // 2]:.1f} s, range {min(v):.1f}-{max(v):.1f} s")
         s_it.sort()
@@ -77,7 +98,9 @@ def smoke() -> None:
         shutil.copy(exp / "recall.png", REPO / "docs" / "experiment_recall.png")
         md = (exp / "table.md").read_text()
         (REPO / "docs" / "experiment_table_smoke.md").write_text(
-            "<!-- written by bench/bench_experiment.py --part smoke: the tiny split, cpu_smoke, 40 iterations -->\n" + md)
+            "<!-- written by bench/bench_experiment.py --part smoke: the tiny split, cpu_smoke, 40 iterations -->\n"
+            + md
+        )
         print("wrote docs/experiment_recall.png, docs/experiment_table_smoke.md")
         print(re.sub(r"(?s)\n## BEV / 3D AP at IoU 0.7, R40.*", "", md))
     finally:
@@ -102,8 +125,11 @@ def paper(iters: int = 1) -> None:
     model = build_model(cfg)
     opt = make_optimizer(model, cfg)
     n_par = sum(p.numel() for p in model.parameters())
-    print(f"== paper_gpu on the CPU (1 thread), batch 1: {n_par / 1e6:.1f} M parameters, short side {cfg.train_short_side}; "
-          f"load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"== paper_gpu on the CPU (1 thread), batch 1: {n_par / 1e6:.1f} M parameters, short side "
+        f"{cfg.train_short_side}; "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
     # Loading (what the trainer does per frame in its main process), over every bundled frame twice.
     t_load = []
     for rep in range(2):
@@ -111,8 +137,10 @@ def paper(iters: int = 1) -> None:
             t0 = time.perf_counter()
             load_sample(ref, cfg, np.random.default_rng([rep, k]), train=True)
             t_load.append(time.perf_counter() - t0)
-    print(f"  loading per frame: median {np.median(t_load):.3f} s, range {min(t_load):.3f}-{max(t_load):.3f} s "
-          f"({len(t_load)} loads)")
+    print(
+        f"  loading per frame: median {np.median(t_load):.3f} s, range {min(t_load):.3f}-{max(t_load):.3f} s "
+        f"({len(t_load)} loads)"
+    )
     # The step: forward + backward + SGD; the first one is counted by the FLOP counter.
     t_step, flops = [], None
     for it in range(iters):
@@ -131,17 +159,27 @@ def paper(iters: int = 1) -> None:
         print(f"  step {it}: {t_step[-1]:.1f} s ({samples[0].size[0]}x{samples[0].size[1]} input)")
     load1, step1 = float(np.median(t_load)), float(np.median(t_step))
     b = full.batch_size
-    print(f"measured per image: load {load1:.2f} s, step {step1:.1f} s on 1 CPU thread; {flops / 1e12:.2f} TFLOP per image "
-          f"(forward + backward) = {flops / step1 / 1e9:.0f} GFLOP/s on this CPU")
-    print(f"paper_gpu iteration (batch {b}) on this CPU: about {b * (load1 + step1):.0f} s "
-          f"-> {full.max_iters} iterations = {full.max_iters * b * (load1 + step1) / 86400:.0f} days (extrapolated)")
+    print(
+        f"measured per image: load {load1:.2f} s, step {step1:.1f} s on 1 CPU thread; {flops / 1e12:.2f} TFLOP per "
+        "image "
+        f"(forward + backward) = {flops / step1 / 1e9:.0f} GFLOP/s on this CPU"
+    )
+    print(
+        f"paper_gpu iteration (batch {b}) on this CPU: about {b * (load1 + step1):.0f} s "
+        f"-> {full.max_iters} iterations = {full.max_iters * b * (load1 + step1) / 86400:.0f} days (extrapolated)"
+    )
     lo, hi = GPU_TFLOPS_ASSUMED
     gpu = [b * flops / (t * 1e12) for t in (hi, lo)]
     it_s = [b * load1 + g for g in gpu]
-    print(f"ESTIMATE on one GPU at an assumed {lo:.0f}-{hi:.0f} TFLOP/s sustained: compute {gpu[0]:.2f}-{gpu[1]:.2f} s "
-          f"+ loading {b * load1:.2f} s (8 frames in the trainer's main process) = {it_s[0]:.2f}-{it_s[1]:.2f} s/iteration")
-    print(f"ESTIMATE per arm and seed ({full.max_iters} iterations): {full.max_iters * it_s[0] / 3600:.0f}-"
-          f"{full.max_iters * it_s[1] / 3600:.0f} h (of which loading {full.max_iters * b * load1 / 3600:.0f} h)")
+    print(
+        f"ESTIMATE on one GPU at an assumed {lo:.0f}-{hi:.0f} TFLOP/s sustained: compute {gpu[0]:.2f}-{gpu[1]:.2f} s "
+        f"+ loading {b * load1:.2f} s (8 frames in the trainer's main process) = {it_s[0]:.2f}-{it_s[1]:.2f} "
+        "s/iteration"
+    )
+    print(
+        f"ESTIMATE per arm and seed ({full.max_iters} iterations): {full.max_iters * it_s[0] / 3600:.0f}-"
+        f"{full.max_iters * it_s[1] / 3600:.0f} h (of which loading {full.max_iters * b * load1 / 3600:.0f} h)"
+    )
 
 
 def main() -> None:

@@ -6,7 +6,6 @@ information; rotation conversions beside scipy's ``Rotation``; parsing of the bu
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -19,8 +18,17 @@ ROOT = bundled_kitti_root()
 
 
 def boxes(n, rng):
-    return np.column_stack([rng.uniform(-15, 15, n), rng.uniform(1, 2, n), rng.uniform(5, 60, n), rng.uniform(1.3, 1.8, n),
-                            rng.uniform(1.5, 1.9, n), rng.uniform(3.5, 4.8, n), rng.uniform(-np.pi, np.pi, n)])
+    return np.column_stack(
+        [
+            rng.uniform(-15, 15, n),
+            rng.uniform(1, 2, n),
+            rng.uniform(5, 60, n),
+            rng.uniform(1.3, 1.8, n),
+            rng.uniform(1.5, 1.9, n),
+            rng.uniform(3.5, 4.8, n),
+            rng.uniform(-np.pi, np.pi, n),
+        ]
+    )
 
 
 def timeit(fn, reps=3):
@@ -34,7 +42,6 @@ def timeit(fn, reps=3):
 
 def shapely_iou(a, b, mode="bev"):
     """The same matrix with shapely 2's vectorised calls and augkit's prefilter (circumcircles)."""
-    import shapely
 
     out = np.zeros((len(a), len(b)))
     ra, rb = 0.5 * np.hypot(a[:, 4], a[:, 5]), 0.5 * np.hypot(b[:, 4], b[:, 5])
@@ -85,16 +92,28 @@ def main():
             return out
 
         t_naive = timeit(naive, 1)
-        print(f"BEV IoU 200x200 ({n_pairs} overlapping pairs): augkit {t_vec * 1e3:.1f} ms, shapely 2 vectorised "
-              f"(same prefilter) {t_shp * 1e3:.1f} ms -> augkit {t_shp / t_vec:.1f}x faster; max |diff| {dev:.1e}")
-        print(f"3D IoU 200x200: augkit {t_3d * 1e3:.1f} ms, shapely 2 vectorised (same prefilter) {t_shp3 * 1e3:.1f} ms "
-              f"-> augkit {t_shp3 / t_3d:.1f}x faster")
+        print(
+            f"BEV IoU 200x200 ({n_pairs} overlapping pairs): augkit {t_vec * 1e3:.1f} ms, shapely 2 vectorised "
+            f"(same prefilter) {t_shp * 1e3:.1f} ms -> augkit {t_shp / t_vec:.1f}x faster; max |diff| {dev:.1e}"
+        )
+        print(
+            f"3D IoU 200x200: augkit {t_3d * 1e3:.1f} ms, shapely 2 vectorised (same prefilter) {t_shp3 * 1e3:.1f} ms "
+            f"-> augkit {t_shp3 / t_3d:.1f}x faster"
+        )
         print(f"  (for information: a per-pair shapely loop without prefilter takes {t_naive * 1e3:.0f} ms)")
-        table.append(("BEV IoU, 200 × 200 boxes (bench_geometry)",
-                      f"{t_vec * 1e3:.1f} ms; shapely 2 vectorised, same prefilter: {t_shp * 1e3:.1f} ms "
-                      f"({t_shp / t_vec:.1f}×); max deviation {dev:.0e}"))
-        table.append(("3D IoU, 200 × 200 boxes (bench_geometry)",
-                      f"{t_3d * 1e3:.1f} ms; shapely 2: {t_shp3 * 1e3:.1f} ms ({t_shp3 / t_3d:.1f}×)"))
+        table.append(
+            (
+                "BEV IoU, 200 × 200 boxes (bench_geometry)",
+                f"{t_vec * 1e3:.1f} ms; shapely 2 vectorised, same prefilter: {t_shp * 1e3:.1f} ms "
+                f"({t_shp / t_vec:.1f}×); max deviation {dev:.0e}",
+            )
+        )
+        table.append(
+            (
+                "3D IoU, 200 × 200 boxes (bench_geometry)",
+                f"{t_3d * 1e3:.1f} ms; shapely 2: {t_shp3 * 1e3:.1f} ms ({t_shp3 / t_3d:.1f}×)",
+            )
+        )
     except ImportError:
         print(f"BEV IoU 200x200: augkit {t_vec * 1e3:.1f} ms (shapely not installed: no reference)")
     # Pairs as the evaluator hands them over (after its prefilter): every pair overlaps.
@@ -109,8 +128,13 @@ def main():
     except ImportError:
         t_pairs_shp, shp = None, ""
     print(f"BEV IoU of 5000 overlapping box pairs: {t_pairs * 1e3:.1f} ms ({t_pairs / 5000 * 1e6:.2f} us/pair){shp}")
-    table.append(("BEV IoU per overlapping box pair (5000 pairs batched)", f"{t_pairs / 5000 * 1e6:.1f} µs"
-                  + (f"; shapely 2: {t_pairs_shp / 5000 * 1e6:.1f} µs" if t_pairs_shp else "")))
+    table.append(
+        (
+            "BEV IoU per overlapping box pair (5000 pairs batched)",
+            f"{t_pairs / 5000 * 1e6:.1f} µs"
+            + (f"; shapely 2: {t_pairs_shp / 5000 * 1e6:.1f} µs" if t_pairs_shp else ""),
+        )
+    )
 
     from scipy.spatial.transform import Rotation
 
@@ -119,14 +143,26 @@ def main():
     R = Rotation.random(100_000, random_state=1).as_matrix()
     q = matrix_to_quat(R)
     t_m2q, t_m2q_sp = timeit(lambda: matrix_to_quat(R)), timeit(lambda: Rotation.from_matrix(R).as_quat(canonical=True))
-    t_q2m, t_q2m_sp = timeit(lambda: quat_to_matrix(q)), timeit(lambda: Rotation.from_quat(np.roll(q, -1, 1)).as_matrix())
-    print(f"matrix_to_quat 100k: augkit {t_m2q * 1e3:.1f} ms, scipy {t_m2q_sp * 1e3:.1f} ms; "
-          f"quat_to_matrix 100k: augkit {t_q2m * 1e3:.1f} ms, scipy {t_q2m_sp * 1e3:.1f} ms")
-    table.append(("matrix_to_quat / quat_to_matrix, 100k rotations",
-                  f"{t_m2q * 1e3:.0f} / {t_q2m * 1e3:.0f} ms; scipy Rotation {t_m2q_sp * 1e3:.0f} / {t_q2m_sp * 1e3:.0f} ms"))
+    t_q2m, t_q2m_sp = (
+        timeit(lambda: quat_to_matrix(q)),
+        timeit(lambda: Rotation.from_quat(np.roll(q, -1, 1)).as_matrix()),
+    )
+    print(
+        f"matrix_to_quat 100k: augkit {t_m2q * 1e3:.1f} ms, scipy {t_m2q_sp * 1e3:.1f} ms; "
+        f"quat_to_matrix 100k: augkit {t_q2m * 1e3:.1f} ms, scipy {t_q2m_sp * 1e3:.1f} ms"
+    )
+    table.append(
+        (
+            "matrix_to_quat / quat_to_matrix, 100k rotations",
+            f"{t_m2q * 1e3:.0f} / {t_q2m * 1e3:.0f} ms; scipy Rotation {t_m2q_sp * 1e3:.0f} / {t_q2m_sp * 1e3:.0f} ms",
+        )
+    )
     ids = list_frames(ROOT)
     t_load = timeit(lambda: [load_frame(ROOT, f) for f in ids])
-    print(f"load_frame (image + calib + labels + velodyne, strict checks): {t_load / len(ids) * 1e3:.1f} ms/frame over {len(ids)} frames")
+    print(
+        f"load_frame (image + calib + labels + velodyne, strict checks): {t_load / len(ids) * 1e3:.1f} ms/frame "
+        f"over {len(ids)} frames"
+    )
     table.append(("`load_frame` with all strict checks", f"{t_load / len(ids) * 1e3:.0f} ms / frame"))
     print("README rows:")
     for what, fig in table:

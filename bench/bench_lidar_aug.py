@@ -16,7 +16,8 @@ written one ("after"):
 The ray-mesh tests use :func:`augkit.augment.lidar.first_hits` (cross-checked against
 trimesh's ray engine in tests/render/test_lidar_aug.py). Also: the resimulation's cost per
 augmented frame (pattern estimate + rays; measured again outside the run, same code and
-inputs, the poses as the manifest rounds them) and ``docs/lidar_bev.png``, a bird's-eye view of one frame's scan before / after with
+inputs, the poses as the manifest rounds them) and ``docs/lidar_bev.png``, a bird's-eye view of one frame's scan
+before / after with
 the new cars' boxes.
 
 The mesh library is ``$AUGKIT_BENCH_MESHLIB`` if set, otherwise the toy library of
@@ -81,9 +82,12 @@ def car_figures(points_velo, calib, tris_velo, box, image_size) -> dict:
     q = p[inimg] - cam
     dq = np.linalg.norm(q, axis=1)
     tc, _ = first_hits(cam, q / dq[:, None], tris_velo)
-    return {"behind_scanner": int((t < r - TOL).sum()), "behind_camera": int((tc < dq - TOL).sum()),
-            "on_surface": int((np.abs(t - r) <= TOL).sum()),
-            "in_box": openpcdet_points_in_box(points_velo, calib, box, image_size)}
+    return {
+        "behind_scanner": int((t < r - TOL).sum()),
+        "behind_camera": int((tc < dq - TOL).sum()),
+        "on_surface": int((np.abs(t - r) <= TOL).sum()),
+        "in_box": openpcdet_points_in_box(points_velo, calib, box, image_size),
+    }
 
 
 def bev_picture(path, frame, after, cars, fid, seed, meshes_velo) -> None:
@@ -92,10 +96,8 @@ def bev_picture(path, frame, after, cars, fid, seed, meshes_velo) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from augkit.augment.lidar import rect_to_velo_exact
+    from augkit.augment.lidar import first_hits, rect_to_velo_exact
     from augkit.geometry import box_to_corners
-
-    from augkit.augment.lidar import first_hits
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 6.2), sharey=True)
     before = frame.points_velo
@@ -132,8 +134,16 @@ def main() -> None:
     from tqdm import tqdm
 
     from augkit.augment import render_dataset
-    from augkit.augment.lidar import (LidarConfig, car_mesh_rect, estimate_pattern, frame_reflectance,
-                                      rect_to_velo_exact, resimulate, scan_rng, source_reflectance)
+    from augkit.augment.lidar import (
+        LidarConfig,
+        car_mesh_rect,
+        estimate_pattern,
+        frame_reflectance,
+        rect_to_velo_exact,
+        resimulate,
+        scan_rng,
+        source_reflectance,
+    )
     from augkit.augment.meshlib import MeshLibrary
     from augkit.kitti import load_frame, read_velodyne
     from augkit.resources import bundled_kitti_root
@@ -168,15 +178,36 @@ def main() -> None:
                 tvs.append(tv)
                 b = car_figures(frame.points_velo, frame.calib, tv, c["box"], frame.image_size)
                 a = car_figures(after, frame.calib, tv, c["box"], frame.image_size)
-                rows.append({"seed": seed, "frame": fid, "depth": c["box"][2], "dist": float(np.linalg.norm(c["box"][:3])),
-                             "occluded": c["occluded"], "before": b, "after": a, "lidar": c["lidar"]})
+                rows.append(
+                    {
+                        "seed": seed,
+                        "frame": fid,
+                        "depth": c["box"][2],
+                        "dist": float(np.linalg.norm(c["box"][:3])),
+                        "occluded": c["occluded"],
+                        "before": b,
+                        "after": a,
+                        "lidar": c["lidar"],
+                    }
+                )
             # the per-frame cost, measured again on the same inputs
-            refl = [source_reflectance(lib.records[by_file[c["mesh"]]].raw) or frame_reflectance(frame)[0]
-                    for c in rec["cars"]]
+            refl = [
+                source_reflectance(lib.records[by_file[c["mesh"]]].raw) or frame_reflectance(frame)[0]
+                for c in rec["cars"]
+            ]
             t0, c0 = time.perf_counter(), time.process_time()
             pat, _ = estimate_pattern(frame.points_velo)
-            res = resimulate(frame.points_velo, frame.calib, tris, refl, P2=frame.calib.P2,
-                             image_size=frame.image_size, rng=scan_rng(seed, fid), cfg=LidarConfig(), pattern=pat)
+            res = resimulate(
+                frame.points_velo,
+                frame.calib,
+                tris,
+                refl,
+                P2=frame.calib.P2,
+                image_size=frame.image_size,
+                rng=scan_rng(seed, fid),
+                cfg=LidarConfig(),
+                pattern=pat,
+            )
             cost.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
             cost_cars.append(len(tris))
@@ -187,35 +218,45 @@ def main() -> None:
                 pic, pic_score = (frame, after, rec["cars"], fid, seed, tvs), score
     n = len(rows)
     faces = [len(lib.mesh(i).faces) for i in range(len(lib))]
-    print(f"library: {len(lib)} meshes ({min(faces)}-{max(faces)} faces); bundled frames, seeds {seeds[0]}-{seeds[-1]}: "
-          f"{n} inserted cars in {len(cost)} augmented frames; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"library: {len(lib)} meshes ({min(faces)}-{max(faces)} faces); bundled frames, seeds {seeds[0]}-{seeds[-1]}: "
+        f"{n} inserted cars in {len(cost)} augmented frames; load average {os.getloadavg()[0]:.1f}"
+    )
 
     def col(when, key):
         return np.array([r[when][key] for r in rows])
 
     print(f"per inserted car (TOL = {TOL} m)        before: median  max      after: median  max")
-    for key, what in (("behind_scanner", "behind its surface, scanner rays"),
-                      ("behind_camera", "behind its surface, camera-2 rays"),
-                      ("on_surface", "on its surface"),
-                      ("in_box", "in its box (OpenPCDet count)")):
+    for key, what in (
+        ("behind_scanner", "behind its surface, scanner rays"),
+        ("behind_camera", "behind its surface, camera-2 rays"),
+        ("on_surface", "on its surface"),
+        ("in_box", "in its box (OpenPCDet count)"),
+    ):
         b, a = col("before", key), col("after", key)
         print(f"  {what:36s} {np.median(b):8.0f} {b.max():5d}            {np.median(a):8.0f} {a.max():5d}")
     on_b, on_a = col("before", "on_surface"), col("after", "on_surface")
     print(f"  cars with points on their surface: before {np.mean(on_b > 0):.0%}, after {np.mean(on_a > 0):.0%}")
     near = [r for r in rows if r["dist"] <= 40 and r["occluded"] < 2]
     nb = np.array([r["after"]["in_box"] for r in near])
-    print(f"  cars within 40 m, not largely occluded: {len(near)}; OpenPCDet in-box points after: min {nb.min()}, "
-          f"median {np.median(nb):.0f} (before: max {max(r['before']['in_box'] for r in near)})")
+    print(
+        f"  cars within 40 m, not largely occluded: {len(near)}; OpenPCDet in-box points after: min {nb.min()}, "
+        f"median {np.median(nb):.0f} (before: max {max(r['before']['in_box'] for r in near)})"
+    )
     mv = np.array([r["lidar"]["moved"] for r in rows])
     rm = np.array([r["lidar"]["removed"] for r in rows])
     ad = np.array([r["lidar"]["added"] for r in rows])
-    print(f"  manifest per car: moved median {np.median(mv):.0f}, removed (camera rays) median {np.median(rm):.0f}, "
-          f"added median {np.median(ad):.0f} (max {ad.max()})")
+    print(
+        f"  manifest per car: moved median {np.median(mv):.0f}, removed (camera rays) median {np.median(rm):.0f}, "
+        f"added median {np.median(ad):.0f} (max {ad.max()})"
+    )
     c, u = np.array(cost), np.array(cpu)
-    print(f"resimulation cost per augmented frame (beam-pattern estimate included; {np.mean(cost_cars):.2f} cars "
-          f"per frame): CPU {np.mean(u) * 1e3:.0f} ms (median {np.median(u) * 1e3:.0f}, max {u.max() * 1e3:.0f}; "
-          f"{np.sum(u) / np.sum(cost_cars) * 1e3:.0f} ms per inserted car), wall {np.mean(c) * 1e3:.0f} ms at load "
-          f"{os.getloadavg()[0]:.1f}")
+    print(
+        f"resimulation cost per augmented frame (beam-pattern estimate included; {np.mean(cost_cars):.2f} cars "
+        f"per frame): CPU {np.mean(u) * 1e3:.0f} ms (median {np.median(u) * 1e3:.0f}, max {u.max() * 1e3:.0f}; "
+        f"{np.sum(u) / np.sum(cost_cars) * 1e3:.0f} ms per inserted car), wall {np.mean(c) * 1e3:.0f} ms at load "
+        f"{os.getloadavg()[0]:.1f}"
+    )
     if pic is not None:
         dst = Path(__file__).resolve().parents[1] / "docs" / "lidar_bev.png"
         bev_picture(dst, *pic)

@@ -43,7 +43,6 @@ import os
 import tempfile
 import time
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -67,8 +66,9 @@ def _library(tmp: Path) -> Path:
     from augkit.resources import bundled_kitti_root
 
     print("building the mesh library (build-dataset --num-cars 0) ...", flush=True)
-    build_dataset(bundled_kitti_root(), tmp / "build", cfg=AugmentConfig(num_cars=0), progress=False,
-                  echo=lambda m: None)
+    build_dataset(
+        bundled_kitti_root(), tmp / "build", cfg=AugmentConfig(num_cars=0), progress=False, echo=lambda m: None
+    )
     return tmp / "build" / "MESHLIB"
 
 
@@ -76,8 +76,9 @@ def _configs():
     from augkit.augment import AugmentConfig
     from augkit.placement import PlacementConfig, SupportConfig
 
-    old = AugmentConfig(placement=PlacementConfig(heading_prior="none", placement_prior="uniform",
-                                                  support=SupportConfig(mode="none")))
+    old = AugmentConfig(
+        placement=PlacementConfig(heading_prior="none", placement_prior="uniform", support=SupportConfig(mode="none"))
+    )
     return {"old": old, "new": AugmentConfig()}
 
 
@@ -139,8 +140,14 @@ def _support_maps(recs, frames_data, cfg):
         g = r["ground"]
         plane = GroundPlane(tuple(g["normal"]), g["offset"], g["source"])
         real = f.labels.type != "DontCare"
-        maps[key] = SupportMap(pts, plane, scanner_origin(f.calib), image_fov_deg(f.calib.P2, f.image_size),
-                               cfg.placement.support, labelled_boxes=f.labels.boxes[real])
+        maps[key] = SupportMap(
+            pts,
+            plane,
+            scanner_origin(f.calib),
+            image_fov_deg(f.calib.P2, f.image_size),
+            cfg.placement.support,
+            labelled_boxes=f.labels.boxes[real],
+        )
     return maps
 
 
@@ -173,8 +180,11 @@ def _picture(recs, frames_data, path: Path):
 
     from augkit.geometry import box_to_corners
 
-    colours = {"behind an obstacle (support)": "#d62728", "ground support (support)": "#ff7f0e",
-               "LIDAR points inside the box": "#1f77b4"}
+    colours = {
+        "behind an obstacle (support)": "#d62728",
+        "ground support (support)": "#ff7f0e",
+        "LIDAR points inside the box": "#1f77b4",
+    }
     fids = sorted(frames_data)
     fig, axs = plt.subplots(1, len(fids), figsize=(4.0 * len(fids), 6.2))
     for ax, fid in zip(axs, fids):
@@ -206,17 +216,22 @@ def _picture(recs, frames_data, path: Path):
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         n_acc = sum(len(r["cars"]) for r in rr)
-        ax.set_title(f"{fid}: {n_acc} accepted\n" + "\n".join(f"{counts[k]} {k.split(' (')[0]}" for k in colours),
-                     fontsize=8)
+        ax.set_title(
+            f"{fid}: {n_acc} accepted\n" + "\n".join(f"{counts[k]} {k.split(' (')[0]}" for k in colours), fontsize=8
+        )
     axs[0].set_ylabel("z (m)")
     handles = [plt.Line2D([], [], color=c, lw=2, label=k) for k, c in colours.items()]
-    handles += [plt.Line2D([], [], color="#2ca02c", lw=6, alpha=0.5, label="accepted (new)"),
-                plt.Line2D([], [], color="k", lw=1.2, label="labelled objects"),
-                plt.Line2D([], [], color="0.78", marker=".", lw=0, label="road returns"),
-                plt.Line2D([], [], color="0.25", marker=".", lw=0, label="returns 0.3-2.5 m above the road")]
+    handles += [
+        plt.Line2D([], [], color="#2ca02c", lw=6, alpha=0.5, label="accepted (new)"),
+        plt.Line2D([], [], color="k", lw=1.2, label="labelled objects"),
+        plt.Line2D([], [], color="0.78", marker=".", lw=0, label="road returns"),
+        plt.Line2D([], [], color="0.25", marker=".", lw=0, label="returns 0.3-2.5 m above the road"),
+    ]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.suptitle("Rejected footprints of the new placement (bird's-eye, camera at the origin), bundled frames, "
-                 "seeds 0-9", fontsize=10)
+    fig.suptitle(
+        "Rejected footprints of the new placement (bird's-eye, camera at the origin), bundled frames, seeds 0-9",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0.08, 1, 0.97))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -264,16 +279,21 @@ def main() -> None:
     for name, cfg in cfgs.items():
         c0, s0 = clock["calls"], clock["seconds"]
         recs, e2e, stages = _run(name, cfg, lib, root, tmp, frames, clock)
-        res[name] = dict(recs=recs, e2e=e2e, stages=stages, eval_calls=clock["calls"] - c0,
-                         eval_s=clock["seconds"] - s0)
+        res[name] = dict(
+            recs=recs, e2e=e2e, stages=stages, eval_calls=clock["calls"] - c0, eval_s=clock["seconds"] - s0
+        )
     S.SupportMap.evaluate = orig
 
     n_runs = len(SEEDS) * len(frames)
     load = os.getloadavg()[0]
-    print(f"library {lib_dir} ({len(lib)} meshes); bundled frames {', '.join(frames)}, seeds 0-9 "
-          f"({n_runs} frame renders per setting); load average {load:.1f} on {os.cpu_count()} cores")
-    print("old = --heading-prior none --support none --placement-prior uniform; new = the placement defaults; "
-          "both draw from every mesh of the library (no --min-mesh-quality gate: the same meshes for both)\n")
+    print(
+        f"library {lib_dir} ({len(lib)} meshes); bundled frames {', '.join(frames)}, seeds 0-9 "
+        f"({n_runs} frame renders per setting); load average {load:.1f} on {os.cpu_count()} cores"
+    )
+    print(
+        "old = --heading-prior none --support none --placement-prior uniform; new = the placement defaults; "
+        "both draw from every mesh of the library (no --min-mesh-quality gate: the same meshes for both)\n"
+    )
 
     maps = _support_maps(res["new"]["recs"] + res["old"]["recs"], frames_data, cfgs["new"])
     rows = []
@@ -290,9 +310,11 @@ def main() -> None:
                 tot += 1
                 ok += sm.reason(sm.evaluate(c["box"])) == ""
         sup[name] = (ok, tot)
-    row("inserted cars whose footprint the scan supports", f"{sup['old'][0]}/{sup['old'][1]} "
-        f"= {sup['old'][0] / max(sup['old'][1], 1):.0%}", f"{sup['new'][0]}/{sup['new'][1]} = "
-        f"{sup['new'][0] / max(sup['new'][1], 1):.0%}")
+    row(
+        "inserted cars whose footprint the scan supports",
+        f"{sup['old'][0]}/{sup['old'][1]} = {sup['old'][0] / max(sup['old'][1], 1):.0%}",
+        f"{sup['new'][0]}/{sup['new'][1]} = {sup['new'][0] / max(sup['new'][1], 1):.0%}",
+    )
     # the test where the real vehicles stand (seed 0's plane; their own returns are a labelled object's)
     ok_real, n_real = 0, 0
     for r in res["new"]["recs"]:
@@ -308,12 +330,18 @@ def main() -> None:
     real = hd["old"][1]
     for name in ("old", "new"):
         ins = hd[name][0]
-        hd[name] = (float(np.median(ins)) if len(ins) else float("nan"), float((ins > 20).mean()) if len(ins) else
-                    float("nan"), len(ins))
+        hd[name] = (
+            float(np.median(ins)) if len(ins) else float("nan"),
+            float((ins > 20).mean()) if len(ins) else float("nan"),
+            len(ins),
+        )
     row("heading diff. to nearest labelled vehicle, median (deg)", f"{hd['old'][0]:.1f}", f"{hd['new'][0]:.1f}")
     row("  share > 20 deg", f"{hd['old'][1]:.0%} of {hd['old'][2]}", f"{hd['new'][1]:.0%} of {hd['new'][2]}")
-    row("  real vehicles (to the nearest other one): median, share > 20",
-        f"{np.median(real):.1f} deg, {(real > 20).mean():.0%} of {len(real)}", "(same labels)")
+    row(
+        "  real vehicles (to the nearest other one): median, share > 20",
+        f"{np.median(real):.1f} deg, {(real > 20).mean():.0%} of {len(real)}",
+        "(same labels)",
+    )
     for name in ("old", "new"):
         rs = res[name]["recs"]
         res[name]["cars_pf"] = sum(len(r["cars"]) for r in rs) / len(rs)
@@ -325,8 +353,11 @@ def main() -> None:
     excl = Counter()
     for r in res["new"]["recs"]:
         excl.update((r.get("placement") or {}).get("excluded_meshes", []))
-    row("meshes not drawn in a frame (viewpoint fits no heading)", "-",
-        f"{sum(excl.values())} mesh-frames of {len(lib) * n_runs}")
+    row(
+        "meshes not drawn in a frame (viewpoint fits no heading)",
+        "-",
+        f"{sum(excl.values())} mesh-frames of {len(lib) * n_runs}",
+    )
     w = max(len(r[0]) for r in rows)
     print(f"{'':{w}s}  {'old':>22s}  {'new':>22s}")
     for label, a, b in rows:
@@ -335,8 +366,11 @@ def main() -> None:
     print("\nviewpoint histogram (alpha, 8 bins of 45 deg from -180): library | old | new")
     edges = np.linspace(-np.pi, np.pi, 9)
     lib_a = np.array([r.alpha for r in lib.records])
-    for name, a in (("library", lib_a), ("old", np.array([c["alpha"] for r in res["old"]["recs"] for c in r["cars"]])),
-                    ("new", np.array([c["alpha"] for r in res["new"]["recs"] for c in r["cars"]]))):
+    for name, a in (
+        ("library", lib_a),
+        ("old", np.array([c["alpha"] for r in res["old"]["recs"] for c in r["cars"]])),
+        ("new", np.array([c["alpha"] for r in res["new"]["recs"] for c in r["cars"]])),
+    ):
         h, _ = np.histogram(np.mod(a + np.pi, 2 * np.pi) - np.pi, edges)
         print(f"  {name:8s} " + " ".join(f"{v:4d}" for v in h))
 
@@ -388,23 +422,40 @@ def main() -> None:
     total = float(np.mean(scene_ms)) + eval_ms + draw_ms
     e2e_old, e2e_new = res["old"]["e2e"].mean() * 1e3, res["new"]["e2e"].mean() * 1e3
     print("\ncost per frame of the new steps (ms):")
-    print(f"  scene: support map + heading prior + eligible meshes   {np.mean(scene_ms):6.2f}  "
-          f"(per frame {', '.join(f'{v:.1f}' for v in scene_ms)}; fastest of 5)")
+    print(
+        f"  scene: support map + heading prior + eligible meshes   {np.mean(scene_ms):6.2f}  "
+        f"(per frame {', '.join(f'{v:.1f}' for v in scene_ms)}; fastest of 5)"
+    )
     print(f"  support test of the tries ({res['new']['eval_calls'] / n_runs:.1f} evaluations a frame)   {eval_ms:6.2f}")
-    print(f"  prior draw vs the paper's ({(t_new - t_old) * 1e6:.1f} us a try x {res['new']['tries_pf']:.1f} tries)"
-          f"      {draw_ms:6.2f}")
-    print(f"  together {total:.2f} ms = {total / e2e_old:.1%} of the old settings' end-to-end {e2e_old:.1f} ms/frame "
-          f"(in-process, one thread; new settings {e2e_new:.1f} ms/frame: fewer tries a frame)")
+    print(
+        f"  prior draw vs the paper's ({(t_new - t_old) * 1e6:.1f} us a try x {res['new']['tries_pf']:.1f} tries)"
+        f"      {draw_ms:6.2f}"
+    )
+    print(
+        f"  together {total:.2f} ms = {total / e2e_old:.1%} of the old settings' end-to-end {e2e_old:.1f} ms/frame "
+        f"(in-process, one thread; new settings {e2e_new:.1f} ms/frame: fewer tries a frame)"
+    )
     for name in ("old", "new"):
         st = res[name]["stages"]
-        print(f"  {name} stages (ms/frame): " + ", ".join(f"{k} {st[k] / n_runs * 1e3:.1f}" for k in
-                                                          ("load", "depth_completion", "scene", "placement", "render",
-                                                           "composite", "write") if k in st))
+        print(
+            f"  {name} stages (ms/frame): "
+            + ", ".join(
+                f"{k} {st[k] / n_runs * 1e3:.1f}"
+                for k in ("load", "depth_completion", "scene", "placement", "render", "composite", "write")
+                if k in st
+            )
+        )
     out_png = REPO / "docs" / "placement_rejections.png"
     _picture(res["new"]["recs"], frames_data, out_png)
     print(f"\nwrote {out_png.relative_to(REPO)}")
-    summary = {"support": sup, "heading": hd, "real_heading": [float(np.median(real)), float((real > 20).mean())],
-               "cars_per_frame": {k: res[k]["cars_pf"] for k in res}, "cost_ms": total, "e2e_old_ms": e2e_old}
+    summary = {
+        "support": sup,
+        "heading": hd,
+        "real_heading": [float(np.median(real)), float((real > 20).mean())],
+        "cars_per_frame": {k: res[k]["cars_pf"] for k in res},
+        "cost_ms": total,
+        "e2e_old_ms": e2e_old,
+    }
     (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
 
 

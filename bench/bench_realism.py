@@ -66,8 +66,12 @@ BASELINE = os.environ.get("AUGKIT_REALISM_BASELINE", "f83e0e4")
 # ----------------------------------------------------------------------------- running the chain
 def _augkit(code_root: Path, *args: str) -> None:
     """``augkit ARGS`` with the code of ``code_root`` (this interpreter's packages)."""
-    cmd = [sys.executable, "-c",
-           f"import sys; sys.path.insert(0, {str(code_root)!r}); from cli.main import main; main()", *args]
+    cmd = [
+        sys.executable,
+        "-c",
+        f"import sys; sys.path.insert(0, {str(code_root)!r}); from cli.main import main; main()",
+        *args,
+    ]
     env = dict(os.environ, PYTHONPATH=str(code_root))
     r = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if r.returncode:
@@ -78,13 +82,35 @@ def run_chain(code_root: Path, kitti: Path, out: Path, seeds: list[int]) -> dict
     """build-dataset (first seed, which builds the library) + render (the other seeds) -> {seed: OUT}."""
     outs = {}
     first = out / f"seed{seeds[0]}"
-    _augkit(code_root, "build-dataset", "--kitti", str(kitti), "--out", str(first), "--num-cars", "3",
-            "--seed", str(seeds[0]))
+    _augkit(
+        code_root,
+        "build-dataset",
+        "--kitti",
+        str(kitti),
+        "--out",
+        str(first),
+        "--num-cars",
+        "3",
+        "--seed",
+        str(seeds[0]),
+    )
     outs[seeds[0]] = first
     for s in seeds[1:]:
         o = out / f"seed{s}"
-        _augkit(code_root, "render", "--kitti", str(kitti), "--meshes", str(first / "MESHLIB"), "--out", str(o),
-                "--num-cars", "3", "--seed", str(s))
+        _augkit(
+            code_root,
+            "render",
+            "--kitti",
+            str(kitti),
+            "--meshes",
+            str(first / "MESHLIB"),
+            "--out",
+            str(o),
+            "--num-cars",
+            "3",
+            "--seed",
+            str(s),
+        )
         outs[s] = o
     return outs
 
@@ -140,8 +166,11 @@ def car_stats(rgb: np.ndarray, box7, P2, mask: np.ndarray | None, texels_per_px:
     G = _grey(rgb)
     strip, road = G[s[0]], G[s[1]]
     road_m = float(np.mean(road))
-    out = {"shadow": float(np.mean(strip)) / max(road_m, 1.0), "texels_per_px": float(texels_per_px),
-           "height_px": float(b[3] - b[1])}
+    out = {
+        "shadow": float(np.mean(strip)) / max(road_m, 1.0),
+        "texels_per_px": float(texels_per_px),
+        "height_px": float(b[3] - b[1]),
+    }
     x0, y0, x1, y1 = (int(np.floor(b[0])), int(np.floor(b[1])), int(np.ceil(b[2])) + 1, int(np.ceil(b[3])) + 1)
     fine = np.hypot(*np.gradient(cv2.GaussianBlur(G, (0, 0), 0.7)))
     coarse = np.hypot(*np.gradient(cv2.GaussianBlur(G, (0, 0), 2.0)))
@@ -154,14 +183,18 @@ def car_stats(rgb: np.ndarray, box7, P2, mask: np.ndarray | None, texels_per_px:
         inner = cv2.erode(m8, np.ones((5, 5), np.uint8)) > 0
         if inner.sum() >= 10:
             out["brightness"] = float(np.median(G[inner])) / max(float(np.median(road)), 1.0)
-    crop = rgb[max(y0, 0):y1, max(x0, 0):x1].astype(np.float64)
-    g = G[max(y0, 0):y1, max(x0, 0):x1]
+    crop = rgb[max(y0, 0) : y1, max(x0, 0) : x1].astype(np.float64)
+    g = G[max(y0, 0) : y1, max(x0, 0) : x1]
     hp = g - cv2.GaussianBlur(g, (0, 0), 1.0)
     mx, mn = crop.max(-1), crop.min(-1)
     road_rgb = rgb[s[1]].reshape(-1, 3).astype(np.float64).mean(0)
-    out["crop"] = {"mean": float(g.mean()) / max(road_m, 1.0), "std": float(g.std()) / max(road_m, 1.0),
-                   "noise": float(np.median(np.abs(hp))), "sat": float(np.mean((mx - mn) / np.maximum(mx, 1))),
-                   "rgb_over_road": (crop.reshape(-1, 3).mean(0) / np.maximum(road_rgb, 1)).tolist()}
+    out["crop"] = {
+        "mean": float(g.mean()) / max(road_m, 1.0),
+        "std": float(g.std()) / max(road_m, 1.0),
+        "noise": float(np.median(np.abs(hp))),
+        "sat": float(np.mean((mx - mn) / np.maximum(mx, 1))),
+        "rgb_over_road": (crop.reshape(-1, 3).mean(0) / np.maximum(road_rgb, 1)).tolist(),
+    }
     return out
 
 
@@ -230,8 +263,17 @@ FEATURES = ("shadow", "sharpness", "brightness", "texels_per_px")
 
 def _features(c: dict) -> list[float]:
     cr = c["crop"]
-    v = [c.get("shadow", 1.0), c.get("sharpness", np.nan), c.get("brightness", np.nan), cr["mean"], cr["std"],
-         cr["noise"], cr["sat"], *cr["rgb_over_road"], np.log(c["height_px"])]
+    v = [
+        c.get("shadow", 1.0),
+        c.get("sharpness", np.nan),
+        c.get("brightness", np.nan),
+        cr["mean"],
+        cr["std"],
+        cr["noise"],
+        cr["sat"],
+        *cr["rgb_over_road"],
+        np.log(c["height_px"]),
+    ]
     return [float(x) for x in v]
 
 
@@ -300,9 +342,12 @@ def _inside(vals, real_vals) -> str:
 
 
 def report(real, versions: dict[str, list[dict]]) -> str:
-    lines = ["| statistic | real cars: median [IQR] (range, n) | " +
-             " | ".join(f"{k}: median [IQR] (range, n) | {k}: inside real range" for k in versions) + " |",
-             "|---|---|" + "---|---|" * len(versions)]
+    lines = [
+        "| statistic | real cars: median [IQR] (range, n) | "
+        + " | ".join(f"{k}: median [IQR] (range, n) | {k}: inside real range" for k in versions)
+        + " |",
+        "|---|---|" + "---|---|" * len(versions),
+    ]
     for f in FEATURES:
         rv = [c.get(f, np.nan) for c in real]
         row = [f, _summary(rv)]
@@ -338,8 +383,16 @@ def grid(kitti: Path, outs_by_version: dict[str, dict[int, Path]], seed: int, pa
                 a, s = aug[y0:y1, x0:x1], src[y0:y1, x0:x1]
                 pair = np.concatenate([s, np.full((s.shape[0], 4, 3), 255, np.uint8), a], 1)
                 pair = cv2.resize(pair, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
-                cv2.putText(pair, f"{name} {f} {car['mesh'].split('/')[-1]} z={car['box'][2]:.0f}m", (4, 14),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 0), 1, cv2.LINE_AA)
+                cv2.putText(
+                    pair,
+                    f"{name} {f} {car['mesh'].split('/')[-1]} z={car['box'][2]:.0f}m",
+                    (4, 14),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.45,
+                    (255, 255, 0),
+                    1,
+                    cv2.LINE_AA,
+                )
                 rows.append(pair)
     if not rows:
         return
@@ -379,8 +432,12 @@ def main(argv=None) -> None:
             if root is None:
                 wt = work / "_baseline_worktree"
                 if not wt.exists():
-                    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(wt), BASELINE],
-                                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    subprocess.run(
+                        ["git", "-C", str(REPO), "worktree", "add", "--detach", str(wt), BASELINE],
+                        check=True,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
                 root = wt
             done = {s: vdir / f"seed{s}" for s in seeds if (vdir / f"seed{s}" / "manifest.jsonl").exists()}
             if len(done) < len(seeds):
@@ -392,17 +449,26 @@ def main(argv=None) -> None:
         real = real_cars(kitti, any_out)
         real_critic = real_cars(kitti, any_out, min_h=20.0)
         cars = {k: inserted_cars(kitti, v) for k, v in outs_by_version.items()}
-        print(f"\nReal cars of the bundled frames (untruncated, occlusion <= 1, >= 25 px): {len(real)}; "
-              f"inserted cars over seeds 0-{a.n_seeds - 1}: " + ", ".join(f"{k} {len(v)}" for k, v in cars.items()))
+        print(
+            f"\nReal cars of the bundled frames (untruncated, occlusion <= 1, >= 25 px): {len(real)}; "
+            f"inserted cars over seeds 0-{a.n_seeds - 1}: " + ", ".join(f"{k} {len(v)}" for k, v in cars.items())
+        )
         print("Per frame: " + ", ".join(f"{k} {len(v) / (5 * len(seeds)):.2f} cars" for k, v in cars.items()))
         print()
         print(report(real, cars))
-        print("Texels per pixel (real cars: 1 by definition): share of inserted cars drawn magnified (< 1) / "
-              "more than 1.33x (< 0.75): " + ", ".join(
-                  f"{k} {np.mean([c['texels_per_px'] < 1 for c in v]):.0%} / "
-                  f"{np.mean([c['texels_per_px'] < 0.75 for c in v]):.0%}" for k, v in cars.items()))
-        print("\nRealism critic (logistic regression on 12 crop statistics, leave-one-frame-out; "
-              f"{len(real_critic)} real cars >= 20 px): AUC real vs inserted (0.5 = indistinguishable)")
+        print(
+            "Texels per pixel (real cars: 1 by definition): share of inserted cars drawn magnified (< 1) / "
+            "more than 1.33x (< 0.75): "
+            + ", ".join(
+                f"{k} {np.mean([c['texels_per_px'] < 1 for c in v]):.0%} / "
+                f"{np.mean([c['texels_per_px'] < 0.75 for c in v]):.0%}"
+                for k, v in cars.items()
+            )
+        )
+        print(
+            "\nRealism critic (logistic regression on 12 crop statistics, leave-one-frame-out; "
+            f"{len(real_critic)} real cars >= 20 px): AUC real vs inserted (0.5 = indistinguishable)"
+        )
         res = {}
         for k, v in cars.items():
             auc_, lo, hi = critic_auc(real_critic, v)
@@ -415,8 +481,11 @@ def main(argv=None) -> None:
             print(f"wrote {a.grid}")
     finally:
         if wt is not None and a.keep is None:
-            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(wt)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            subprocess.run(
+                ["git", "-C", str(REPO), "worktree", "remove", "--force", str(wt)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
         if a.keep is None:
             shutil.rmtree(work, ignore_errors=True)
 

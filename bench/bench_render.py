@@ -54,8 +54,10 @@ if os.environ.get("AUGKIT_BENCH_ROOT"):
 #: The pyrender builds measured beside each other: (label, pip requirements, version).
 #: 0.1.45 imports six (pyrender2 does not); its pinned PyOpenGL 3.1.0 is not installed
 #: (--no-deps): both run on the venv's PyOpenGL, as `make setup` ran 0.1.45 before.
-PYRENDERS = (("pyrender2 0.2.2", ["pyrender2==0.2.2"], "0.2.2"),
-             ("pyrender 0.1.45", ["pyrender==0.1.45", "six"], "0.1.45"))
+PYRENDERS = (
+    ("pyrender2 0.2.2", ["pyrender2==0.2.2"], "0.2.2"),
+    ("pyrender 0.1.45", ["pyrender==0.1.45", "six"], "0.1.45"),
+)
 
 
 def _bare_renderer(W, H):
@@ -143,8 +145,11 @@ def _pyrender_copy(label, reqs, version) -> Path | None:
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
     part = Path(tempfile.mkdtemp(prefix=dest.name + ".", dir=dest.parent))  # renamed when complete
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(part), *reqs],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(part), *reqs],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
         print(f"  {label}: not measured, pip could not install {' '.join(reqs)}: {r.stderr.strip().splitlines()[-1:]}")
         return None
@@ -162,9 +167,13 @@ def _compare_pyrenders(lib_dir, rounds: int = 2) -> None:
         return
     got: dict = {label: [] for label, _, _ in copies}
     for i in range(rounds):
-        for label, path, version in (copies if i % 2 == 0 else copies[::-1]):
-            env = dict(os.environ, _AUGKIT_BENCH_CHILD="1", AUGKIT_BENCH_MESHLIB=str(lib_dir),
-                       PYTHONPATH=os.pathsep.join([str(path), *filter(None, [os.environ.get("PYTHONPATH")])]))
+        for label, path, version in copies if i % 2 == 0 else copies[::-1]:
+            env = dict(
+                os.environ,
+                _AUGKIT_BENCH_CHILD="1",
+                AUGKIT_BENCH_MESHLIB=str(lib_dir),
+                PYTHONPATH=os.pathsep.join([str(path), *filter(None, [os.environ.get("PYTHONPATH")])]),
+            )
             r = subprocess.run([sys.executable, __file__], env=env, capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(f"{label}: the bench subprocess failed:\n{r.stderr[-2000:]}")
@@ -173,20 +182,26 @@ def _compare_pyrenders(lib_dir, rounds: int = 2) -> None:
                 raise RuntimeError(f"{label}: the subprocess imported pyrender {res['version']} from {res['file']}")
             got[label].append(res)
     load = os.getloadavg()[0]
-    print(f"pyrender builds, same cars and poses ({rounds} rounds, order A B / B A, {got[copies[0][0]][0]['n']} frames "
-          f"each, a fresh process each; load average {load:.1f}), ms/frame; bare render = the fastest of 5 stock "
-          f"renders per frame (CPU: all its threads)):")
+    print(
+        f"pyrender builds, same cars and poses ({rounds} rounds, order A B / B A, {got[copies[0][0]][0]['n']} frames "
+        f"each, a fresh process each; load average {load:.1f}), ms/frame; bare render = the fastest of 5 stock "
+        f"renders per frame (CPU: all its threads)):"
+    )
     keys = ("bare", "bare_cpu", "render", "e2e")
     mean = {label: {k: np.mean([r[k] for r in rs]) for k in keys} for label, rs in got.items()}
     for label, m in mean.items():
         rounds_bare = " / ".join(f"{r['bare'] * 1e3:.1f}" for r in got[label])
-        print(f"  {label:16s} bare render {m['bare'] * 1e3:6.1f} (rounds {rounds_bare}; CPU {m['bare_cpu'] * 1e3:.1f})   "
-              f"render stage {m['render'] * 1e3:6.1f}   end to end {m['e2e'] * 1e3:6.1f}")
+        print(
+            f"  {label:16s} bare render {m['bare'] * 1e3:6.1f} (rounds {rounds_bare}; CPU {m['bare_cpu'] * 1e3:.1f})   "
+            f"render stage {m['render'] * 1e3:6.1f}   end to end {m['e2e'] * 1e3:6.1f}"
+        )
     (a, ma), (b, mb) = list(mean.items())[:2]
     per_round = " / ".join(f"{x['bare'] / y['bare']:.2f}" for x, y in zip(got[a], got[b]))
-    print(f"  {a} / {b}: bare render x{ma['bare'] / mb['bare']:.3f} (rounds {per_round}; CPU "
-          f"x{ma['bare_cpu'] / mb['bare_cpu']:.3f}), render stage x{ma['render'] / mb['render']:.3f}, "
-          f"end to end x{ma['e2e'] / mb['e2e']:.3f}")
+    print(
+        f"  {a} / {b}: bare render x{ma['bare'] / mb['bare']:.3f} (rounds {per_round}; CPU "
+        f"x{ma['bare_cpu'] / mb['bare_cpu']:.3f}), render stage x{ma['render'] / mb['render']:.3f}, "
+        f"end to end x{ma['e2e'] / mb['e2e']:.3f}"
+    )
 
 
 def main() -> None:
@@ -206,8 +221,10 @@ def main() -> None:
         from augkit.lab.toy_meshlib import make_test_library
 
         lib_dir = make_test_library(tmp / "meshlib", 4, subdivisions=3)
-        print("note: toy library (4 cars of augkit/lab/toy_meshlib.py); the README's render table used the 7 meshes "
-              "of `make demo`: AUGKIT_BENCH_MESHLIB=out/demo/augmented/MESHLIB python bench/bench_render.py")
+        print(
+            "note: toy library (4 cars of augkit/lab/toy_meshlib.py); the README's render table used the 7 meshes "
+            "of `make demo`: AUGKIT_BENCH_MESHLIB=out/demo/augmented/MESHLIB python bench/bench_render.py"
+        )
     lib = MeshLibrary(lib_dir)
     lib.validate()
     faces = [len(lib.mesh(i).faces) for i in range(len(lib))]
@@ -221,43 +238,65 @@ def main() -> None:
     if child:
         import pyrender
 
-        print(json.dumps({"version": pyrender.__version__, "file": pyrender.__file__, "n": len(e2e),
-                          "bare": float(np.mean(bare)), "bare_cpu": float(np.mean(bare_cpu)), "render": stages.get("render", 0.0) / len(e2e),
-                          "e2e": float(np.mean(e2e))}))
+        print(
+            json.dumps(
+                {
+                    "version": pyrender.__version__,
+                    "file": pyrender.__file__,
+                    "n": len(e2e),
+                    "bare": float(np.mean(bare)),
+                    "bare_cpu": float(np.mean(bare_cpu)),
+                    "render": stages.get("render", 0.0) / len(e2e),
+                    "e2e": float(np.mean(e2e)),
+                }
+            )
+        )
         import shutil
 
         shutil.rmtree(tmp, ignore_errors=True)
         return
     n = len(e2e)
     load = os.getloadavg()[0]
-    print(f"meshes: {len(lib)} ({min(faces)}-{max(faces)} faces); {n} augmented frames at 1242x375 "
-          f"(mean {np.mean(n_cars):.2f} cars/frame); load average {load:.1f} on {os.cpu_count()} cores")
+    print(
+        f"meshes: {len(lib)} ({min(faces)}-{max(faces)} faces); {n} augmented frames at 1242x375 "
+        f"(mean {np.mean(n_cars):.2f} cars/frame); load average {load:.1f} on {os.cpu_count()} cores"
+    )
     print(f"end to end   {np.mean(e2e) * 1e3:7.1f} ms/frame  ({1 / np.mean(e2e):.2f} frames/s)")
-    print(f"bare pyrender {np.mean(bare) * 1e3:6.1f} ms/frame  (same cars and poses, stock OffscreenRenderer, full frame)")
+    print(
+        f"bare pyrender {np.mean(bare) * 1e3:6.1f} ms/frame  (same cars and poses, stock OffscreenRenderer, full frame)"
+    )
     print(f"overhead ratio end-to-end / bare render: {np.mean(e2e) / np.mean(bare):.2f}x")
-    print(f"render stage (every GL pass of the frame: joint, re-renders, alone) {stages.get('render', 0.0) / n * 1e3:.1f} ms "
-          f"= {stages.get('render', 0.0) / n / np.mean(bare):.2f}x the bare render")
+    print(
+        "render stage (every GL pass of the frame: joint, re-renders, alone) "
+        f"{stages.get('render', 0.0) / n * 1e3:.1f} ms "
+        f"= {stages.get('render', 0.0) / n / np.mean(bare):.2f}x the bare render"
+    )
     print("where the time goes (ms/frame):")
-    order = [("load", "load: image PNG decode, labels, calib, velodyne read + to the rectified frame"),
-             ("depth_completion", "depth completion from LIDAR (augkit.depth)"),
-             ("scene", "scene: road plane RANSAC, labelled objects' regions, occluder map, point sort"),
-             ("placement", "placement: ray sampling and rejection tests (tries), exact tests"),
-             ("render", "render: every GL pass"),
-             ("composite", "composite: depth test, soft-edge blend, depth / mask / labels"),
-             ("shading", "shading: contact shadow, light gain, edge blur (augkit.augment.shading)"),
-             ("shading_blend", "  (of shading: the one-pixel soft-edge blend, in composite before)"),
-             ("shading_calibration", "  (in scene: the frame's real-car contact ratio and edge spread)"),
-             ("lidar", "lidar: --lidar resim, the scan sees the new cars (augkit.augment.lidar)"),
-             ("lidar_cpu", "  (of lidar: CPU time of its thread; the rest is waiting for a core)"),
-             ("write", "write: 3 PNG encodes, label, calib + velodyne copies, record")]
+    order = [
+        ("load", "load: image PNG decode, labels, calib, velodyne read + to the rectified frame"),
+        ("depth_completion", "depth completion from LIDAR (augkit.depth)"),
+        ("scene", "scene: road plane RANSAC, labelled objects' regions, occluder map, point sort"),
+        ("placement", "placement: ray sampling and rejection tests (tries), exact tests"),
+        ("render", "render: every GL pass"),
+        ("composite", "composite: depth test, soft-edge blend, depth / mask / labels"),
+        ("shading", "shading: contact shadow, light gain, edge blur (augkit.augment.shading)"),
+        ("shading_blend", "  (of shading: the one-pixel soft-edge blend, in composite before)"),
+        ("shading_calibration", "  (in scene: the frame's real-car contact ratio and edge spread)"),
+        ("lidar", "lidar: --lidar resim, the scan sees the new cars (augkit.augment.lidar)"),
+        ("lidar_cpu", "  (of lidar: CPU time of its thread; the rest is waiting for a core)"),
+        ("write", "write: 3 PNG encodes, label, calib + velodyne copies, record"),
+    ]
     for k, what in order:
         print(f"  {k:17s} {stages.get(k, 0.0) / n * 1e3:7.1f}   {what}")
     from augkit.render import get_renderer
 
-    print(f"GL passes per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
-          f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps); "
-          f"{getattr(get_renderer(1242, 375), 'n_derived', 0) / (len(frames) * (reps + 1)):.2f} of them cut out of a recent render "
-          f"instead (no GL pass)")
+    print(
+        f"GL passes per frame: {stages.get('renders', 0) / n:.2f} joint (re-rendered after an exact test drops a car) "
+        f"+ {stages.get('renders_alone', 0) / n:.2f} alone (full silhouettes of cars another new car overlaps); "
+        f"{getattr(get_renderer(1242, 375), 'n_derived', 0) / (len(frames) * (reps + 1)):.2f} of them cut out of a "
+        "recent render "
+        f"instead (no GL pass)"
+    )
 
     # -- pyrender2 beside pyrender 0.1.45 ---------------------------------------------------
     if os.environ.get("AUGKIT_BENCH_PYRENDERS", "1") != "0":
@@ -292,11 +331,18 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"render_dataset on {s.n_frames} frames (the 5 bundled frames under 8 ids), load average {load:.1f}:")
     for w, (whole, steady, core) in rows.items():
-        print(f"  --workers {w}: {whole * 1e3:6.1f} ms/frame with start-up ({1 / whole:.2f} frames/s), "
-              f"{steady * 1e3:6.1f} ms/frame steady ({1 / steady:.2f} frames/s), {core * 1e3:6.1f} core-ms/frame steady")
-    print(f"  --workers 2 / --workers 1: x{rows[1][0] / rows[2][0]:.2f} with start-up, x{rows[1][1] / rows[2][1]:.2f} steady")
-    print(f"pipeline ratio (--workers 1, steady: reader and writer threads overlap the render) "
-          f"{rows[1][1] * 1e3:.1f} ms/frame = {rows[1][1] / np.mean(bare):.2f}x the bare render")
+        print(
+            f"  --workers {w}: {whole * 1e3:6.1f} ms/frame with start-up ({1 / whole:.2f} frames/s), "
+            f"{steady * 1e3:6.1f} ms/frame steady ({1 / steady:.2f} frames/s), {core * 1e3:6.1f} core-ms/frame steady"
+        )
+    print(
+        f"  --workers 2 / --workers 1: x{rows[1][0] / rows[2][0]:.2f} with start-up, x{rows[1][1] / rows[2][1]:.2f} "
+        "steady"
+    )
+    print(
+        f"pipeline ratio (--workers 1, steady: reader and writer threads overlap the render) "
+        f"{rows[1][1] * 1e3:.1f} ms/frame = {rows[1][1] / np.mean(bare):.2f}x the bare render"
+    )
     import shutil
 
     shutil.rmtree(tmp, ignore_errors=True)

@@ -68,15 +68,23 @@ def _picture(path: Path, root, outs) -> None:
     tiles = []
     for fid, k in (("000008", 3), ("000008", 5), ("000002", 1), ("000008", 1)):
         f = load_frame(root, fid)
-        tiles.append(_crop(np.ascontiguousarray(f.image[..., ::-1]), f.labels.boxes[k], f.labels.bbox[k],
-                           f.calib.P2, (0, 0, 230)))
+        tiles.append(
+            _crop(
+                np.ascontiguousarray(f.image[..., ::-1]), f.labels.boxes[k], f.labels.bbox[k], f.calib.P2, (0, 0, 230)
+            )
+        )
     n_new, seen = 0, set()
     for out in outs:
         for line in (out / "manifest.jsonl").read_text().splitlines():
             rec = json.loads(line)
             for c in rec["cars"]:
-                if (n_new < 3 and c["truncated"] == 0 and c["occluded_fraction"] == 0 and c["mesh"] not in seen
-                        and c["bbox"][3] - c["bbox"][1] > 40):
+                if (
+                    n_new < 3
+                    and c["truncated"] == 0
+                    and c["occluded_fraction"] == 0
+                    and c["mesh"] not in seen
+                    and c["bbox"][3] - c["bbox"][1] > 40
+                ):
                     seen.add(c["mesh"])
                     img = cv2.imread(str(out / "training" / "image_2" / f"{rec['frame']}.png"))
                     P2 = load_frame(out, rec["frame"]).calib.P2
@@ -148,7 +156,7 @@ def main() -> None:
     if "--picture" in args:
         i = args.index("--picture")
         picture = Path(args[i + 1])
-        del args[i:i + 2]
+        del args[i : i + 2]
     n_seeds = int(args[0]) if args else 7
     root = bundled_kitti_root()
     tmp = Path(tempfile.mkdtemp(prefix="bench_render_labels_"))
@@ -193,18 +201,29 @@ def main() -> None:
                     def proj(cobj, M):
                         return corners_to_box2d(cobj @ M.T + T[:3, 3], P2, size)[0]
 
-                    tight_body = proj(_corners([mi["lo"][0], mi["lo"][1], mi["zlo"]],
-                                               [mi["hi"][0], mi["hi"][1], mi["zhi"]]), T[:3, :3])
+                    tight_body = proj(
+                        _corners([mi["lo"][0], mi["lo"][1], mi["zlo"]], [mi["hi"][0], mi["hi"][1], mi["zhi"]]),
+                        T[:3, :3],
+                    )
                     source = proj(_corners([-l / 2, -h, -w / 2], [l / 2, 0.0, w / 2]), R)
                     label = corners_to_box2d(box_to_corners(np.array(c["box"])), P2, size)[0]
                     uv, _ = project(mi["v"] @ T[:3, :3].T + T[:3, 3], P2)
                     rows_boxes.append((np.array(c["box"]), P2, size, None))
-                    rows.append(dict(mesh=c["mesh"], label=iou(label), a=iou(tight_body), b=iou(source),
-                                     vert=iou(np.r_[uv.min(0), uv.max(0)]),
-                                     over=[(mask[0] - label[0]) / (mask[2] - mask[0]),
-                                           (mask[1] - label[1]) / (mask[3] - mask[1]),
-                                           (label[2] - mask[2]) / (mask[2] - mask[0]),
-                                           (label[3] - mask[3]) / (mask[3] - mask[1])]))
+                    rows.append(
+                        dict(
+                            mesh=c["mesh"],
+                            label=iou(label),
+                            a=iou(tight_body),
+                            b=iou(source),
+                            vert=iou(np.r_[uv.min(0), uv.max(0)]),
+                            over=[
+                                (mask[0] - label[0]) / (mask[2] - mask[0]),
+                                (mask[1] - label[1]) / (mask[3] - mask[1]),
+                                (label[2] - mask[2]) / (mask[2] - mask[0]),
+                                (label[3] - mask[3]) / (mask[3] - mask[1]),
+                            ],
+                        )
+                    )
         kitti = []
         for fid in list_frames(root):
             f = load_frame(root, fid)
@@ -222,8 +241,10 @@ def main() -> None:
             a = np.asarray(a)
             return f"{name:62s} {a.min():.3f}  {np.median(a):.3f}  {a.mean():.3f}  {np.mean(a > 0.9):4.0%}"
 
-        print(f"shape space {bundled_space_path().name}; {len(index)} meshes; seeds 0..{n_seeds - 1}: "
-              f"{len(rows)} inserted cars neither truncated nor occluded")
+        print(
+            f"shape space {bundled_space_path().name}; {len(index)} meshes; seeds 0..{n_seeds - 1}: "
+            f"{len(rows)} inserted cars neither truncated nor occluded"
+        )
         print(f"{'IoU of the mask 2D box with the projected box':62s}   min  median  mean  >0.9")
         print(line("(a) mesh's tight box, body width without mirrors", [r["a"] for r in rows]))
         print(line("    the label render wrote (tight box incl. anything sticking out)", [r["label"] for r in rows]))
@@ -232,8 +253,10 @@ def main() -> None:
         print(line(f"KITTI's own labels, bundled frames ({len(kitti)} cars)", kitti))
         if real_car is not None:
             n_cars, sil_proj_new, sil_proj_k, sil_kitti, proj_kitti = real_car
-            print(f"real car shapes: {n_cars} ApolloScape CAD cars stretched into each box; silhouette 2D box "
-                  f"(projected vertex extent, pooled over cars and boxes)")
+            print(
+                f"real car shapes: {n_cars} ApolloScape CAD cars stretched into each box; silhouette 2D box "
+                f"(projected vertex extent, pooled over cars and boxes)"
+            )
             print(line("    vs the projected box, at the inserted cars' label boxes", sil_proj_new))
             print(line("    vs the projected box, at KITTI's labelled boxes", sil_proj_k))
             print(line("    vs KITTI's own 2D box, at KITTI's labelled boxes", sil_kitti))
@@ -241,19 +264,27 @@ def main() -> None:
         else:
             print("real car shapes: ApolloScape CAD cars not found (../shared/data/car_models); reference skipped")
         d = np.array([r["a"] - r["b"] for r in rows])
-        print(f"(a) - (b) per car: min {d.min():+.3f}, median {np.median(d):+.3f}; (a) better for "
-              f"{np.mean(d >= 0):.0%} of the cars")
+        print(
+            f"(a) - (b) per car: min {d.min():+.3f}, median {np.median(d):+.3f}; (a) better for "
+            f"{np.mean(d >= 0):.0%} of the cars"
+        )
         ov = np.array([r["over"] for r in rows])
-        print("projected label box beyond the mask box (median; left, top of width / height, right, bottom): "
-              + ", ".join(f"{v:.1%}" for v in np.median(ov, 0)))
-        print("per mesh: width with mirrors / body / source, length tight / source, height tight / source, "
-              "lowest point above the box bottom")
+        print(
+            "projected label box beyond the mask box (median; left, top of width / height, right, bottom): "
+            + ", ".join(f"{v:.1%}" for v in np.median(ov, 0))
+        )
+        print(
+            "per mesh: width with mirrors / body / source, length tight / source, height tight / source, "
+            "lowest point above the box bottom"
+        )
         for i, rec in enumerate(index):
             mi = mesh_info(i)
             l, h, w = rec["dims_lhw"]
             ext = mi["hi"] - mi["lo"]
-            print(f"  {rec['file']:22s} w {mi['wm']:.3f} / {mi['wb']:.3f} / {w:.2f}   l {ext[0]:.3f} / {l:.2f}   "
-                  f"h {ext[1]:.3f} / {h:.2f}   {-mi['hi'][1] * 100:+.1f} cm")
+            print(
+                f"  {rec['file']:22s} w {mi['wm']:.3f} / {mi['wb']:.3f} / {w:.2f}   l {ext[0]:.3f} / {l:.2f}   "
+                f"h {ext[1]:.3f} / {h:.2f}   {-mi['hi'][1] * 100:+.1f} cm"
+            )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

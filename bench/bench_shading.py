@@ -66,12 +66,14 @@ def _grid(rows, path):
     lines = []
     for tiles in rows:
         h = max(t.shape[0] for t in tiles)
-        padded = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, gap, cv2.BORDER_CONSTANT, value=(255, 255, 255))
-                  for t in tiles]
+        padded = [
+            cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, gap, cv2.BORDER_CONSTANT, value=(255, 255, 255)) for t in tiles
+        ]
         lines.append(np.hstack(padded))
     W = max(x.shape[1] for x in lines)
-    lines = [cv2.copyMakeBorder(x, 0, gap, 0, W - x.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
-             for x in lines]
+    lines = [
+        cv2.copyMakeBorder(x, 0, gap, 0, W - x.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255)) for x in lines
+    ]
     from augkit.augment.png import encode_png
 
     Path(path).write_bytes(encode_png(np.vstack(lines)))
@@ -84,8 +86,15 @@ def main() -> None:
     from augkit.augment import AugmentConfig, Augmenter, FrameInputs, augment_frame
     from augkit.augment.dataset import frame_rng, scene_depth_of
     from augkit.augment.meshlib import MeshLibrary
-    from augkit.augment.shading import (ShadingConfig, border_band, contact_ratio, edge_spread, luma,
-                                        real_car_boxes, _box2d)
+    from augkit.augment.shading import (
+        ShadingConfig,
+        _box2d,
+        border_band,
+        contact_ratio,
+        edge_spread,
+        luma,
+        real_car_boxes,
+    )
     from augkit.kitti import list_frames, load_frame
     from augkit.render import get_renderer
     from augkit.resources import bundled_kitti_root
@@ -106,8 +115,21 @@ def main() -> None:
     off = ShadingConfig(shadow="none", light_match=False, sharpness_match=False)
     on = ShadingConfig()
     frames = [load_frame(root, f) for f in list_frames(root)]
-    stats = {k: [] for k in ("ratio_before", "ratio_after", "edge_before", "edge_after", "edge_target", "strength",
-                             "gain", "blur", "real_ratio", "real_edge")}
+    stats = {
+        k: []
+        for k in (
+            "ratio_before",
+            "ratio_after",
+            "edge_before",
+            "edge_after",
+            "edge_target",
+            "strength",
+            "gain",
+            "blur",
+            "real_ratio",
+            "real_edge",
+        )
+    }
     sources: dict = {}
     t_shading, t_cal, t_blend, t_off, n_aug = 0.0, 0.0, 0.0, 0.0, 0
     rows = []
@@ -123,8 +145,12 @@ def main() -> None:
             res = {}
             for name, sh in (("before", off), ("after", on)):
                 t = {}
-                res[name] = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(shading=sh), lib, r),
-                                          rng=frame_rng(seed, f.frame_id), timings=t)
+                res[name] = augment_frame(
+                    FrameInputs(f, depth, src),
+                    Augmenter(AugmentConfig(shading=sh), lib, r),
+                    rng=frame_rng(seed, f.frame_id),
+                    timings=t,
+                )
                 if name == "after" and res[name].record["cars"]:
                     t_shading += t.get("shading", 0.0)
                     t_cal += t.get("shading_calibration", 0.0)
@@ -160,15 +186,23 @@ def main() -> None:
                 if seed == fig_seed and c["visible_px"] > 800 and c["occluded"] == 0 and box[3] - box[1] <= 110:
                     tiles.append((box[3] - box[1], [_crop(f.image, box), _crop(a.image, box), _crop(b.image, box)]))
             # the figure: up to 2 cars of the frame, each beside the frame's real car nearest in size
-            reals = [j for j in range(len(f.labels)) if f.labels.type[j] == "Car" and f.labels.truncated[j] == 0
-                     and f.labels.occluded[j] <= 1 and 25 <= f.labels.bbox[j][3] - f.labels.bbox[j][1] <= 110]
+            reals = [
+                j
+                for j in range(len(f.labels))
+                if f.labels.type[j] == "Car"
+                and f.labels.truncated[j] == 0
+                and f.labels.occluded[j] <= 1
+                and 25 <= f.labels.bbox[j][3] - f.labels.bbox[j][1] <= 110
+            ]
             for h, t in sorted(tiles, key=lambda x: -x[0])[:2]:
                 if reals:
                     k = min(reals, key=lambda j: abs(f.labels.bbox[j][3] - f.labels.bbox[j][1] - h))
                     t = t + [_crop(f.image, f.labels.bbox[k])]
                 rows.append(t)
-    print(f"library: {lib_dir} ({len(lib)} meshes); seeds {seeds}; {n_aug} augmented frames, "
-          f"{len(stats['ratio_after'])} inserted cars; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"library: {lib_dir} ({len(lib)} meshes); seeds {seeds}; {n_aug} augmented frames, "
+        f"{len(stats['ratio_after'])} inserted cars; load average {os.getloadavg()[0]:.1f}"
+    )
     print("contact-shadow statistic (car strip / road strip luma; median [10 %, 90 %]):")
     print(f"  real cars of the frames (calibration)  {_q(stats['real_ratio'])}")
     print(f"  inserted, shading off (before)         {_q(stats['ratio_before'])}")
@@ -177,13 +211,17 @@ def main() -> None:
     print(f"  frame target (real-car boxes)          {_q(stats['edge_target'])}")
     print(f"  before                                 {_q(stats['edge_before'])}")
     print(f"  after                                  {_q(stats['edge_after'])}")
-    print(f"applied: shadow strength {_q(stats['strength'])}; luma gain {_q(stats['gain'])}; "
-          f"blur sigma {_q(stats['blur'])} px; gain source {sources}")
+    print(
+        f"applied: shadow strength {_q(stats['strength'])}; luma gain {_q(stats['gain'])}; "
+        f"blur sigma {_q(stats['blur'])} px; gain source {sources}"
+    )
     if n_aug:
-        print(f"time of the shading step: {t_shading / n_aug * 1e3:.1f} ms per augmented frame, of which "
-              f"{t_blend / n_aug * 1e3:.1f} ms the one-pixel soft-edge blend (the composite's before); "
-              f"+ {t_cal / n_aug * 1e3:.1f} ms of calibration in the scene preparation; augment_frame without "
-              f"shading (scene, placement, render, composite) {t_off / n_aug * 1e3:.1f} ms")
+        print(
+            f"time of the shading step: {t_shading / n_aug * 1e3:.1f} ms per augmented frame, of which "
+            f"{t_blend / n_aug * 1e3:.1f} ms the one-pixel soft-edge blend (the composite's before); "
+            f"+ {t_cal / n_aug * 1e3:.1f} ms of calibration in the scene preparation; augment_frame without "
+            f"shading (scene, placement, render, composite) {t_off / n_aug * 1e3:.1f} ms"
+        )
     out = REPO / "docs" / "realism_shadow.png"
     if rows:
         _grid(rows, out)

@@ -47,6 +47,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 from augkit.errors import EmptyIsosurfaceError  # noqa: E402
+from augkit.lab.pca_space import fit_pca  # noqa: E402
 from augkit.shape import assets  # noqa: E402
 from augkit.shape.grid import GridSpec  # noqa: E402
 from augkit.shape.mesh import (  # noqa: E402
@@ -56,7 +57,6 @@ from augkit.shape.mesh import (  # noqa: E402
     tsdf_iou,
     tsdf_to_mesh,
 )
-from augkit.lab.pca_space import fit_pca  # noqa: E402
 from augkit.shape.space import ShapeSpace, build_space, sample_cap, sample_sphere, slerp  # noqa: E402
 
 CACHE = REPO / "out" / "bench_cache"
@@ -119,9 +119,11 @@ def reconstruction(name, truth, decoded, dims, grid):
 def summary(label, iou, cham):
     c = cham[np.isfinite(cham)]
     empty = int(np.isnan(cham).sum())
-    return (f"  {label:<34s} IoU mean {iou.mean():.3f}  median {np.median(iou):.3f}  min {iou.min():.3f}   "
-            f"chamfer cm mean {c.mean() if len(c) else np.nan:5.2f}  median {np.median(c) if len(c) else np.nan:5.2f}"
-            + (f"  ({empty} empty decodes)" if empty else ""))
+    return (
+        f"  {label:<34s} IoU mean {iou.mean():.3f}  median {np.median(iou):.3f}  min {iou.min():.3f}   "
+        f"chamfer cm mean {c.mean() if len(c) else np.nan:5.2f}  median {np.median(c) if len(c) else np.nan:5.2f}"
+        + (f"  ({empty} empty decodes)" if empty else "")
+    )
 
 
 def per_asset_table(names, classes, cols):
@@ -150,10 +152,13 @@ def ground_table(label, meshes_dims):
     gap = np.array([g["gap_m"] for g in gcs]) * 100
     clr = np.array([g["clearance_m"] for g in gcs]) * 100
     four = sum(g["wheels"] == 4 for g in gcs)
-    print(f"  {label:<40s} n {len(gcs):3d}  lowest point above box bottom cm: max {gap.max():5.1f} mean {gap.mean():5.1f}  "
-          f"within 2 cm {int((gap <= 2.0).sum()):3d}/{len(gcs)}  4 wheels (quadrant low <= 5 cm) {four:3d}/{len(gcs)}  "
-          f"clearance between axles cm median {np.median(clr):4.1f} (> 10 cm: {int((clr > 10.0).sum())}/{len(gcs)})  "
-          f"standing {sum(g['standing'] for g in gcs)}/{len(gcs)}")
+    print(
+        f"  {label:<40s} n {len(gcs):3d}  lowest point above box bottom cm: max {gap.max():5.1f} mean "
+        f"{gap.mean():5.1f}  "
+        f"within 2 cm {int((gap <= 2.0).sum()):3d}/{len(gcs)}  4 wheels (quadrant low <= 5 cm) {four:3d}/{len(gcs)}  "
+        f"clearance between axles cm median {np.median(clr):4.1f} (> 10 cm: {int((clr > 10.0).sum())}/{len(gcs)})  "
+        f"standing {sum(g['standing'] for g in gcs)}/{len(gcs)}"
+    )
     return gcs
 
 
@@ -190,8 +195,10 @@ def main(argv=None) -> int:
     space = ShapeSpace.load(args.space)
     grid = space.grid
     d = space.latent_dim
-    print(f"== shape space: {args.space or 'bundled'}  ({len(space.names)} training assets, {d}-D, grid {grid.shape}, "
-          f"decoder {space.config.decoder}, CPU threads {space.config.threads}, {os.cpu_count()} cores)")
+    print(
+        f"== shape space: {args.space or 'bundled'}  ({len(space.names)} training assets, {d}-D, grid {grid.shape}, "
+        f"decoder {space.config.decoder}, CPU threads {space.config.threads}, {os.cpu_count()} cores)"
+    )
 
     # ---------------------------------------------------------------- training assets
     by_name = {r.name: r for r in assets.bundled_manifest()}
@@ -208,8 +215,11 @@ def main(argv=None) -> int:
     pca_iou, pca_ch = reconstruction("pca", train, pca_dec, train_dims, grid)
     print(f"\n== 1. reconstruction on the {len(train)} training assets (latent size {d})")
     real = [i for i, r in enumerate(train_recs) if not r.path.startswith("parametric:")]
-    per_asset_table([train_recs[i].name for i in real], [train_recs[i].car_class for i in real],
-                    {"AE IoU": ae_iou[real], "PCA IoU": pca_iou[real], "AE cm": ae_ch[real], "PCA cm": pca_ch[real]})
+    per_asset_table(
+        [train_recs[i].name for i in real],
+        [train_recs[i].car_class for i in real],
+        {"AE IoU": ae_iou[real], "PCA IoU": pca_iou[real], "AE cm": ae_ch[real], "PCA cm": pca_ch[real]},
+    )
     print(summary("autoencoder, all", ae_iou, ae_ch))
     print(summary(f"PCA-{d}, all", pca_iou, pca_ch))
     if real:
@@ -224,13 +234,18 @@ def main(argv=None) -> int:
     ground_table("input TSDFs of the training assets", decode_meshes(train, grid, train_dims))
     gc_med = ground_table("the medians (at their class's median size)", decode_meshes(med_tsdf, grid, med_dims))
     for n, g in zip(med_names, gc_med):
-        print(f"    median {n:<10s} gap {100 * g['gap_m']:5.1f} cm  wheels {g['wheels']}  clearance {100 * g['clearance_m']:5.1f} cm"
-              f"  standing {g['standing']}")
+        print(
+            f"    median {n:<10s} gap {100 * g['gap_m']:5.1f} cm  wheels {g['wheels']}  clearance "
+            f"{100 * g['clearance_m']:5.1f} cm"
+            f"  standing {g['standing']}"
+        )
     ground_table("every training latent", decode_meshes(space.decode_tsdf(space.latents), grid, space.dims_lhw))
     centre, radius = space.cap()
     cap = sample_cap(centre, radius, 200, rng)
-    ground_table("200 latents from the training cap", decode_meshes(space.decode_tsdf(cap), grid,
-                                                                    [space.class_dims("all")] * len(cap)))
+    ground_table(
+        "200 latents from the training cap",
+        decode_meshes(space.decode_tsdf(cap), grid, [space.class_dims("all")] * len(cap)),
+    )
 
     # ---------------------------------------------------------------- held-out ApolloScape
     apollo_recs = assets.apolloscape_manifest()
@@ -238,10 +253,12 @@ def main(argv=None) -> int:
     train_s_apollo = None
     pic_dir = Path(args.pictures) if args.pictures else None
     if not apollo_recs:
-        print(f"\n== 3./4. ApolloScape models not found at {assets.APOLLOSCAPE_DIR}: the README's ApolloScape "
-              "tables (held-out real cars, per class, nearest medians, ground contact row) are not reproduced here; "
-              "they need the 67 ApolloScape CAD cars in ../shared/data/car_models/apolloscape_license_unclear "
-              "(research use only, not redistributed)")
+        print(
+            f"\n== 3./4. ApolloScape models not found at {assets.APOLLOSCAPE_DIR}: the README's ApolloScape "
+            "tables (held-out real cars, per class, nearest medians, ground contact row) are not reproduced here; "
+            "they need the 67 ApolloScape CAD cars in ../shared/data/car_models/apolloscape_license_unclear "
+            "(research use only, not redistributed)"
+        )
     else:
         apollo, t_apollo_tsdf = compute_tsdfs(apollo_recs, grid, not args.no_cache)
         a_dims = np.array([r.dims_lhw for r in apollo_recs])
@@ -269,8 +286,10 @@ def main(argv=None) -> int:
         pca_med_tsdf = pca.decode(pca_meds)
         pbest = iou_matrix(apollo, pca_med_tsdf).argmax(axis=1)
         pmed_iou2, pmed_ch2 = reconstruction("pca median", apollo, pca_med_tsdf[pbest], a_dims, grid)
-        print(f"\n== 3. the {n_a} ApolloScape models: no mesh of them in the bundled space's training set, but NOT "
-              "unseen: the parametric family's proportions (assets_spec/parametric_cars.json) were measured on them")
+        print(
+            f"\n== 3. the {n_a} ApolloScape models: no mesh of them in the bundled space's training set, but NOT "
+            "unseen: the parametric family's proportions (assets_spec/parametric_cars.json) were measured on them"
+        )
         print(summary("bundled AE, encoder", ae_iou2, ae_ch2))
         print(summary(f"bundled AE, encoder + {args.fit_steps}-step fit", fit_iou2, fit_ch2) + f"  [{fit_s:.2f} s/car]")
         print(summary("bundled AE, best class median per car", med_iou2, med_ch2))
@@ -280,8 +299,12 @@ def main(argv=None) -> int:
         for c in CLASS_ORDER:
             sel = a_cls == c
             if sel.any():
-                print(f"    {c:<10s} n {int(sel.sum()):2d}  AE fit IoU {fit_iou2[sel].mean():.3f}  encoder {ae_iou2[sel].mean():.3f}"
-                      f"  best median {med_iou2[sel].mean():.3f}  PCA {pca_iou2[sel].mean():.3f}  mean TSDF {mean_iou2[sel].mean():.3f}")
+                print(
+                    f"    {c:<10s} n {int(sel.sum()):2d}  AE fit IoU {fit_iou2[sel].mean():.3f}  encoder "
+                    f"{ae_iou2[sel].mean():.3f}"
+                    f"  best median {med_iou2[sel].mean():.3f}  PCA {pca_iou2[sel].mean():.3f}  mean TSDF "
+                    f"{mean_iou2[sel].mean():.3f}"
+                )
         # Which median is each real car nearest to (IoU of the median's decode)?
         print("  nearest class median (rows: the real car's class; columns: the median it is nearest to, IoU):")
         print("    " + " " * 11 + "".join(f"{n:>11s}" for n in cls_names))
@@ -293,23 +316,40 @@ def main(argv=None) -> int:
                 print(f"    {c:<11s}" + "".join(f"{int((near[sel] == j).sum()):11d}" for j in range(len(cls_names))))
         if "suv" in cls_names:
             suv = a_cls == "suv"
-            print(f"  SUVs nearest the SUV median: {int((near[suv] == cls_names.index('suv')).sum())}/{int(suv.sum())};"
-                  f" non-SUVs nearest a non-SUV median: {int((near[~suv] != cls_names.index('suv')).sum())}/{int((~suv).sum())}")
+            print(
+                f"  SUVs nearest the SUV median: {int((near[suv] == cls_names.index('suv')).sum())}/{int(suv.sum())};"
+                " non-SUVs nearest a non-SUV median: "
+                f"{int((near[~suv] != cls_names.index('suv')).sum())}/{int((~suv).sum())}"
+            )
         mm = iou_matrix(med_tsdf, med_tsdf)
-        print("  IoU between the medians' decodes: " + ", ".join(
-            f"{a}/{b} {mm[i, j]:.3f}" for i, a in enumerate(med_names) for j, b in enumerate(med_names) if j > i and "all" not in (a, b)))
+        print(
+            "  IoU between the medians' decodes: "
+            + ", ".join(
+                f"{a}/{b} {mm[i, j]:.3f}"
+                for i, a in enumerate(med_names)
+                for j, b in enumerate(med_names)
+                if j > i and "all" not in (a, b)
+            )
+        )
         # Nearest training latent of each real car: CC0 or parametric?
         nn = np.argmax(fit_z @ space.latents.T, axis=1)
-        from_real = sum(not by_name[space.names[i]].path.startswith("parametric:") for i in nn if space.names[i] in by_name)
-        print(f"  nearest training latent of each real car (after the fit): {from_real} CC0 CAD, {n_a - from_real} parametric")
-        gcs = ground_table("decodes of the 67 (encoder + fit)", decode_meshes(fit_dec, grid, a_dims))
+        from_real = sum(
+            not by_name[space.names[i]].path.startswith("parametric:") for i in nn if space.names[i] in by_name
+        )
+        print(
+            f"  nearest training latent of each real car (after the fit): {from_real} CC0 CAD, {n_a - from_real} "
+            "parametric"
+        )
+        ground_table("decodes of the 67 (encoder + fit)", decode_meshes(fit_dec, grid, a_dims))
         # How close the training set itself is to real cars (no autoencoder involved).
         par = np.array([r.path.startswith("parametric:") for r in train_recs])
         nn_par = iou_matrix(apollo, train[par]).max(axis=1)
         nn_cc0 = iou_matrix(apollo, train[~par]).max(axis=1) if (~par).any() else np.zeros(n_a)
         fam_mean = np.mean([tsdf_iou(train[par].mean(axis=0), a) for a in apollo])
-        print(f"  training set vs the real cars: nearest parametric car IoU mean {nn_par.mean():.3f}, nearest CC0 car "
-              f"{nn_cc0.mean():.3f}; mean TSDF of the parametric family {fam_mean:.3f}")
+        print(
+            f"  training set vs the real cars: nearest parametric car IoU mean {nn_par.mean():.3f}, nearest CC0 car "
+            f"{nn_cc0.mean():.3f}; mean TSDF of the parametric family {fam_mean:.3f}"
+        )
         if pic_dir is not None:
             _apollo_picture(apollo_recs, apollo, fit_dec, fit_iou2, grid)
 
@@ -320,17 +360,29 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             from augkit.shape.autoencoder import AutoencoderConfig
 
-            a_space = build_space(apollo[train_idx], [a_names[i] for i in train_idx], list(a_cls[train_idx]),
-                                  a_dims[train_idx], grid, AutoencoderConfig(steps=args.ae_steps), seed=0, progress=False)
+            a_space = build_space(
+                apollo[train_idx],
+                [a_names[i] for i in train_idx],
+                list(a_cls[train_idx]),
+                a_dims[train_idx],
+                grid,
+                AutoencoderConfig(steps=args.ae_steps),
+                seed=0,
+                progress=False,
+            )
             train_s_apollo = time.perf_counter() - t0
             a_pca = fit_pca(apollo[train_idx], d)
             te, te_dims = apollo[test_idx], a_dims[test_idx]
             r_ae = reconstruction("ae", te, a_space.decode_tsdf(a_space.encode(te)), te_dims, grid)
             r_fit = reconstruction("fit", te, a_space.decode_tsdf(a_space.fit(te, steps=args.fit_steps)), te_dims, grid)
             r_pca = reconstruction("pca", te, a_pca.decode(a_pca.encode(te)), te_dims, grid)
-            r_mean = reconstruction("mean", te, np.repeat(apollo[train_idx].mean(0, keepdims=True), len(te), 0), te_dims, grid)
-            print(f"\n== 4. space built from ApolloScape: trained on {len(train_idx)} ({args.ae_steps} steps, "
-                  f"{train_s_apollo:.0f} s), tested on {len(test_idx)} held out")
+            r_mean = reconstruction(
+                "mean", te, np.repeat(apollo[train_idx].mean(0, keepdims=True), len(te), 0), te_dims, grid
+            )
+            print(
+                f"\n== 4. space built from ApolloScape: trained on {len(train_idx)} ({args.ae_steps} steps, "
+                f"{train_s_apollo:.0f} s), tested on {len(test_idx)} held out"
+            )
             print(summary("Apollo autoencoder, held out", *r_ae))
             print(summary(f"Apollo AE + {args.fit_steps}-step fit, held out", *r_fit))
             print(summary(f"Apollo PCA-{d}, held out", *r_pca))
@@ -348,8 +400,13 @@ def main(argv=None) -> int:
     # ---------------------------------------------------------------- smoothness
     print("\n== 5. smoothness of the bundled space (non-empty and largest piece >= 95 % of the surface)")
     dims_all = space.class_dims("all")
-    paths = np.concatenate([slerp(space.medians[a], space.medians[b], np.linspace(0, 1, 20))
-                            for i, a in enumerate(med_names) for b in med_names[i + 1:]])
+    paths = np.concatenate(
+        [
+            slerp(space.medians[a], space.medians[b], np.linspace(0, 1, 20))
+            for i, a in enumerate(med_names)
+            for b in med_names[i + 1 :]
+        ]
+    )
     sphere = sample_sphere(d, 200, rng)
     t0 = time.perf_counter()
     n_timed = 20
@@ -378,15 +435,21 @@ def main(argv=None) -> int:
     print("\n== 6. timings (this machine; wall clock, shared CPU)")
     tt = t_train_tsdf + t_apollo_tsdf
     if not tt and args.time_tsdf:
-        sample = (train_recs[::max(1, len(train_recs) // args.time_tsdf)] + apollo_recs[:1])[:args.time_tsdf]
+        sample = (train_recs[:: max(1, len(train_recs) // args.time_tsdf)] + apollo_recs[:1])[: args.time_tsdf]
         tt = compute_tsdfs(sample, grid, use_cache=False)[1]
     if tt:
-        print(f"  TSDF per asset (2 worker processes): mean {np.mean(tt):.2f} s, median {np.median(tt):.2f} s, "
-              f"over {len(tt)} computed now")
-    print(f"  autoencoder training, bundled space: see `make shape-space` (its summary line prints the time; "
-          f"{space.config.steps} steps of {space.config.batch_size} on {space.meta.get('n_assets')} assets)")
+        print(
+            f"  TSDF per asset (2 worker processes): mean {np.mean(tt):.2f} s, median {np.median(tt):.2f} s, "
+            f"over {len(tt)} computed now"
+        )
+    print(
+        f"  autoencoder training, bundled space: see `make shape-space` (its summary line prints the time; "
+        f"{space.config.steps} steps of {space.config.batch_size} on {space.meta.get('n_assets')} assets)"
+    )
     if train_s_apollo is not None:
-        print(f"  autoencoder training, ApolloScape space: {train_s_apollo:.0f} s for {args.ae_steps} steps on 55 assets")
+        print(
+            f"  autoencoder training, ApolloScape space: {train_s_apollo:.0f} s for {args.ae_steps} steps on 55 assets"
+        )
     print(f"  decode + marching cubes per shape: {decode_mc_ms:.0f} ms (mean of {n_timed})")
     print(f"  total bench time: {time.perf_counter() - t_start:.0f} s")
     return 0
@@ -396,9 +459,11 @@ CLASS_ORDER = ("small_car", "car", "large_car", "suv")
 
 #: CC0 Quaternius cars the bundled space never saw (left out as too toy-like, see assets_spec/README.md):
 #: the README picture shows how the space projects them onto its real-car shapes.
-UNSEEN_CC0 = (("quaternius_basic_BasicCar.obj", "cm", "+y", "z", 1, "car"),
-              ("quaternius_public_Taxi.obj", "cm", "+y", "z", 1, "car"),
-              ("quaternius_car_SimpleCar.obj", "m", "+z", "x", 1, "small_car"))
+UNSEEN_CC0 = (
+    ("quaternius_basic_BasicCar.obj", "cm", "+y", "z", 1, "car"),
+    ("quaternius_public_Taxi.obj", "cm", "+y", "z", 1, "car"),
+    ("quaternius_car_SimpleCar.obj", "m", "+z", "x", 1, "small_car"),
+)
 
 
 def _cc0_picture(space, grid, out_png, fit_steps):
@@ -410,20 +475,35 @@ def _cc0_picture(space, grid, out_png, fit_steps):
     for f, units, up, length, sign, _ in UNSEEN_CC0:
         if not (folder / f).is_file():
             continue
-        raw, dims, _ = assets.body_box(assets.load_mesh(folder / f, units=units, up_axis=up, length_axis=length,
-                                                        forward_sign=sign))
+        raw, dims, _ = assets.body_box(
+            assets.load_mesh(folder / f, units=units, up_axis=up, length_axis=length, forward_sign=sign)
+        )
         tsdf = mesh_to_tsdf(raw, grid, np.array(dims))
         z = space.fit(tsdf[None], steps=fit_steps)
         dec = space.decode_tsdf(z)[0]
-        rows.append((f[:-4].replace("quaternius_", ""), raw, tsdf_to_mesh(tsdf, grid, dims), tsdf_to_mesh(dec, grid, dims),
-                     f"IoU {tsdf_iou(tsdf, dec):.3f}"))
+        rows.append(
+            (
+                f[:-4].replace("quaternius_", ""),
+                raw,
+                tsdf_to_mesh(tsdf, grid, dims),
+                tsdf_to_mesh(dec, grid, dims),
+                f"IoU {tsdf_iou(tsdf, dec):.3f}",
+            )
+        )
     # One of the bundled CC0 cars beside them, for comparison (a training car: its latent is fitted the same way).
     rec = next(r for r in assets.bundled_manifest() if r.name == "quaternius_SUV")
     raw = assets.load_asset(rec)
     tsdf = mesh_to_tsdf(raw, grid, np.array(rec.dims_lhw))
     dec = space.decode_tsdf(space.fit(tsdf[None], steps=fit_steps))[0]
-    rows.append(("realistic_SUV (training car)", raw, tsdf_to_mesh(tsdf, grid, rec.dims_lhw),
-                 tsdf_to_mesh(dec, grid, rec.dims_lhw), f"IoU {tsdf_iou(tsdf, dec):.3f}"))
+    rows.append(
+        (
+            "realistic_SUV (training car)",
+            raw,
+            tsdf_to_mesh(tsdf, grid, rec.dims_lhw),
+            tsdf_to_mesh(dec, grid, rec.dims_lhw),
+            f"IoU {tsdf_iou(tsdf, dec):.3f}",
+        )
+    )
     render_reconstructions(rows, out_png)
 
 
@@ -432,8 +512,16 @@ def _apollo_picture(recs, tsdfs, decoded, ious, grid):
     from augkit.viz.shape_space import render_reconstructions
 
     pick = np.argsort(ious)[[0, len(ious) // 2, -1]]
-    rows = [(recs[i].name, assets.load_asset(recs[i]), tsdf_to_mesh(tsdfs[i], grid, recs[i].dims_lhw),
-             tsdf_to_mesh(decoded[i], grid, recs[i].dims_lhw), f"IoU {ious[i]:.3f}") for i in pick]
+    rows = [
+        (
+            recs[i].name,
+            assets.load_asset(recs[i]),
+            tsdf_to_mesh(tsdfs[i], grid, recs[i].dims_lhw),
+            tsdf_to_mesh(decoded[i], grid, recs[i].dims_lhw),
+            f"IoU {ious[i]:.3f}",
+        )
+        for i in pick
+    ]
     render_reconstructions(rows, REPO / "out" / "bench_shape" / "apollo_reconstructions.png")
 
 

@@ -83,17 +83,23 @@ def load_cars():
         m = assets.load_asset(rec)
         scene = trimesh.load(REPO / rec.path, process=False)
         parts = scene.dump() if isinstance(scene, trimesh.Scene) else [scene]
-        cols = np.concatenate([np.tile(np.asarray(g.visual.material.diffuse[:3], float), (len(g.faces), 1))
-                               for g in parts])
+        cols = np.concatenate(
+            [np.tile(np.asarray(g.visual.material.diffuse[:3], float), (len(g.faces), 1)) for g in parts]
+        )
         assert len(cols) == len(m.faces), name
         cols = np.clip(cols * 1.35 + 12, 0, 255)
-        out.append((name, np.asarray(m.vertices, float), np.asarray(m.faces, np.int64),
-                    lambda f, p, c=cols: c[f]))
+        out.append((name, np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), lambda f, p, c=cols: c[f]))
     palettes = (((200, 40, 40), (240, 220, 200)), ((30, 90, 200), (230, 230, 60)), ((40, 160, 70), (250, 250, 250)))
     for (cls, i), (a, b) in zip(SHELLS, palettes):
         rec, m = parametric_asset(cls, i, SHELL_SEED)
-        out.append((f"shell_{cls}_{i}", np.asarray(m.vertices, float), np.asarray(m.faces, np.int64),
-                    lambda f, p, a=a, b=b: _checker(p, a, b)))
+        out.append(
+            (
+                f"shell_{cls}_{i}",
+                np.asarray(m.vertices, float),
+                np.asarray(m.faces, np.int64),
+                lambda f, p, a=a, b=b: _checker(p, a, b),
+            )
+        )
     return out
 
 
@@ -149,8 +155,8 @@ def make_scenes(cars, root: Path, seed: int = 0):
     from augkit.geometry import bev_iou
     from augkit.kitti import Labels, load_frame, write_label, write_velodyne
     from augkit.kitti.calib import write_calib
-    from augkit.resources import bundled_kitti_root
     from augkit.lab.lidar_sim import Hdl64e, scan
+    from augkit.resources import bundled_kitti_root
 
     rng = np.random.default_rng(seed)
     tr = root / "training"
@@ -202,7 +208,6 @@ def make_scenes(cars, root: Path, seed: int = 0):
         # The image: 2 x 2 samples per pixel, the background's pixel where no car.
         S = np.array([[SS, 0, (SS - 1) / 2], [0, SS, (SS - 1) / 2], [0, 0, 1.0]])
         rh, Fc, idc, Vobj = _draw(placed, S @ calib.P2, (W * SS, H * SS))
-        starts = np.cumsum([0] + [len(V) for V, _, _ in placed])[:-1]
         fstarts = np.cumsum([0] + [len(F) for _, F, _ in placed])[:-1]
         col, cid = _colour(rh, Fc, idc, Vobj, fstarts, [cars[ci][3] for ci in idx])
         bgh = np.repeat(np.repeat(ref.image.astype(float), SS, 0), SS, 1)
@@ -228,8 +233,16 @@ def make_scenes(cars, root: Path, seed: int = 0):
             v = (cid1 == j).sum() / m.sum()
             occl.append(0 if v > 0.8 else 1 if v > 0.5 else 2)
         alpha = boxes[:, 6] - np.arctan2(boxes[:, 0], boxes[:, 2])
-        labels = Labels(np.array(["Car"] * 3), np.zeros(3), np.array(occl), alpha, np.array(bb, float),
-                        boxes[:, 3:6].copy(), boxes[:, :3].copy(), boxes[:, 6].copy())
+        labels = Labels(
+            np.array(["Car"] * 3),
+            np.zeros(3),
+            np.array(occl),
+            alpha,
+            np.array(bb, float),
+            boxes[:, 3:6].copy(),
+            boxes[:, :3].copy(),
+            boxes[:, 6].copy(),
+        )
         write_label(tr / "label_2" / f"{fid}.txt", labels)
         write_calib(tr / "calib" / f"{fid}.txt", calib)
         write_velodyne(tr / "velodyne" / f"{fid}.bin", pts)
@@ -246,7 +259,7 @@ def _mips(tex4: np.ndarray, n: int) -> list:
         t = out[-1]
         h, w = max(t.shape[0] // 2, 1), max(t.shape[1] // 2, 1)
         if t.shape[0] > 1 and t.shape[1] > 1:
-            t = t[:2 * h, :2 * w].reshape(h, 2, w, 2, -1).mean((1, 3))
+            t = t[: 2 * h, : 2 * w].reshape(h, 2, w, 2, -1).mean((1, 3))
         out.append(t)
     return out
 
@@ -274,8 +287,9 @@ def _render_glb(mesh, box, P2, size, foreign_tex=None, level=0.0):
     for k, wk in ((k0, 1.0 - (level - k0)), (k0 + 1, level - k0)):
         if wk > 0:
             t = chain[k]
-            val = val + wk * sample_bilinear(t, np.stack([st[:, 0] * t.shape[1] - 0.5,
-                                                          (1.0 - st[:, 1]) * t.shape[0] - 0.5], 1))
+            val = val + wk * sample_bilinear(
+                t, np.stack([st[:, 0] * t.shape[1] - 0.5, (1.0 - st[:, 1]) * t.shape[0] - 0.5], 1)
+            )
     rgb = np.zeros((H, W, 3))
     rgb[m] = val[:, :3]
     fw = np.zeros((H, W))
@@ -309,11 +323,12 @@ def evaluate(lib: Path, scenes, cars, own, root: Path):
             tex = mesh[3]
             fgt = np.zeros(tex.shape[:2])
             hc, wc = min(y1 - y0, tex.shape[0]), min(x1 - x0, tex.shape[1])
-            raw = frame.image[y0:y0 + hc, x0:x0 + wc]
-            fgt[:hc, :wc] = (tex[:hc, :wc] == raw).all(-1) & ~mine[y0:y0 + hc, x0:x0 + wc]
+            raw = frame.image[y0 : y0 + hc, x0 : x0 + wc]
+            fgt[:hc, :wc] = (tex[:hc, :wc] == raw).all(-1) & ~mine[y0 : y0 + hc, x0 : x0 + wc]
             V, F, fn = cars[ci][1], cars[ci][2], cars[ci][3]
             for f in RAY_SCALES:
                 for yaw in YAWS_DEG:
+
                     def moved(b):
                         b = b.copy()
                         b[[0, 2]] *= f
@@ -333,27 +348,43 @@ def evaluate(lib: Path, scenes, cars, own, root: Path):
                     pal = ~in_crop
                     fwc = fw[cmp][in_crop]
                     d2 = ((np.clip(np.rint(rgb[cmp]), 0, 255) - np.clip(np.rint(tcol[cmp]), 0, 255)) ** 2).mean(1)
-                    rows.append({"mse_fill": float(d2[pal].sum()), "n_fill": int(pal.sum()),
-                                 "mse_tex": float(d2[~pal].sum()), })
-                    rows[-1].update({"mesh": f"{fid}_{j}", "car": cars[ci][0], "role": ("target", "front", "beside")[j],
-                                 "scale": f, "yaw": yaw, "mse": float(err), "n": int(cmp.sum()),
-                                 "iou": float(cmp.sum() / max((tmask | drawn).sum(), 1)),
-                                 "n_tex": int(in_crop.sum()), "n_foreign": int(foreign.sum()),
-                                 "w_foreign": float(fwc.sum()),
-                                 "est": e["contamination"], "score": e["quality"]["score"]})
+                    rows.append(
+                        {
+                            "mse_fill": float(d2[pal].sum()),
+                            "n_fill": int(pal.sum()),
+                            "mse_tex": float(d2[~pal].sum()),
+                        }
+                    )
+                    rows[-1].update(
+                        {
+                            "mesh": f"{fid}_{j}",
+                            "car": cars[ci][0],
+                            "role": ("target", "front", "beside")[j],
+                            "scale": f,
+                            "yaw": yaw,
+                            "mse": float(err),
+                            "n": int(cmp.sum()),
+                            "iou": float(cmp.sum() / max((tmask | drawn).sum(), 1)),
+                            "n_tex": int(in_crop.sum()),
+                            "n_foreign": int(foreign.sum()),
+                            "w_foreign": float(fwc.sum()),
+                            "est": e["contamination"],
+                            "score": e["quality"]["score"],
+                        }
+                    )
     return rows
 
 
 def _psnr(rows):
     n = sum(r["n"] for r in rows)
     mse = sum(r["mse"] * r["n"] for r in rows) / max(n, 1)
-    return float(10 * np.log10(255 ** 2 / mse)) if mse > 0 else float("inf")
+    return float(10 * np.log10(255**2 / mse)) if mse > 0 else float("inf")
 
 
 def _psnr_part(rows, part):
     n = sum(r["n_fill"] if part == "fill" else r["n"] - r["n_fill"] for r in rows)
     mse = sum(r["mse_" + part] for r in rows) / max(n, 1)
-    return float(10 * np.log10(255 ** 2 / mse)) if mse > 0 else float("inf"), n
+    return float(10 * np.log10(255**2 / mse)) if mse > 0 else float("inf"), n
 
 
 def _cont(rows):
@@ -379,10 +410,10 @@ def _atlas_figure(path: Path, lib_raw: Path, lib_fill: Path, scenes) -> None:
         Ht, Wt = tex.shape[:2]
         cells = []
         for k, t in enumerate(_mips(tex, 2)):
-            s = 2 ** k
+            s = 2**k
             big = np.repeat(np.repeat(t, s, 0), s, 1)[:Ht, :Wt]
             pad = np.zeros((Ht, Wt, 3))
-            pad[:big.shape[0], :big.shape[1]] = big
+            pad[: big.shape[0], : big.shape[1]] = big
             cells.append(np.repeat(np.repeat(pad, 2, 0), 2, 1))
             cells.append(np.full((2 * Ht, 6, 3), 255.0))
         rows.append(np.concatenate(cells[:-1], 1))
@@ -404,11 +435,20 @@ def _code_key() -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-cache", action="store_true")
-    ap.add_argument("--try", dest="tries", action="append", default=[],
-                    help="extra variant of the clean selection as FIELD=VALUE[,FIELD=VALUE] of TextureConfig (repeatable)")
-    ap.add_argument("--atlas-figure", metavar="PNG", default=None,
-                    help="write one target car's atlas, raw crop (top) and filled (bottom), at mip levels 0, 1 and 2"
-                         " (4x / 2x / 1x nearest, coarse levels shown at level 0's size)")
+    ap.add_argument(
+        "--try",
+        dest="tries",
+        action="append",
+        default=[],
+        help="extra variant of the clean selection as FIELD=VALUE[,FIELD=VALUE] of TextureConfig (repeatable)",
+    )
+    ap.add_argument(
+        "--atlas-figure",
+        metavar="PNG",
+        default=None,
+        help="write one target car's atlas, raw crop (top) and filled (bottom), at mip levels 0, 1 and 2"
+        " (4x / 2x / 1x nearest, coarse levels shown at level 0's size)",
+    )
     args = ap.parse_args(argv)
     import torch
 
@@ -442,8 +482,11 @@ def main(argv=None) -> int:
         print(f"annotate-shapes: {sum(len(s[1]) for s in scenes)} cars in {time.perf_counter() - t:.0f} s")
         stamp.write_text(json.dumps({"key": key, "scenes": scenes, "own": [f"{f}/{j}" for f, j in own]}))
     res = {}
-    variants = [("before (legacy selection)", TextureConfig.legacy()), ("after (clean pixels)", TextureConfig()),
-                ("clean, raw crop (no atlas fill)", TextureConfig(atlas_fill=False))]
+    variants = [
+        ("before (legacy selection)", TextureConfig.legacy()),
+        ("after (clean pixels)", TextureConfig()),
+        ("clean, raw crop (no atlas fill)", TextureConfig(atlas_fill=False)),
+    ]
     from dataclasses import replace
 
     for t in args.tries:
@@ -460,11 +503,15 @@ def main(argv=None) -> int:
         te = time.perf_counter() - t
         rows = evaluate(lib, scenes, cars, own, root)
         res[name] = (rows, out)
-        print(f"{name}: {len(out.entries)} meshes extracted in {te:.1f} s ({te / max(len(out.entries), 1):.2f} s per car,"
-              f" 1 worker), {len(rows)} views drawn in {time.perf_counter() - t - te:.0f} s")
+        print(
+            f"{name}: {len(out.entries)} meshes extracted in {te:.1f} s ({te / max(len(out.entries), 1):.2f} s per car,"
+            f" 1 worker), {len(rows)} views drawn in {time.perf_counter() - t - te:.0f} s"
+        )
 
-    print("\nNovel views of the extracted meshes against the true models (pooled over meshes; PSNR in dB inside the"
-          " true car's mask; contamination = drawn source-image texels that are not the car's own pixels)")
+    print(
+        "\nNovel views of the extracted meshes against the true models (pooled over meshes; PSNR in dB inside the"
+        " true car's mask; contamination = drawn source-image texels that are not the car's own pixels)"
+    )
     names = list(res)
     print(f"{'view':32s} " + " ".join(f"{n[:26] + ' PSNR':>32s} {'contam.':>8s} {'mip-c.':>7s}" for n in names))
 
@@ -489,7 +536,10 @@ def main(argv=None) -> int:
     for n in names:
         (pf, nf), (pt, nt) = _psnr_part(res[n][0], "fill"), _psnr_part(res[n][0], "tex")
         print(f"  {n}: drawn from image texels {pt:.2f} dB ({nt} px), from the fill palette {pf:.2f} dB ({nf} px)")
-    print("\nper mesh (all views): PSNR before -> after, contamination before -> after, the index's estimate before -> after")
+    print(
+        "\nper mesh (all views): PSNR before -> after, contamination before -> after, the index's estimate before "
+        "-> after"
+    )
     from scipy.stats import spearmanr
 
     by = {n: {} for n in names}
@@ -500,14 +550,18 @@ def main(argv=None) -> int:
         a, b = by[names[0]][m], by[names[1]].get(m, [])
         if not b:
             continue
-        print(f"  {m} {a[0]['car']:22s} {a[0]['role']:6s} {_psnr(a):6.2f} -> {_psnr(b):6.2f} dB   "
-              f"{100 * _cont(a):5.2f}% -> {100 * _cont(b):5.2f}%   est {a[0]['est']:.2f} -> {b[0]['est']:.2f}  "
-              f"quality {b[0]['score']:.2f}")
+        print(
+            f"  {m} {a[0]['car']:22s} {a[0]['role']:6s} {_psnr(a):6.2f} -> {_psnr(b):6.2f} dB   "
+            f"{100 * _cont(a):5.2f}% -> {100 * _cont(b):5.2f}%   est {a[0]['est']:.2f} -> {b[0]['est']:.2f}  "
+            f"quality {b[0]['score']:.2f}"
+        )
     est = [by[n][m][0]["est"] for n in names for m in by[n]]
     meas = [_cont(by[n][m]) for n in names for m in by[n]]
     rho = spearmanr(est, meas)[0]
-    print(f"index contamination estimate vs measured contamination, both selections: Spearman {rho:.2f} "
-          f"over {len(est)} meshes")
+    print(
+        f"index contamination estimate vs measured contamination, both selections: Spearman {rho:.2f} "
+        f"over {len(est)} meshes"
+    )
     if args.atlas_figure:
         _atlas_figure(Path(args.atlas_figure), CACHE / "LIB_2", CACHE / "LIB_1", scenes)
     print(f"total {time.perf_counter() - t0:.0f} s")

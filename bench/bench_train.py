@@ -28,17 +28,23 @@ def lifting(steps: int = 3000, seeds: int = 10) -> None:
 
     torch.set_num_threads(1)
     from augkit.kitti import list_frames, load_frame
+    from augkit.lab.lifting_experiment import (
+        LiftingExperimentConfig,
+        jacobian_weights,
+        plot_lifting_experiment,
+        run_lifting_experiment,
+    )
     from augkit.resources import bundled_kitti_root
-    from augkit.lab.lifting_experiment import (LiftingExperimentConfig, jacobian_weights, plot_lifting_experiment,
-                                                 run_lifting_experiment)
 
     root = bundled_kitti_root()
     f = load_frame(root, "000004")
     lab = f.labels.select(f.labels.type == "Car")
     box, roi = lab.boxes[0], lab.bbox[0]
     cfg = LiftingExperimentConfig(steps=steps)
-    print(f"== controlled lifting experiment: car 0 of 000004 (z = {box[2]:.1f} m), {seeds} random starts, "
-          f"SGD momentum {cfg.momentum}, lr {cfg.lr} (x0.1 at 60 % / 85 %), {steps} steps")
+    print(
+        f"== controlled lifting experiment: car 0 of 000004 (z = {box[2]:.1f} m), {seeds} random starts, "
+        f"SGD momentum {cfg.momentum}, lr {cfg.lr} (x0.1 at 60 % / 85 %), {steps} steps"
+    )
     results = []
     print("objective   final mean (cm)  final max (cm)  seeds < 2 cm  median it to < 2 cm   s")
     for obj in ("lifting", "separate", "weighted"):
@@ -48,8 +54,10 @@ def lifting(steps: int = 3000, seeds: int = 10) -> None:
         e = r.corner_error
         first = [int(np.argmax(e[:, s] < 0.02)) if (e[:, s] < 0.02).any() else -1 for s in range(seeds)]
         ok = [x for x in first if x >= 0]
-        print(f"{obj:10s}  {e[-1].mean() * 100:15.3f}  {e[-1].max() * 100:14.3f}  {sum(e[-1] < 0.02):7d}/{seeds}  "
-              f"{np.median(ok) if ok else float('nan'):18.0f}  {dt:4.1f}")
+        print(
+            f"{obj:10s}  {e[-1].mean() * 100:15.3f}  {e[-1].max() * 100:14.3f}  {sum(e[-1] < 0.02):7d}/{seeds}  "
+            f"{np.median(ok) if ok else float('nan'):18.0f}  {dt:4.1f}"
+        )
         results.append(r)
     g = results[0].grad_norm
     print("gradient norm under the lifting loss (median over seeds) at it 0 / 100 / 1000 / end:")
@@ -79,13 +87,23 @@ def lifting(steps: int = 3000, seeds: int = 10) -> None:
         R += list(lb.bbox)
         P += [fr.calib.P2] * len(lb)
     ccfg = LiftingExperimentConfig(steps=1500, lr=0.01)
-    print(f"competing components: {len(B)} cars share a bias and a rank-2 basis, 3 seeds, lr {ccfg.lr}, {ccfg.steps} steps")
+    print(
+        f"competing components: {len(B)} cars share a bias and a rank-2 basis, 3 seeds, lr {ccfg.lr}, {ccfg.steps} "
+        "steps"
+    )
     for obj in ("lifting", "separate", "weighted"):
         e = np.array([run_competing_experiment(B, P, R, obj, s, rank=2, cfg=ccfg)[-1] for s in range(3)])
-        print(f"  {obj:10s} mean corner error over cars: per seed " + " / ".join(f"{v:.3f}" for v in e.mean(1))
-              + f" m; median car {np.median(e):.3f} m, worst car {e.max():.2f} m")
+        print(
+            f"  {obj:10s} mean corner error over cars: per seed "
+            + " / ".join(f"{v:.3f}" for v in e.mean(1))
+            + f" m; median car {np.median(e):.3f} m, worst car {e.max():.2f} m"
+        )
     out = REPO / "docs" / "train_lifting.png"
-    plot_lifting_experiment(results, out, title=f"ROI-10D lifting, fixed RoI and box (000004 car 0, z = {box[2]:.1f} m), {seeds} random starts")
+    plot_lifting_experiment(
+        results,
+        out,
+        title=f"ROI-10D lifting, fixed RoI and box (000004 car 0, z = {box[2]:.1f} m), {seeds} random starts",
+    )
     print(f"wrote {out.relative_to(REPO)} ({out.stat().st_size // 1024} kB)")
 
 
@@ -111,14 +129,22 @@ def _train_speed(q, threads: int, iters: int) -> None:
     for it in range(iters + 3):
         rng = np.random.default_rng([0, it])
         t = time.perf_counter()
-        samples = [load_sample(refs[(2 * it + b) % len(refs)], cfg, rng, train=True, cache=cache) for b in range(cfg.batch_size)]
+        samples = [
+            load_sample(refs[(2 * it + b) % len(refs)], cfg, rng, train=True, cache=cache)
+            for b in range(cfg.batch_size)
+        ]
         loss, _ = compute_losses(model, samples, collate(samples), cfg.lift_warmup_iters, rng)
         opt.zero_grad()
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t)
-    q.put({"it_per_s": 1 / np.median(times[3:]), "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-           "params": sum(p.numel() for p in model.parameters())})
+    q.put(
+        {
+            "it_per_s": 1 / np.median(times[3:]),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "params": sum(p.numel() for p in model.parameters()),
+        }
+    )
 
 
 def _infer_speed(q, threads: int, reps: int) -> None:
@@ -141,7 +167,12 @@ def _infer_speed(q, threads: int, reps: int) -> None:
         for s in samples:
             detect(model, s)
     dt = time.perf_counter() - t
-    q.put({"img_per_s": reps * len(samples) / dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+    q.put(
+        {
+            "img_per_s": reps * len(samples) / dt,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        }
+    )
 
 
 def _child(fn, *args):
@@ -161,12 +192,18 @@ def speed() -> None:
     from augkit.train.model import ROI10D
 
     print("== speed on this CPU (cpu_smoke model, 160-pixel short side, batch 2; each in a fresh process)")
-    print(f"   load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine: figures vary with it)")
+    print(
+        f"   load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine: figures vary "
+        "with it)"
+    )
     for th in (1, 2):
         tr = _child(_train_speed, th, 10)
         inf = _child(_infer_speed, th, 2)
-        print(f"threads {th}: training {tr['it_per_s']:.2f} it/s ({tr['it_per_s'] * 2:.1f} img/s), peak RSS {tr['peak_rss_mb']:.0f} MB; "
-              f"inference {inf['img_per_s']:.2f} img/s, peak RSS {inf['peak_rss_mb']:.0f} MB")
+        print(
+            f"threads {th}: training {tr['it_per_s']:.2f} it/s ({tr['it_per_s'] * 2:.1f} img/s), peak RSS "
+            f"{tr['peak_rss_mb']:.0f} MB; "
+            f"inference {inf['img_per_s']:.2f} img/s, peak RSS {inf['peak_rss_mb']:.0f} MB"
+        )
     for name, cfg in (("cpu_smoke", cpu_smoke()), ("paper_gpu", paper_gpu())):
         torch.manual_seed(0)
         m = ROI10D(cfg)
@@ -176,7 +213,6 @@ def speed() -> None:
 
 def overfit(iters: int) -> None:
     """Train on the bundled frames, predict them, score with ``augkit evaluate`` against an untrained model."""
-    import torch
 
     from augkit.resources import bundled_kitti_root
     from augkit.train.config import cpu_smoke, override
@@ -184,8 +220,18 @@ def overfit(iters: int) -> None:
 
     root = bundled_kitti_root()
     # Overfitting is the point here: no flips, no scale jitter.
-    cfg = override(cpu_smoke(), {"max_iters": iters, "lr": 3e-3, "lr_steps": [int(iters * 0.8), int(iters * 0.94)],
-                                 "lift_warmup_iters": iters // 4, "log_every": 25, "flip_prob": 0.0, "scale_jitter": [1.0, 1.0]})
+    cfg = override(
+        cpu_smoke(),
+        {
+            "max_iters": iters,
+            "lr": 3e-3,
+            "lr_steps": [int(iters * 0.8), int(iters * 0.94)],
+            "lift_warmup_iters": iters // 4,
+            "log_every": 25,
+            "flip_prob": 0.0,
+            "scale_jitter": [1.0, 1.0],
+        },
+    )
     aug = [str(REPO / ".venv" / "bin" / "augkit")]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -207,11 +253,18 @@ def overfit(iters: int) -> None:
         for name, ck in (("untrained", untrained), ("trained", s.checkpoint), ("ground_truth", None)):
             pred = tmp / f"pred_{name}"
             if ck is not None:
-                subprocess.run(aug + ["predict", "--checkpoint", str(ck), "--data", str(root), "--out", str(pred)], check=True,
-                               capture_output=True)
+                subprocess.run(
+                    aug + ["predict", "--checkpoint", str(ck), "--data", str(root), "--out", str(pred)],
+                    check=True,
+                    capture_output=True,
+                )
             js = tmp / f"{name}.json"
-            r = subprocess.run(aug + ["evaluate", "--gt", str(root / "training" / "label_2"), "--pred", str(pred), "--json", str(js)],
-                               check=True, capture_output=True, text=True)
+            r = subprocess.run(
+                aug + ["evaluate", "--gt", str(root / "training" / "label_2"), "--pred", str(pred), "--json", str(js)],
+                check=True,
+                capture_output=True,
+                text=True,
+            )
             res[name] = json.loads(js.read_text())["Car"]
             print(f"--- {name} ---\n{r.stdout}")
         per_car = _per_car(root, tmp / "pred_trained")
@@ -219,8 +272,13 @@ def overfit(iters: int) -> None:
     print(f"== overfit: {iters} iterations in {train_s:.0f} s on the bundled frames ({s.frames} frames)")
     for k in ("bbox", "bev", "3d"):
         for iou in ("loose", "strict"):
-            print(f"  {k:4s} {iou:6s} R40 easy/mod/hard: " + "  ".join(
-                f"{n} " + "/".join(f"{v:.2f}" for v in res[n][iou]["R40"][k]) for n in ("untrained", "trained", "ground_truth")))
+            print(
+                f"  {k:4s} {iou:6s} R40 easy/mod/hard: "
+                + "  ".join(
+                    f"{n} " + "/".join(f"{v:.2f}" for v in res[n][iou]["R40"][k])
+                    for n in ("untrained", "trained", "ground_truth")
+                )
+            )
     print(per_car)
     import matplotlib
 
@@ -232,21 +290,32 @@ def overfit(iters: int) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.4), gridspec_kw={"width_ratios": [1.6, 1]})
     its = [r["iter"] for r in records]
     for k in ("loss", "cls", "box", "depth_map", "lift_m"):
-        ax[0].plot(its, [r.get(k, np.nan) for r in records], label=k if k != "lift_m" else "mean corner error (m)", lw=1)
+        ax[0].plot(
+            its, [r.get(k, np.nan) for r in records], label=k if k != "lift_m" else "mean corner error (m)", lw=1
+        )
     ax[0].axvline(cfg.lift_warmup_iters, color="k", ls=":", lw=1)
     ax[0].text(cfg.lift_warmup_iters, ax[0].get_ylim()[1] if False else 5, " lifting loss on", fontsize=7)
-    ax[0].set(yscale="log", xlabel="iteration", title=f"training on the 5 bundled frames ({train_s:.0f} s, 1 CPU thread)")
+    ax[0].set(
+        yscale="log", xlabel="iteration", title=f"training on the 5 bundled frames ({train_s:.0f} s, 1 CPU thread)"
+    )
     ax[0].legend(fontsize=7)
     labels = ["2D", "BEV", "3D"]
     x = np.arange(3)
     top = max(res["ground_truth"]["loose"]["R40"][k][1] for k in ("bbox", "bev", "3d"))
     for j, name in enumerate(("untrained", "trained", "ground_truth")):
         v = [res[name]["loose"]["R40"][k][1] for k in ("bbox", "bev", "3d")]
-        ax[1].bar(x + (j - 1) * 0.27, v, 0.27, label=name.replace("_", " ") + (" (ceiling)" if name == "ground_truth" else ""))
+        ax[1].bar(
+            x + (j - 1) * 0.27, v, 0.27, label=name.replace("_", " ") + (" (ceiling)" if name == "ground_truth" else "")
+        )
         for xi, vi in zip(x, v):
             ax[1].text(xi + (j - 1) * 0.27, vi + top * 0.02, f"{vi:.1f}", ha="center", fontsize=7)
-    ax[1].set(xticks=x, xticklabels=labels, ylim=(0, top * 1.3), ylabel="AP R40 moderate (%)",
-              title="augkit evaluate, loose (0.7 2D / 0.5 BEV, 3D)")
+    ax[1].set(
+        xticks=x,
+        xticklabels=labels,
+        ylim=(0, top * 1.3),
+        ylabel="AP R40 moderate (%)",
+        title="augkit evaluate, loose (0.7 2D / 0.5 BEV, 3D)",
+    )
     ax[1].legend(fontsize=7)
     fig.tight_layout()
     out = REPO / "docs" / "train_overfit.png"
@@ -264,7 +333,11 @@ def _per_car(root, pred_dir) -> str:
     for fid in list_frames(root):
         g = read_label(Path(root) / "training" / "label_2" / f"{fid}.txt", with_score=False)
         g = g.select(g.type == "Car")
-        p = read_label(Path(pred_dir) / f"{fid}.txt", with_score=True) if (Path(pred_dir) / f"{fid}.txt").stat().st_size else None
+        p = (
+            read_label(Path(pred_dir) / f"{fid}.txt", with_score=True)
+            if (Path(pred_dir) / f"{fid}.txt").stat().st_size
+            else None
+        )
         for i in range(len(g)):
             h = g.bbox[i, 3] - g.bbox[i, 1]
             if p is None or len(p) == 0:
@@ -272,8 +345,10 @@ def _per_car(root, pred_dir) -> str:
                 continue
             iou = bev_iou(g.boxes[i : i + 1], p.boxes)[0]
             j = int(np.argmax(iou))
-            rows.append(f"  {fid}  {g.location[i, 2]:8.2f}  {h:9.1f}  {iou[j]:12.2f}  {p.score[j]:.3f}  "
-                        f"{abs(p.location[j, 2] - g.location[i, 2]):8.2f}  {abs(p.location[j, 0] - g.location[i, 0]):8.2f}")
+            rows.append(
+                f"  {fid}  {g.location[i, 2]:8.2f}  {h:9.1f}  {iou[j]:12.2f}  {p.score[j]:.3f}  "
+                f"{abs(p.location[j, 2] - g.location[i, 2]):8.2f}  {abs(p.location[j, 0] - g.location[i, 0]):8.2f}"
+            )
     return "\n".join(rows)
 
 
@@ -289,8 +364,10 @@ def main() -> None:
     if a.overfit or a.overfit_only:
         overfit(a.iters)
     else:  # `make bench` runs this without flags
-        print("\n(the README's 'Overfitting the bundled frames' table is not run by default: "
-              "python bench/bench_train.py --overfit, several minutes on 2 cores)")
+        print(
+            "\n(the README's 'Overfitting the bundled frames' table is not run by default: "
+            "python bench/bench_train.py --overfit, several minutes on 2 cores)"
+        )
 
 
 if __name__ == "__main__":

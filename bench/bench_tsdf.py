@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from augkit.shape.assets import apolloscape_manifest, load_asset, read_manifest, QUATERNIUS_MANIFEST  # noqa: E402
+from augkit.shape.assets import QUATERNIUS_MANIFEST, apolloscape_manifest, load_asset, read_manifest  # noqa: E402
 from augkit.shape.grid import GridSpec, metric_to_normalised, normalised_to_metric  # noqa: E402
 from augkit.shape.parametric import parametric_asset  # noqa: E402
 from augkit.shape.tsdf import mesh_to_tsdf, parity_occupancy, surface_samples, winding_number  # noqa: E402
@@ -40,7 +40,9 @@ try:  # optional: the real libigl, if someone has it installed
     import igl  # type: ignore
 
     def _wn(mesh, pts):
-        return igl.winding_number(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), pts)
+        return igl.winding_number(
+            np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), pts
+        )
 
     WN_NAME = "libigl winding_number"
 except ImportError:
@@ -116,14 +118,20 @@ def main() -> None:
     print(f"\npaper grid {paper.shape}: {name} ({len(mesh.faces)} faces) {wall:.1f} s wall, {cpu:.1f} s cpu")
 
     coarse = GridSpec(shape=(24, 12, 12))
-    print(f"\nsign methods, occupancy IoU vs exact parity of the intact car; ray vote on {grid.shape}, "
-          f"{WN_NAME} on {coarse.shape} (vote there too in brackets)")
+    print(
+        f"\nsign methods, occupancy IoU vs exact parity of the intact car; ray vote on {grid.shape}, "
+        f"{WN_NAME} on {coarse.shape} (vote there too in brackets)"
+    )
     rng = np.random.default_rng(0)
     rows = []
     for name, mesh in groups["parametric"][::4]:
         exact, exact_c = parity_occupancy(mesh, grid), parity_occupancy(mesh, coarse)
         row = []
-        for label, m in (("watertight", mesh), ("open", _damage(mesh, rng, False)), ("open+mixed", _damage(mesh, rng, True))):
+        for label, m in (
+            ("watertight", mesh),
+            ("open", _damage(mesh, rng, False)),
+            ("open+mixed", _damage(mesh, rng, True)),
+        ):
             vote = mesh_to_tsdf(m, grid, dims_lhw=mesh.extents) < 0
             vote_c = mesh_to_tsdf(m, coarse, dims_lhw=mesh.extents) < 0
             wn_c = _wn_occ(m, coarse, mesh.extents)
@@ -131,8 +139,10 @@ def main() -> None:
             print(f"{name:26s} {label:11s} vote {row[-3]:.4f} ({row[-2]:.4f})  WN {row[-1]:.4f}")
         rows.append(row)
     r = np.array(rows).mean(axis=0)
-    print(f"== parametric mean IoU vs exact: watertight vote {r[0]:.4f} WN {r[2]:.4f}; open vote {r[3]:.4f} "
-          f"WN {r[5]:.4f}; open+mixed winding vote {r[6]:.4f} WN {r[8]:.4f}")
+    print(
+        f"== parametric mean IoU vs exact: watertight vote {r[0]:.4f} WN {r[2]:.4f}; open vote {r[3]:.4f} "
+        f"WN {r[5]:.4f}; open+mixed winding vote {r[6]:.4f} WN {r[8]:.4f}"
+    )
     for g in ("quaternius", "apolloscape"):
         items = groups[g][:3]
         for name, mesh in items:
@@ -140,9 +150,12 @@ def main() -> None:
             shell, fill = _fill(mesh, grid)
             vote_c = mesh_to_tsdf(mesh, coarse) < 0
             wn_c = _wn_occ(mesh, coarse)
-            print(f"{name:34s} open, {len(mesh.split(only_watertight=False)):4d} parts: occupied vote {vote.mean():.3f} "
-                  f"fill {fill.mean():.3f} WN(coarse) {wn_c.mean():.3f} | IoU vote|shell vs fill {_iou(vote | shell, fill):.3f}, "
-                  f"vote vs WN {_iou(vote_c, wn_c):.3f}")
+            print(
+                f"{name:34s} open, {len(mesh.split(only_watertight=False)):4d} parts: occupied vote {vote.mean():.3f} "
+                f"fill {fill.mean():.3f} WN(coarse) {wn_c.mean():.3f} | IoU vote|shell vs fill "
+                f"{_iou(vote | shell, fill):.3f}, "
+                f"vote vs WN {_iou(vote_c, wn_c):.3f}"
+            )
 
 
 if __name__ == "__main__":

@@ -7,24 +7,56 @@ import click
 
 @click.command("evaluate")
 @click.option("--gt", "gt_dir", required=True, type=click.Path(file_okay=False), help="Ground-truth label_2 directory.")
-@click.option("--pred", "pred_dir", required=True, type=click.Path(file_okay=False),
-              help="Prediction directory (16 columns, score last); a missing file = no detections.")
-@click.option("--split", "split_file", type=click.Path(dir_okay=False), default=None,
-              help="Frame ids to evaluate, one per line (default: every file in --gt).")
+@click.option(
+    "--pred",
+    "pred_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Prediction directory (16 columns, score last); a missing file = no detections.",
+)
+@click.option(
+    "--split",
+    "split_file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Frame ids to evaluate, one per line (default: every file in --gt).",
+)
 @click.option("--classes", default="Car", show_default=True, help="Comma-separated: Car, Pedestrian, Cyclist.")
-@click.option("--allow-no-predictions", is_flag=True,
-              help="Accept a --pred folder with no file for any frame (all AP 0); refused by default.")
+@click.option(
+    "--allow-no-predictions",
+    is_flag=True,
+    help="Accept a --pred folder with no file for any frame (all AP 0); refused by default.",
+)
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the AP table as JSON.")
-@click.option("--plot", "plot_png", type=click.Path(dir_okay=False), default=None,
-              help="PNG of recall (BEV IoU > 0.5) per depth / orientation bin over the GT distribution, first class.")
-def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, allow_no_predictions: bool,
-             json_out: str | None, plot_png: str | None) -> None:
+@click.option(
+    "--plot",
+    "plot_png",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="PNG of recall (BEV IoU > 0.5) per depth / orientation bin over the GT distribution, first class.",
+)
+def evaluate(
+    gt_dir: str,
+    pred_dir: str,
+    split_file: str | None,
+    classes: str,
+    allow_no_predictions: bool,
+    json_out: str | None,
+    plot_png: str | None,
+) -> None:
     """Evaluate KITTI-format predictions: 2D bbox, AOS, BEV and 3D AP in percent."""
     import json
     import re
     import time
 
-    from augkit.eval import EvaluationError, evaluate_labels, format_table, plot_recall, read_eval_labels, recall_by_bins
+    from augkit.eval import (
+        EvaluationError,
+        evaluate_labels,
+        format_table,
+        plot_recall,
+        read_eval_labels,
+        recall_by_bins,
+    )
     from augkit.io import atomic_write_text
     from augkit.kitti import read_split
 
@@ -42,10 +74,14 @@ def evaluate(gt_dir: str, pred_dir: str, split_file: str | None, classes: str, a
     if json_out:
         text = json.dumps(results, indent=2)
         # [easy, moderate, hard] on one line each.
-        text = re.sub(r"\[\s+([^\[\]]*?)\s+\]", lambda m: "[" + ", ".join(m.group(1).split(",\n")).replace(" ", "") + "]", text)
+        text = re.sub(
+            r"\[\s+([^\[\]]*?)\s+\]", lambda m: "[" + ", ".join(m.group(1).split(",\n")).replace(" ", "") + "]", text
+        )
         atomic_write_text(json_out, text + "\n")
     if plot_png:
-        plot_recall(bins, plot_png, title=f"{names[0]} (moderate): recall at BEV IoU > 0.5 vs. ground-truth distribution")
+        plot_recall(
+            bins, plot_png, title=f"{names[0]} (moderate): recall at BEV IoU > 0.5 vs. ground-truth distribution"
+        )
     c = names[0]
     wrote = "".join(f"; wrote {p}" for p in (json_out, plot_png) if p)
     click.echo(

@@ -16,12 +16,22 @@ def executor_options(f):
     def wrapper(*args, executor, ray_address, **kwargs):
         return f(*args, **kwargs)
 
-    wrapper = click.option("--ray-address", "ray_address", default=None, metavar="ADDR",
-                           help="--executor ray: the cluster to join (host:6379, ray://host:10001, auto; "
-                                "default: a local Ray with --workers CPUs). Nodes must share the output folder.")(wrapper)
-    return click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-                        help="local: --workers spawned processes here; ray: --workers Ray actors (extra 'cluster', "
-                             "docs/cluster.md). Output bytes do not depend on it.")(wrapper)
+    wrapper = click.option(
+        "--ray-address",
+        "ray_address",
+        default=None,
+        metavar="ADDR",
+        help="--executor ray: the cluster to join (host:6379, ray://host:10001, auto; "
+        "default: a local Ray with --workers CPUs). Nodes must share the output folder.",
+    )(wrapper)
+    return click.option(
+        "--executor",
+        type=click.Choice(["local", "ray"]),
+        default="local",
+        show_default=True,
+        help="local: --workers spawned processes here; ray: --workers Ray actors (extra 'cluster', "
+        "docs/cluster.md). Output bytes do not depend on it.",
+    )(wrapper)
 
 
 def cli_executor(workers: int):

@@ -27,8 +27,9 @@ def inspect(root: str, frame_id: str, out_png: str) -> None:
     from augkit.viz.inspect import render_inspect
 
     if Path(out_png).suffix.lower() not in _IMAGE_SUFFIXES:
-        raise click.BadParameter(f"expected an image file name ({', '.join(_IMAGE_SUFFIXES)}), got {out_png!r}",
-                                 param_hint="'--out'")
+        raise click.BadParameter(
+            f"expected an image file name ({', '.join(_IMAGE_SUFFIXES)}), got {out_png!r}", param_hint="'--out'"
+        )
     if root is None:
         root = str(bundled_kitti_root())
     frame = load_frame(root, frame_id)

@@ -17,12 +17,26 @@ import click
 
 from augkit.errors import AugkitError
 
-
 #: OS errors that a user's input causes (a path that does not exist, is not writable, is a
 #: folder, a full disk). Anything else (and every other exception) is a bug and keeps its traceback.
 _USER_ERRNOS = frozenset(
-    getattr(errno, n) for n in ("ENOENT", "EACCES", "EPERM", "EROFS", "ENOSPC", "EDQUOT", "EISDIR", "ENOTDIR",
-                                "EEXIST", "ENAMETOOLONG", "ELOOP", "EFBIG", "ENOTEMPTY", "EXDEV")
+    getattr(errno, n)
+    for n in (
+        "ENOENT",
+        "EACCES",
+        "EPERM",
+        "EROFS",
+        "ENOSPC",
+        "EDQUOT",
+        "EISDIR",
+        "ENOTDIR",
+        "EEXIST",
+        "ENAMETOOLONG",
+        "ELOOP",
+        "EFBIG",
+        "ENOTEMPTY",
+        "EXDEV",
+    )
     if hasattr(errno, n)
 )
 # augkit.io.atomic_path writes ``.<stem>.<random>.tmp<suffix>`` beside the target first.
@@ -39,9 +53,16 @@ EXTRA_MODULES = {
     "cluster": ("ray",),  # --executor ray (cli/executor_opts.py checks it before a stage starts)
 }
 #: The extra each command needs (a command's own extra is named first when it holds the module).
-COMMAND_EXTRAS = {"shape-space": "shape", "annotate-shapes": "shape", "extract-meshes": "shape",
-                  "render": "render", "build-dataset": "all", "train": "train", "predict": "train",
-                  "experiment": "all"}
+COMMAND_EXTRAS = {
+    "shape-space": "shape",
+    "annotate-shapes": "shape",
+    "extract-meshes": "shape",
+    "render": "render",
+    "build-dataset": "all",
+    "train": "train",
+    "predict": "train",
+    "experiment": "all",
+}
 
 
 def _absent(module: str) -> bool:
@@ -59,7 +80,7 @@ def _check_extra(command: str, args) -> None:
     want = COMMAND_EXTRAS.get(command)
     if want is None or {"-h", "--help"} & set(args):
         return
-    for extra in (("shape", "render") if want == "all" else (want,)):
+    for extra in ("shape", "render") if want == "all" else (want,):
         missing = [m for m in EXTRA_MODULES[extra] if _absent(m)]
         if missing:
             from augkit.errors import MissingDependencyError
@@ -84,7 +105,9 @@ def _extra_line(who: str, extra: str, module: str) -> str:
 
 def _user_os_error(e: OSError) -> str | None:
     """The one line for an OSError a user caused, or None when it looks like a bug."""
-    if e.errno not in _USER_ERRNOS or (e.filename is None and e.errno not in (errno.ENOSPC, getattr(errno, "EDQUOT", -1))):
+    if e.errno not in _USER_ERRNOS or (
+        e.filename is None and e.errno not in (errno.ENOSPC, getattr(errno, "EDQUOT", -1))
+    ):
         return None
     name = e.filename
     if name is not None:
@@ -148,8 +171,15 @@ def _register() -> None:
 
     augkit.add_command(inspect_cmd.inspect)
     # One module per stage; each defines ``register(group)``.
-    for name in ("evaluate_cmd", "shape_space_cmd", "annotate_cmd", "meshes_cmd", "render_cmd", "train_cmd",
-                 "experiment_cmd"):
+    for name in (
+        "evaluate_cmd",
+        "shape_space_cmd",
+        "annotate_cmd",
+        "meshes_cmd",
+        "render_cmd",
+        "train_cmd",
+        "experiment_cmd",
+    ):
         importlib.import_module(f"cli.{name}").register(augkit)
 
 

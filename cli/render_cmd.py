@@ -39,21 +39,44 @@ def _mesh_quality(ctx, param, value) -> float:
     return q
 
 
-def _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
-            min_mesh_quality=0.5, heading_prior="labels", placement_prior="uniform", support="scan", road_masks=None):
+def _config(
+    num_cars,
+    occlusion,
+    ground_height,
+    dontcare_noise,
+    max_tries,
+    depth_range,
+    bbox2d,
+    max_magnification,
+    min_mesh_quality=0.5,
+    heading_prior="labels",
+    placement_prior="uniform",
+    support="scan",
+    road_masks=None,
+):
     from augkit.augment import AugmentConfig
     from augkit.errors import RenderError
     from augkit.placement import PlacementConfig, SupportConfig
 
     try:
-        return AugmentConfig(num_cars=num_cars, ground_height=ground_height, dontcare_noise=dontcare_noise, bbox2d=bbox2d,
-                             shading=_shading_config(),
-                             min_mesh_quality=min_mesh_quality, road_masks=road_masks,
-                             placement=PlacementConfig(occlusion=occlusion, max_tries=max_tries,
-                                                       heading_prior=heading_prior, placement_prior=placement_prior,
-                                                       support=SupportConfig(mode=support),
-                                                       depth_range=_depth_range(depth_range),
-                                                       max_magnification=max_magnification or None))
+        return AugmentConfig(
+            num_cars=num_cars,
+            ground_height=ground_height,
+            dontcare_noise=dontcare_noise,
+            bbox2d=bbox2d,
+            shading=_shading_config(),
+            min_mesh_quality=min_mesh_quality,
+            road_masks=road_masks,
+            placement=PlacementConfig(
+                occlusion=occlusion,
+                max_tries=max_tries,
+                heading_prior=heading_prior,
+                placement_prior=placement_prior,
+                support=SupportConfig(mode=support),
+                depth_range=_depth_range(depth_range),
+                max_magnification=max_magnification or None,
+            ),
+        )
     except (ValueError, click.BadParameter) as e:
         raise RenderError(str(e)) from None
 
@@ -74,41 +97,95 @@ def _summary(s, what: str) -> str:
     n_new = s.n_frames - s.n_done_before
     rate = f" ({n_new / max(s.seconds, 1e-9):.2f} frames/s)" if n_new else ""
     tail = "" if s.complete else "; manifest.jsonl and ImageSets/train.txt follow when every shard is done"
-    return (f"{what}: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_unchanged} unchanged, {s.n_cars} new cars; "
-            f"{s.n_done_before} done before) in {s.seconds:.1f} s{rate}; wrote {s.out}{tail}")
+    return (
+        f"{what}: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_unchanged} unchanged, {s.n_cars} new cars; "
+        f"{s.n_done_before} done before) in {s.seconds:.1f} s{rate}; wrote {s.out}{tail}"
+    )
 
 
 _common = [
-    click.option("--num-cars", type=click.IntRange(min=0), default=3, show_default=True, help="Cars per frame (where they fit)."),
+    click.option(
+        "--num-cars", type=click.IntRange(min=0), default=3, show_default=True, help="Cars per frame (where they fit)."
+    ),
     click.option("--seed", type=int, default=0, show_default=True, help="Seed (frame f uses default_rng([seed, f]))."),
-    click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-                 help="Spawned processes, one GL context each; output bytes do not depend on it."),
+    click.option(
+        "--workers",
+        type=click.IntRange(min=1),
+        default=1,
+        show_default=True,
+        help="Spawned processes, one GL context each; output bytes do not depend on it.",
+    ),
     click.option("--frames", default=None, help="Comma-separated frame ids or a split file (default: every frame)."),
-    click.option("--occlusion", type=click.Choice(["allow", "avoid"]), default="allow", show_default=True,
-                 help="allow: render occlusion exactly; avoid: reject occluded / occluding placements (the paper)."),
+    click.option(
+        "--occlusion",
+        type=click.Choice(["allow", "avoid"]),
+        default="allow",
+        show_default=True,
+        help="allow: render occlusion exactly; avoid: reject occluded / occluding placements (the paper).",
+    ),
     click.option("--preview", is_flag=True, help="Write OUT/preview/: before / after PNGs and a histogram PNG."),
-    click.option("--ground-height", type=float, default=None,
-                 help="Camera height over a level road (m) for frames without velodyne (default: leave them unchanged)."),
+    click.option(
+        "--ground-height",
+        type=float,
+        default=None,
+        help="Camera height over a level road (m) for frames without velodyne (default: leave them unchanged).",
+    ),
     click.option("--dontcare-noise", is_flag=True, help="Fill DontCare regions with noise (the paper's supplement)."),
-    click.option("--max-tries", type=click.IntRange(min=1), default=200, show_default=True, help="Placement tries per frame."),
+    click.option(
+        "--max-tries", type=click.IntRange(min=1), default=200, show_default=True, help="Placement tries per frame."
+    ),
     click.option("--depth-range", default="5,45", show_default=True, help="NEAR,FAR depth of placed cars, m."),
-    click.option("--max-magnification", type=click.FloatRange(min=0.0), default=2.0, show_default=True,
-                 help="Place a car no nearer than its source depth / this (its texture would blur); 0: no limit (the paper)."),
-    click.option("--min-mesh-quality", default="0.5", show_default=True, callback=_mesh_quality,
-                 help="Draw only library meshes whose quality score (index.jsonl 'quality.score', docs/texture.md) "
-                      "is at least this; 0 or none: every mesh."),
-    click.option("--heading-prior", type=click.Choice(["labels", "dataset", "none"]), default="labels", show_default=True,
-                 help="Heading of inserted cars: the frame's labelled vehicles (the dataset's where it has none), "
-                      "the dataset's by position, or none (the paper's uniform rays); docs/placement.md."),
-    click.option("--placement-prior", type=click.Choice(["uniform", "labels"]), default="uniform", show_default=True,
-                 help="Depth / azimuth of the ray: uniform (the paper) or the density of ROOT's labelled vehicles."),
-    click.option("--support", type=click.Choice(["scan", "none"]), default="scan", show_default=True,
-                 help="scan: a car stands only on road the LIDAR saw free (docs/placement.md); none: no such test."),
-    click.option("--road-masks", type=click.Path(file_okay=False), default=None,
-                 help="Per-frame road masks DIR/NNNNNN.png (non-zero = road): footprints must project onto them."),
-    click.option("--bbox2d", type=click.Choice(["mask", "projected"]), default="projected", show_default=True,
-                 help="Label 2D boxes: the projected 3D box clipped to the image (KITTI's own convention; hidden "
-                      "real objects keep theirs), or the box of the visible mask."),
+    click.option(
+        "--max-magnification",
+        type=click.FloatRange(min=0.0),
+        default=2.0,
+        show_default=True,
+        help="Place a car no nearer than its source depth / this (its texture would blur); 0: no limit (the paper).",
+    ),
+    click.option(
+        "--min-mesh-quality",
+        default="0.5",
+        show_default=True,
+        callback=_mesh_quality,
+        help="Draw only library meshes whose quality score (index.jsonl 'quality.score', docs/texture.md) "
+        "is at least this; 0 or none: every mesh.",
+    ),
+    click.option(
+        "--heading-prior",
+        type=click.Choice(["labels", "dataset", "none"]),
+        default="labels",
+        show_default=True,
+        help="Heading of inserted cars: the frame's labelled vehicles (the dataset's where it has none), "
+        "the dataset's by position, or none (the paper's uniform rays); docs/placement.md.",
+    ),
+    click.option(
+        "--placement-prior",
+        type=click.Choice(["uniform", "labels"]),
+        default="uniform",
+        show_default=True,
+        help="Depth / azimuth of the ray: uniform (the paper) or the density of ROOT's labelled vehicles.",
+    ),
+    click.option(
+        "--support",
+        type=click.Choice(["scan", "none"]),
+        default="scan",
+        show_default=True,
+        help="scan: a car stands only on road the LIDAR saw free (docs/placement.md); none: no such test.",
+    ),
+    click.option(
+        "--road-masks",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Per-frame road masks DIR/NNNNNN.png (non-zero = road): footprints must project onto them.",
+    ),
+    click.option(
+        "--bbox2d",
+        type=click.Choice(["mask", "projected"]),
+        default="projected",
+        show_default=True,
+        help="Label 2D boxes: the projected 3D box clipped to the image (KITTI's own convention; hidden "
+        "real objects keep theirs), or the box of the visible mask.",
+    ),
 ]
 
 
@@ -121,14 +198,26 @@ def _shading_options(f):
     def wrapper(*args, shadow, light_match, sharpness_match, **kwargs):
         return f(*args, **kwargs)
 
-    wrapper = click.option("--sharpness-match/--no-sharpness-match", default=True, show_default=True,
-                           help="Blur each new car's edge to the frame's edge sharpness.")(wrapper)
-    wrapper = click.option("--light-match/--no-light-match", default=True, show_default=True,
-                           help="Scale each new car's colour by the road brightness at its new spot over its source's.")(wrapper)
-    return click.option("--shadow", type=click.Choice(["calibrated", "default", "none"]), default="calibrated",
-                        show_default=True,
-                        help="Contact shadow under new cars: strength from the frame's real cars, the default "
-                             "strength, or none (the image of earlier versions).")(wrapper)
+    wrapper = click.option(
+        "--sharpness-match/--no-sharpness-match",
+        default=True,
+        show_default=True,
+        help="Blur each new car's edge to the frame's edge sharpness.",
+    )(wrapper)
+    wrapper = click.option(
+        "--light-match/--no-light-match",
+        default=True,
+        show_default=True,
+        help="Scale each new car's colour by the road brightness at its new spot over its source's.",
+    )(wrapper)
+    return click.option(
+        "--shadow",
+        type=click.Choice(["calibrated", "default", "none"]),
+        default="calibrated",
+        show_default=True,
+        help="Contact shadow under new cars: strength from the frame's real cars, the default "
+        "strength, or none (the image of earlier versions).",
+    )(wrapper)
 
 
 def _shading_config():
@@ -137,8 +226,11 @@ def _shading_config():
 
     ctx = click.get_current_context(silent=True)
     p = {} if ctx is None else ctx.params
-    return ShadingConfig(shadow=p.get("shadow", "calibrated"), light_match=p.get("light_match", True),
-                         sharpness_match=p.get("sharpness_match", True))
+    return ShadingConfig(
+        shadow=p.get("shadow", "calibrated"),
+        light_match=p.get("light_match", True),
+        sharpness_match=p.get("sharpness_match", True),
+    )
 
 
 def _lidar_options(f):
@@ -149,11 +241,19 @@ def _lidar_options(f):
     def wrapper(*args, lidar, planes, **kwargs):
         return f(*args, **kwargs)
 
-    wrapper = click.option("--planes", is_flag=True,
-                           help="Write training/planes/NNNNNN.txt: the frame's road plane (KITTI / OpenPCDet format).")(wrapper)
-    return click.option("--lidar", type=click.Choice(["resim", "copy"]), default="resim", show_default=True,
-                        help="velodyne/: resim: the scan sees the new cars (points moved onto them, hidden ones "
-                             "removed, new returns; docs/lidar.md); copy: the input's bytes.")(wrapper)
+    wrapper = click.option(
+        "--planes",
+        is_flag=True,
+        help="Write training/planes/NNNNNN.txt: the frame's road plane (KITTI / OpenPCDet format).",
+    )(wrapper)
+    return click.option(
+        "--lidar",
+        type=click.Choice(["resim", "copy"]),
+        default="resim",
+        show_default=True,
+        help="velodyne/: resim: the scan sees the new cars (points moved onto them, hidden ones "
+        "removed, new returns; docs/lidar.md); copy: the input's bytes.",
+    )(wrapper)
 
 
 def _lidar_kwargs() -> dict:
@@ -170,21 +270,56 @@ def _with_common(f):
 
 
 @click.command("render")
-@click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
-              help="KITTI object root (holds training/, or is it); never modified.")
-@click.option("--meshes", "meshlib", required=True, type=click.Path(file_okay=False),
-              help="Mesh library (index.jsonl + GLBs) written by `augkit extract-meshes`.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output root (outside --kitti).")
+@click.option(
+    "--kitti",
+    "kitti_root",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="KITTI object root (holds training/, or is it); never modified.",
+)
+@click.option(
+    "--meshes",
+    "meshlib",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Mesh library (index.jsonl + GLBs) written by `augkit extract-meshes`.",
+)
+@click.option(
+    "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output root (outside --kitti)."
+)
 @click.option("--shard", default=None, help="K/N: do shard K of N (1 <= K <= N) of the sorted frames.")
-@click.option("--depth", "depth_dir", type=click.Path(file_okay=False), default=None,
-              help="Scene depth maps (KITTI depth PNGs NNNNNN.png) instead of LIDAR completion.")
+@click.option(
+    "--depth",
+    "depth_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Scene depth maps (KITTI depth PNGs NNNNNN.png) instead of LIDAR completion.",
+)
 @_shading_options
 @_lidar_options
 @executor_options
 @_with_common
-def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, workers, frames, occlusion, preview,
-           ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
-           min_mesh_quality, **placement) -> None:
+def render(
+    kitti_root,
+    meshlib,
+    out_dir,
+    shard,
+    depth_dir,
+    num_cars,
+    seed,
+    workers,
+    frames,
+    occlusion,
+    preview,
+    ground_height,
+    dontcare_noise,
+    max_tries,
+    depth_range,
+    bbox2d,
+    max_magnification,
+    min_mesh_quality,
+    **placement,
+) -> None:
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
     _quiet_blas()
     _check_out(kitti_root, out_dir)
@@ -193,11 +328,33 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
     from augkit.pipeline.runner import parse_shard
 
     k, n = parse_shard(shard)
-    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
-                  min_mesh_quality=min_mesh_quality, **placement)
+    cfg = _config(
+        num_cars,
+        occlusion,
+        ground_height,
+        dontcare_noise,
+        max_tries,
+        depth_range,
+        bbox2d,
+        max_magnification,
+        min_mesh_quality=min_mesh_quality,
+        **placement,
+    )
     ids = parse_frame_ids(frames)
-    s = render_dataset(kitti_root, meshlib, out_dir, cfg=cfg, seed=seed, workers=workers, shard=(k, n), frames=ids,
-                       depth_dir=depth_dir, preview=preview, executor=cli_executor(workers), **_lidar_kwargs())
+    s = render_dataset(
+        kitti_root,
+        meshlib,
+        out_dir,
+        cfg=cfg,
+        seed=seed,
+        workers=workers,
+        shard=(k, n),
+        frames=ids,
+        depth_dir=depth_dir,
+        preview=preview,
+        executor=cli_executor(workers),
+        **_lidar_kwargs(),
+    )
     click.echo(_summary(s, "render"))
     from augkit.augment.meshlib import MeshLibrary
 
@@ -207,30 +364,81 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, num_cars, seed, worke
 
 
 @click.command("build-dataset")
-@click.option("--kitti", "kitti_root", required=True, type=click.Path(file_okay=False),
-              help="KITTI object root (holds training/, or is it); never modified.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Output: OUT/SHAPES.jsonl, OUT/MESHLIB/, and the augmented set OUT/training, OUT/ImageSets.")
-@click.option("--shape-space", "space_path", type=click.Path(dir_okay=False), default=None,
-              help="Shape space (default: the bundled one).")
+@click.option(
+    "--kitti",
+    "kitti_root",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="KITTI object root (holds training/, or is it); never modified.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Output: OUT/SHAPES.jsonl, OUT/MESHLIB/, and the augmented set OUT/training, OUT/ImageSets.",
+)
+@click.option(
+    "--shape-space",
+    "space_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Shape space (default: the bundled one).",
+)
 @_shading_options
 @_lidar_options
 @executor_options
 @_with_common
-def build_dataset_cmd(kitti_root, out_dir, space_path, num_cars, seed, workers, frames, occlusion, preview,
-                      ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
-                      min_mesh_quality, **placement) -> None:
+def build_dataset_cmd(
+    kitti_root,
+    out_dir,
+    space_path,
+    num_cars,
+    seed,
+    workers,
+    frames,
+    occlusion,
+    preview,
+    ground_height,
+    dontcare_noise,
+    max_tries,
+    depth_range,
+    bbox2d,
+    max_magnification,
+    min_mesh_quality,
+    **placement,
+) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
     _quiet_blas()  # (build_dataset resolves --kitti and checks --out, once, before any stage)
     from augkit.build import build_dataset
     from augkit.kitti import parse_frame_ids
 
-    cfg = _config(num_cars, occlusion, ground_height, dontcare_noise, max_tries, depth_range, bbox2d, max_magnification,
-                  min_mesh_quality=min_mesh_quality, **placement)
+    cfg = _config(
+        num_cars,
+        occlusion,
+        ground_height,
+        dontcare_noise,
+        max_tries,
+        depth_range,
+        bbox2d,
+        max_magnification,
+        min_mesh_quality=min_mesh_quality,
+        **placement,
+    )
     ids = parse_frame_ids(frames)
-    s = build_dataset(kitti_root, out_dir, cfg=cfg, seed=seed, workers=workers, frames=ids, space_path=space_path,
-                      preview=preview, echo=lambda m: click.echo(m, err=True), executor=cli_executor(workers),
-                      **_lidar_kwargs())
+    s = build_dataset(
+        kitti_root,
+        out_dir,
+        cfg=cfg,
+        seed=seed,
+        workers=workers,
+        frames=ids,
+        space_path=space_path,
+        preview=preview,
+        echo=lambda m: click.echo(m, err=True),
+        executor=cli_executor(workers),
+        **_lidar_kwargs(),
+    )
     click.echo(_summary(s, "build-dataset"))
 
 

@@ -54,20 +54,40 @@ def _records(models):
 
 
 @shape_space.command("build")
-@click.option("--models", "models", multiple=True, metavar="MANIFEST_OR_DIR",
-              help=f"Asset manifest CSV, or a folder holding manifest.csv (or ApolloScape .json cars); "
-                   f"repeatable. Default '{BUNDLED}': the 8 bundled CC0 cars + 100 parametric cars.")
+@click.option(
+    "--models",
+    "models",
+    multiple=True,
+    metavar="MANIFEST_OR_DIR",
+    help=f"Asset manifest CSV, or a folder holding manifest.csv (or ApolloScape .json cars); "
+    f"repeatable. Default '{BUNDLED}': the 8 bundled CC0 cars + 100 parametric cars.",
+)
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Shape space .npz to write.")
-@click.option("--grid", "grid_text", default="64x32x32", show_default=True,
-              help="TSDF samples along x (length) x y (height) x z (width); multiples of 16.")
+@click.option(
+    "--grid",
+    "grid_text",
+    default="64x32x32",
+    show_default=True,
+    help="TSDF samples along x (length) x y (height) x z (width); multiples of 16.",
+)
 @click.option("--latent-dim", type=click.IntRange(min=1), default=6, show_default=True)
 @click.option("--steps", type=click.IntRange(min=1), default=1600, show_default=True, help="Adam steps.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
-@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True,
-              help="torch threads; fixed so that a seed gives the same weights.")
-@click.option("--real-weight", type=click.FloatRange(min=0, min_open=True), default=3.0, show_default=True,
-              help="Weight of each CAD (file) asset against 1 for a generated parametric car, in the loss and the medians.")
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="torch threads; fixed so that a seed gives the same weights.",
+)
+@click.option(
+    "--real-weight",
+    type=click.FloatRange(min=0, min_open=True),
+    default=3.0,
+    show_default=True,
+    help="Weight of each CAD (file) asset against 1 for a generated parametric car, in the loss and the medians.",
+)
 def build(models, out_path, grid_text, latent_dim, steps, batch_size, seed, threads, real_weight) -> None:
     """Compute TSDFs of the assets, train the autoencoder, write one .npz shape space."""
     import time
@@ -105,13 +125,24 @@ def build(models, out_path, grid_text, latent_dim, steps, batch_size, seed, thre
         tsdfs[i] = mesh_to_tsdf(load_asset(rec), grid, np.asarray(rec.dims_lhw, dtype=np.float64))
     cfg = AutoencoderConfig(latent_dim=latent_dim, steps=steps, batch_size=batch_size, threads=threads)
     weights = np.array([1.0 if r.path.startswith("parametric:") else real_weight for r in records])
-    space = build_space(tsdfs, names, [r.car_class for r in records], np.array([r.dims_lhw for r in records]),
-                        grid, cfg, seed=seed, progress=True, weights=weights)
+    space = build_space(
+        tsdfs,
+        names,
+        [r.car_class for r in records],
+        np.array([r.dims_lhw for r in records]),
+        grid,
+        cfg,
+        seed=seed,
+        progress=True,
+        weights=weights,
+    )
     space.save(out_path)
     counts = ", ".join(f"{(np.array(space.classes) == c).sum()} {c}" for c in space.medians if c != "all")
-    click.echo(f"{out_path}: {len(records)} assets ({counts}), {latent_dim}-D latent, grid {grid_text}, "
-               f"loss {space.meta['final_loss']:.4f} (rec {space.meta['final_terms']['rec']:.4f}), "
-               f"{time.perf_counter() - t0:.0f} s")
+    click.echo(
+        f"{out_path}: {len(records)} assets ({counts}), {latent_dim}-D latent, grid {grid_text}, "
+        f"loss {space.meta['final_loss']:.4f} (rec {space.meta['final_terms']['rec']:.4f}), "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
 
 
 @shape_space.command("show")
@@ -129,8 +160,10 @@ def show(space_path, out_png, steps) -> None:
     space = ShapeSpace.load(space_path)
     info = render_shape_space_figure(space, out_png, steps=steps)
     empty = f", {info['n_empty']} empty" if info["n_empty"] else ""
-    click.echo(f"{out_png}: {len(space.medians)} medians and {info['n_meshes'] - len(space.medians)} "
-               f"interpolated shapes{empty}")
+    click.echo(
+        f"{out_png}: {len(space.medians)} medians and {info['n_meshes'] - len(space.medians)} "
+        f"interpolated shapes{empty}"
+    )
 
 
 def _floats(text: str, what: str) -> list[float]:
@@ -148,14 +181,34 @@ _MESH_FORMATS = ("ply", "obj", "glb", "stl", "off")
 
 @shape_space.command("decode")
 @click.argument("space_path", required=False, type=click.Path(dir_okay=False))
-@click.option("--latent", "latent_text", default=None, metavar="Z1,...,ZD",
-              help="Latent vector, comma-separated (projected onto the unit sphere).")
-@click.option("--median", "median_name", default=None, metavar="CLASS",
-              help="A class median instead: small_car, car, large_car, suv or all.")
-@click.option("--dims", "dims_text", required=True, metavar="L,H,W",
-              help="Box length, height and width in metres (KITTI's l, h, w).")
-@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
-              help=f"Mesh file to write ({', '.join('.' + f for f in _MESH_FORMATS)}).")
+@click.option(
+    "--latent",
+    "latent_text",
+    default=None,
+    metavar="Z1,...,ZD",
+    help="Latent vector, comma-separated (projected onto the unit sphere).",
+)
+@click.option(
+    "--median",
+    "median_name",
+    default=None,
+    metavar="CLASS",
+    help="A class median instead: small_car, car, large_car, suv or all.",
+)
+@click.option(
+    "--dims",
+    "dims_text",
+    required=True,
+    metavar="L,H,W",
+    help="Box length, height and width in metres (KITTI's l, h, w).",
+)
+@click.option(
+    "--out",
+    "out_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help=f"Mesh file to write ({', '.join('.' + f for f in _MESH_FORMATS)}).",
+)
 def decode(space_path, latent_text, median_name, dims_text, out_path) -> None:
     """Decode one shape of SPACE (default: the bundled space) to a metric mesh in the canonical object frame.
 
@@ -198,5 +251,7 @@ def decode(space_path, latent_text, median_name, dims_text, out_path) -> None:
     data = mesh.export(file_type=fmt)
     atomic_write_bytes(out_path, data.encode() if isinstance(data, str) else data)
     lo, hi = mesh.bounds
-    click.echo(f"{out_path}: {what}, {len(mesh.faces)} faces, box l {dims[0]:.3f} h {dims[1]:.3f} w {dims[2]:.3f} m; "
-               f"mesh x [{lo[0]:.3f}, {hi[0]:.3f}] y [{lo[1]:.3f}, {hi[1]:.3f}] z [{lo[2]:.3f}, {hi[2]:.3f}] m")
+    click.echo(
+        f"{out_path}: {what}, {len(mesh.faces)} faces, box l {dims[0]:.3f} h {dims[1]:.3f} w {dims[2]:.3f} m; "
+        f"mesh x [{lo[0]:.3f}, {hi[0]:.3f}] y [{lo[1]:.3f}, {hi[1]:.3f}] z [{lo[2]:.3f}, {hi[2]:.3f}] m"
+    )

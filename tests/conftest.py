@@ -29,7 +29,7 @@ def frames():
 # machine and every rerun. A random draw once found a pair of nearly identical boxes where
 # shapely's floating-point IoU sits 1.0000000011e-9 from the exact 1.0 (the 1e-9 bound of
 # tests/geometry/test_iou.py is kept; the draw is what is fixed).
-from hypothesis import settings as _hyp_settings
+from hypothesis import settings as _hyp_settings  # noqa: E402 (after the comment that explains it)
 
 _hyp_settings.register_profile("augkit", derandomize=True, database=None)  # same examples every run, none replayed
 _hyp_settings.load_profile("augkit")

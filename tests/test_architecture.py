@@ -71,9 +71,13 @@ def imports_of(path: Path, module: str):
                 out.append((node.lineno, node.module))
                 if node.module == "augkit":  # from augkit import shape
                     out += [(node.lineno, f"augkit.{a.name}") for a in node.names]
-        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None))
-              in ("import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)):
+        elif (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
             out.append((node.lineno, node.args[0].value))
     return out
 
@@ -125,9 +129,11 @@ def test_planted_violations_are_caught(tmp_path):
     # A stage importing a stage, a base module importing up, and torch in placement: each caught.
     text = DOC.read_text()
     pkg = tmp_path / "augkit"
-    for rel, code in {"train/x.py": "def f():\n    from augkit.annotate import records\n",
-                      "kitti/x.py": "from augkit.shape import space\n",
-                      "placement/x.py": "import torch\n"}.items():
+    for rel, code in {
+        "train/x.py": "def f():\n    from augkit.annotate import records\n",
+        "kitti/x.py": "from augkit.shape import space\n",
+        "placement/x.py": "import torch\n",
+    }.items():
         (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
         (pkg / rel).write_text(code)
     import tests.test_architecture as me

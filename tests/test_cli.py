@@ -27,7 +27,10 @@ def test_help_is_fast():
 
 
 def test_help_imports_nothing_heavy():
-    code = "import sys, cli.main; bad = [m for m in ('numpy', 'torch', 'cv2', 'OpenGL', 'trimesh') if m in sys.modules]; print(bad)"
+    code = (
+        "import sys, cli.main; "
+        "bad = [m for m in ('numpy', 'torch', 'cv2', 'OpenGL', 'trimesh') if m in sys.modules]; print(bad)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
 
@@ -53,7 +56,10 @@ def test_inspect_picture(tmp_path):
     [
         (lambda r: (r / "training/velodyne/000008.bin").write_bytes(b"\0" * 17), "is not a multiple of 16"),
         (lambda r: (r / "training/calib/000008.txt").write_text("P0: 1 2 3\n"), "P0: expected 12 values, got 3"),
-        (lambda r: (r / "training/label_2/000008.txt").write_text("Car 0 0\n"), "label_2/000008.txt:1: expected 15 columns, got 3"),
+        (
+            lambda r: (r / "training/label_2/000008.txt").write_text("Car 0 0\n"),
+            "label_2/000008.txt:1: expected 15 columns, got 3",
+        ),
         (lambda r: (r / "training/image_2/000008.png").write_bytes(b"nope"), "image does not decode"),
     ],
 )
@@ -178,8 +184,14 @@ def _check(name: str, r: subprocess.CompletedProcess | None, tmp: Path, what: st
 
 def _run_cmd(name, args, tmp):
     try:
-        return subprocess.run([*AUGKIT, *name.split(), *args], capture_output=True, text=True, cwd=tmp, timeout=120,
-                              env={**os.environ, "PYTHONPATH": str(REPO)})
+        return subprocess.run(
+            [*AUGKIT, *name.split(), *args],
+            capture_output=True,
+            text=True,
+            cwd=tmp,
+            timeout=120,
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+        )
     except subprocess.TimeoutExpired:
         return None
 
@@ -190,8 +202,19 @@ LEAVES = _leaf_commands()
 def test_every_stage_command_is_listed():
     """The parametrised checks below run on what `augkit --help` lists: a command module that
     fails to register would silently drop out of them."""
-    assert {"inspect", "evaluate", "shape-space build", "shape-space show", "shape-space decode", "annotate-shapes",
-            "extract-meshes", "render", "build-dataset", "train", "predict"} <= {n for n, _ in LEAVES}
+    assert {
+        "inspect",
+        "evaluate",
+        "shape-space build",
+        "shape-space show",
+        "shape-space decode",
+        "annotate-shapes",
+        "extract-meshes",
+        "render",
+        "build-dataset",
+        "train",
+        "predict",
+    } <= {n for n, _ in LEAVES}
 
 
 @pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
@@ -199,7 +222,12 @@ def test_missing_input_is_one_line_exit_2(tmp_path, name, cmd):
     args = _args(cmd, "missing", "good", tmp_path)
     if MISSING not in args:
         pytest.skip(f"augkit {name} has no path input")
-    _check(name, _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path), tmp_path, f"a missing input ({' '.join(args)})")
+    _check(
+        name,
+        _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path),
+        tmp_path,
+        f"a missing input ({' '.join(args)})",
+    )
 
 
 @pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
@@ -207,14 +235,21 @@ def test_unwritable_output_is_one_line_exit_2(tmp_path, name, cmd):
     args = _args(cmd, "good", "unwritable", tmp_path)
     if UNWRITABLE not in " ".join(args):
         pytest.skip(f"augkit {name} has no output path")
-    _check(name, _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path), tmp_path, f"an unwritable output ({' '.join(args)})")
+    _check(
+        name,
+        _run_cmd(name, args + (FAST[name](tmp_path) if name in FAST else []), tmp_path),
+        tmp_path,
+        f"an unwritable output ({' '.join(args)})",
+    )
 
 
 @pytest.mark.parametrize("name, cmd", LEAVES, ids=[n for n, _ in LEAVES])
 def test_bad_option_and_bad_value_are_one_line_exit_2(tmp_path, name, cmd):
     r = _run_cmd(name, ["--no-such-option"], tmp_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.startswith(f"augkit: error: augkit {name}: No such option") and "--no-such-option" in r.stderr, r.stderr
+    assert r.stderr.startswith(f"augkit: error: augkit {name}: No such option") and "--no-such-option" in r.stderr, (
+        r.stderr
+    )
     ints = [p for p in cmd.params if isinstance(p, click.Option) and isinstance(p.type, click.types.IntParamType)]
     if ints:
         r = _run_cmd(name, [ints[0].opts[0], "many"], tmp_path)
@@ -235,12 +270,14 @@ def test_inspect_unwritable_output_and_missing_frame(tmp_path):
 
 def test_a_bug_keeps_its_traceback():
     # Only user-caused failures are shortened: an unexpected exception is a bug and must show.
-    code = ("import sys, cli.main as m\n"
-            "from cli.inspect_cmd import inspect\n"
-            "import augkit.viz.inspect as v\n"
-            "v.render_inspect = lambda f: 1 / 0\n"
-            "sys.argv = ['augkit', 'inspect', '--frame', '000008', '--out', '/tmp/never.png']\n"
-            "m.main()\n")
+    code = (
+        "import sys, cli.main as m\n"
+        "from cli.inspect_cmd import inspect\n"
+        "import augkit.viz.inspect as v\n"
+        "v.render_inspect = lambda f: 1 / 0\n"
+        "sys.argv = ['augkit', 'inspect', '--frame', '000008', '--out', '/tmp/never.png']\n"
+        "m.main()\n"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 1 and "Traceback" in r.stderr and "ZeroDivisionError" in r.stderr
     from cli.main import _user_os_error
@@ -260,20 +297,33 @@ except SystemExit as e:
 """
 
 
-@pytest.mark.parametrize("argv", [
-    ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/SHAPES.jsonl"],
-    ["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", str(KITTI_ROOT / "PROVENANCE.md"), "--out", f"{UNWRITABLE}/M"],
-    ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/R"],
-    ["build-dataset", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/B"],
-    ["train", "--data", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/T"],
-    ["shape-space", "build", "--out", f"{UNWRITABLE}/s.npz"],
-], ids=lambda a: a[0] if a[0] != "shape-space" else "shape-space build")
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/SHAPES.jsonl"],
+        [
+            "extract-meshes",
+            "--kitti",
+            str(KITTI_ROOT),
+            "--shapes",
+            str(KITTI_ROOT / "PROVENANCE.md"),
+            "--out",
+            f"{UNWRITABLE}/M",
+        ],
+        ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/R"],
+        ["build-dataset", "--kitti", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/B"],
+        ["train", "--data", str(KITTI_ROOT), "--out", f"{UNWRITABLE}/T"],
+        ["shape-space", "build", "--out", f"{UNWRITABLE}/s.npz"],
+    ],
+    ids=lambda a: a[0] if a[0] != "shape-space" else "shape-space build",
+)
 def test_unwritable_output_fails_before_any_work(argv):
     """The slow commands probe their output before importing torch / GL or reading data."""
     r = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.stdout.strip().endswith("EXIT 2 HEAVY -"), (r.stdout, r.stderr)
-    assert r.stderr.strip().splitlines() == [f"augkit: error: {UNWRITABLE}: No such file or directory"] or \
-        r.stderr.strip().startswith(f"augkit: error: {UNWRITABLE}/"), r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"augkit: error: {UNWRITABLE}: No such file or directory"
+    ] or r.stderr.strip().startswith(f"augkit: error: {UNWRITABLE}/"), r.stderr
 
 
 # ---- a base install (no extra) running a command of an extra ---------------------------------
@@ -295,32 +345,43 @@ main(sys.argv[2:])
 _EXTRAS_ALL = "torch,trimesh,skimage,OpenGL,pyglet,freetype,imageio,networkx,six,isal,pyrender"
 
 
-@pytest.mark.parametrize("argv, extra", [
-    (["shape-space", "show", "--out", "{tmp}/s.png"], "shape"),
-    (["shape-space", "build", "--out", "{tmp}/s.npz"], "shape"),
-    (["shape-space", "decode", "--latent", "0,0,0,0,0,0", "--out", "{tmp}/m.ply"], "shape"),
-    (["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", "{tmp}/S.jsonl"], "shape"),
-    (["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", "{tmp}/S.jsonl", "--out", "{tmp}/M"], "shape"),
-    (["render", "--kitti", str(KITTI_ROOT), "--meshes", "{tmp}/M", "--out", "{tmp}/R"], "render"),
-    (["build-dataset", "--kitti", str(KITTI_ROOT), "--out", "{tmp}/B"], "all"),
-    (["train", "--data", str(KITTI_ROOT), "--out", "{tmp}/T"], "train"),
-    (["predict", "--checkpoint", "{tmp}/c.pt", "--data", str(KITTI_ROOT), "--out", "{tmp}/P"], "train"),
-], ids=lambda a: " ".join(a[:2]) if a and a[0] == "shape-space" else a[0] if isinstance(a, list) else a)
+@pytest.mark.parametrize(
+    "argv, extra",
+    [
+        (["shape-space", "show", "--out", "{tmp}/s.png"], "shape"),
+        (["shape-space", "build", "--out", "{tmp}/s.npz"], "shape"),
+        (["shape-space", "decode", "--latent", "0,0,0,0,0,0", "--out", "{tmp}/m.ply"], "shape"),
+        (["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", "{tmp}/S.jsonl"], "shape"),
+        (["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", "{tmp}/S.jsonl", "--out", "{tmp}/M"], "shape"),
+        (["render", "--kitti", str(KITTI_ROOT), "--meshes", "{tmp}/M", "--out", "{tmp}/R"], "render"),
+        (["build-dataset", "--kitti", str(KITTI_ROOT), "--out", "{tmp}/B"], "all"),
+        (["train", "--data", str(KITTI_ROOT), "--out", "{tmp}/T"], "train"),
+        (["predict", "--checkpoint", "{tmp}/c.pt", "--data", str(KITTI_ROOT), "--out", "{tmp}/P"], "train"),
+    ],
+    ids=lambda a: " ".join(a[:2]) if a and a[0] == "shape-space" else a[0] if isinstance(a, list) else a,
+)
 def test_missing_extra_is_one_line_naming_it(tmp_path, argv, extra):
     """Planted bug this catches: no ModuleNotFoundError handling in cli.main (the old code: a
     traceback ending in ModuleNotFoundError, exit 1)."""
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
-    r = subprocess.run([sys.executable, "-c", _WITHOUT, _EXTRAS_ALL, *argv], capture_output=True, text=True, cwd=REPO,
-                       timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-c", _WITHOUT, _EXTRAS_ALL, *argv], capture_output=True, text=True, cwd=REPO, timeout=60
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     first_absent = "OpenGL" if extra == "render" else "torch"  # the first module of the extra checked
     assert r.stderr.strip().splitlines() == [
         f"augkit: error: augkit {argv[0]} needs the '{extra}' extra (no module named '{first_absent}'): "
-        f"pip install 'augkit[{extra}]'"], r.stderr
+        f"pip install 'augkit[{extra}]'"
+    ], r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing written
     # --help needs no extra
-    r = subprocess.run([sys.executable, "-c", _WITHOUT, _EXTRAS_ALL, *argv[:2 if argv[0] == "shape-space" else 1], "--help"],
-                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-c", _WITHOUT, _EXTRAS_ALL, *argv[: 2 if argv[0] == "shape-space" else 1], "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
     assert r.returncode == 0 and "Usage:" in r.stdout, r.stderr
 
 
@@ -335,11 +396,13 @@ def test_extra_missing_mid_command_and_a_bug_import():
     line = _missing_extra_line(ModuleNotFoundError("x", name="torch.nn"), "render")  # render importing torch
     assert line == "augkit render needs the 'shape' extra (no module named 'torch'): pip install 'augkit[shape]'"
     assert _missing_extra_line(ModuleNotFoundError("x", name="augkit.no_such_module"), "render") is None
-    code = ("import sys, cli.main as m\n"
-            "import augkit.viz.inspect as v\n"
-            "def boom(f):\n    import augkit_no_such_module\n"
-            "v.render_inspect = boom\n"
-            "m.main(['inspect', '--frame', '000008', '--out', '/tmp/never.png'])\n")
+    code = (
+        "import sys, cli.main as m\n"
+        "import augkit.viz.inspect as v\n"
+        "def boom(f):\n    import augkit_no_such_module\n"
+        "v.render_inspect = boom\n"
+        "m.main(['inspect', '--frame', '000008', '--out', '/tmp/never.png'])\n"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 1 and "Traceback" in r.stderr and "augkit_no_such_module" in r.stderr
 
@@ -347,13 +410,17 @@ def test_extra_missing_mid_command_and_a_bug_import():
 def test_extra_module_table_matches_pyproject():
     """cli.main.EXTRA_MODULES names the import names of pyproject's extras (so a package added
     to an extra cannot be forgotten by the missing-extra message)."""
+    from cli.main import COMMAND_EXTRAS, EXTRA_MODULES
     from tests.test_layering import tomllib  # tomllib, or tomli on Python 3.10
 
-    from cli.main import COMMAND_EXTRAS, EXTRA_MODULES
-
     deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
-    import_name = {"scikit-image": "skimage", "PyOpenGL": "OpenGL", "freetype-py": "freetype", "pillow": None,
-                   "pyrender2": "pyrender"}
+    import_name = {
+        "scikit-image": "skimage",
+        "PyOpenGL": "OpenGL",
+        "freetype-py": "freetype",
+        "pillow": None,
+        "pyrender2": "pyrender",
+    }
     for extra, mods in EXTRA_MODULES.items():
         names = {re.split(r"[<>=!~ ;\[]", d, maxsplit=1)[0] for d in deps[extra]}
         want = {import_name.get(n, n) for n in names} - {None}  # pillow is a base dependency too

@@ -36,8 +36,15 @@ def test_extract_meshes_space_is_a_hidden_deprecated_alias(tmp_path):
     r = CliRunner()
     help_text = r.invoke(augkit, ["extract-meshes", "--help"]).output
     assert "--shape-space" in help_text and "--space " not in help_text
-    common = ["extract-meshes", "--kitti", str(tmp_path), "--shapes", str(tmp_path / "S.jsonl"),
-              "--out", str(tmp_path / "M")]
+    common = [
+        "extract-meshes",
+        "--kitti",
+        str(tmp_path),
+        "--shapes",
+        str(tmp_path / "S.jsonl"),
+        "--out",
+        str(tmp_path / "M"),
+    ]
     both = r.invoke(augkit, [*common, "--space", "a.npz", "--shape-space", "b.npz"])
     assert both.exit_code == 2 and "give --shape-space once" in both.output
     # The alias is taken as the space: the run checks that file first (before the inputs).

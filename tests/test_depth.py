@@ -72,8 +72,9 @@ def _complete_depth_naive(points_rect, P2, image_size, max_depth_m=100.0):
     d[d > max_depth_m] = 0.0
     valid = d > 0.1
     d[valid] = max_depth_m - d[valid]
-    d = cv2.dilate(d, np.array([[0, 0, 1, 0, 0], [0, 1, 1, 1, 0], [1, 1, 1, 1, 1], [0, 1, 1, 1, 0], [0, 0, 1, 0, 0]],
-                               np.uint8))
+    d = cv2.dilate(
+        d, np.array([[0, 0, 1, 0, 0], [0, 1, 1, 1, 0], [1, 1, 1, 1, 1], [0, 1, 1, 1, 0], [0, 0, 1, 0, 0]], np.uint8)
+    )
     d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     empty = d < 0.1
     dilated = cv2.dilate(d, np.ones((7, 7), np.uint8))

@@ -60,7 +60,7 @@ def heading_text(raw: str) -> str:
     parts = []
     pos = 0
     for m in _CODE_SPAN.finditer(raw):
-        parts.append(("md", raw[pos:m.start()]))
+        parts.append(("md", raw[pos : m.start()]))
         parts.append(("code", m.group(2)))
         pos = m.end()
     parts.append(("md", raw[pos:]))
@@ -155,7 +155,8 @@ def test_slug_matches_githubs_documented_example():
     assert github_slug(heading_text("Shape space: `augkit shape-space`")) == "shape-space-augkit-shape-space"
     assert github_slug(heading_text("`mask_2` (instance masks)")) == "mask_2-instance-masks"
     assert github_slug(heading_text("Plausible placement ([docs/placement.md](docs/placement.md))")) == (
-        "plausible-placement-docsplacementmd")
+        "plausible-placement-docsplacementmd"
+    )
 
 
 def test_repeated_headings_get_numbered_anchors(tmp_path):
@@ -208,7 +209,8 @@ def test_checker_finds_planted_faults(tmp_path):
     (tmp_path / "README.md").write_text(
         "# T\n\n[ok](docs/page.md#the-render-stage) [ok](#t) ![ok](docs/pic.png)\n"
         "![bad](docs/no_such.png)\n[bad](docs/page.md#no-such-heading)\n[bad](docs/gone.md)\n"
-        "`[not a link](nowhere.md)`\n\n```\n[not a link](nowhere.md)\n```\n")
+        "`[not a link](nowhere.md)`\n\n```\n[not a link](nowhere.md)\n```\n"
+    )
     bad = broken_links(tmp_path / "README.md", tmp_path)
     assert [m.split(":")[1] for m in bad] == ["4", "5", "6"], bad
     assert not broken_links(tmp_path / "docs" / "page.md", tmp_path)

@@ -26,8 +26,9 @@ def test_other_settings_retexture_instead_of_reusing(tmp_path):
     assert len(first.entries) == 1 and first.n_reused == 0
     again = extract_library(KITTI_ROOT, shapes, lib, min_quality="all", progress=False)
     assert again.n_reused == 1 and again.entries == first.entries  # the same settings: reused
-    other = extract_library(KITTI_ROOT, shapes, lib, min_quality="all", progress=False,
-                            cfg=replace(TextureConfig(), min_cos=0.3))
+    other = extract_library(
+        KITTI_ROOT, shapes, lib, min_quality="all", progress=False, cfg=replace(TextureConfig(), min_cos=0.3)
+    )
     assert other.n_reused == 0  # other texture settings: made again
     f = load_frame(KITTI_ROOT, "000002")
     masks = tmp_path / "masks"

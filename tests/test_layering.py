@@ -24,7 +24,6 @@ def test_geometry_and_kitti_import_without_heavy_deps():
 
 import ast  # noqa: E402
 import re  # noqa: E402
-import pytest  # noqa: E402
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -34,8 +33,16 @@ else:  # Python 3.10 (supported): the test extra installs tomli, the same parser
 #: Heavy packages the base install (`pip install augkit`, no extras) does not have.
 NOT_IN_BASE = ("torch", "pyrender", "OpenGL", "trimesh", "skimage", "shapely", "pyglet", "rtree")
 #: import name -> distribution name, where they differ.
-DIST = {"cv2": "opencv-python-headless", "skimage": "scikit-image", "PIL": "pillow", "OpenGL": "PyOpenGL",
-        "yaml": "PyYAML", "sklearn": "scikit-learn", "freetype": "freetype-py", "mpl_toolkits": "matplotlib"}
+DIST = {
+    "cv2": "opencv-python-headless",
+    "skimage": "scikit-image",
+    "PIL": "pillow",
+    "OpenGL": "PyOpenGL",
+    "yaml": "PyYAML",
+    "sklearn": "scikit-learn",
+    "freetype": "freetype-py",
+    "mpl_toolkits": "matplotlib",
+}
 #: Installed by the Makefile outside pyproject (pyrender 0.1.45 pins a PyOpenGL without OSMesa).
 OUTSIDE_PYPROJECT = {"pyrender"}
 
@@ -75,8 +82,11 @@ def test_base_dependencies_are_light_and_extras_cover_the_stages():
     assert not base & {"torch", "trimesh", "scikit-image", "pyopengl", "pyrender", "shapely"}, base
     assert {"shape", "render", "train", "all", "test"} <= set(extras)
     assert "torch" in extras["shape"] and "torch" in extras["train"] and "pyopengl" in extras["render"]
-    assert any(r.replace(" ", "").startswith("augkit[") and {"shape", "render", "train"} <= set(
-        r[r.index("[") + 1:r.index("]")].replace(" ", "").split(",")) for r in proj["optional-dependencies"]["all"])
+    assert any(
+        r.replace(" ", "").startswith("augkit[")
+        and {"shape", "render", "train"} <= set(r[r.index("[") + 1 : r.index("]")].replace(" ", "").split(","))
+        for r in proj["optional-dependencies"]["all"]
+    )
     assert proj["license"] == "MIT AND CC-BY-NC-SA-3.0 AND CC0-1.0"  # SPDX expression, not a table
     assert "numpy>=2" in [d.replace(" ", "").split(";")[0].split("#")[0] for d in proj["dependencies"]]
 
@@ -131,9 +141,13 @@ def _imported_modules(path, package):
             else:
                 mod = node.module or ""
             out += [(node.lineno, mod)] + [(node.lineno, f"{mod}.{a.name}") for a in node.names]
-        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
-              and isinstance(node.args[0].value, str)
-              and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")):
+        elif (
+            isinstance(node, ast.Call)
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+            and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "__import__")
+        ):
             out.append((node.lineno, node.args[0].value))
     return out
 
@@ -143,29 +157,49 @@ def _package_of(path):
 
 
 def test_no_product_package_imports_the_lab():
-    product = [f for f in [*REPO.glob("augkit/**/*.py"), *REPO.glob("cli/**/*.py")]
-               if f.relative_to(REPO).parts[:2] != ("augkit", "lab")]
+    product = [
+        f
+        for f in [*REPO.glob("augkit/**/*.py"), *REPO.glob("cli/**/*.py")]
+        if f.relative_to(REPO).parts[:2] != ("augkit", "lab")
+    ]
     assert len(product) > 50
-    bad = sorted({f"{f.relative_to(REPO)}:{line}" for f in product
-                  for line, mod in _imported_modules(f, _package_of(f))
-                  if mod == "augkit.lab" or mod.startswith("augkit.lab.")})
+    bad = sorted(
+        {
+            f"{f.relative_to(REPO)}:{line}"
+            for f in product
+            for line, mod in _imported_modules(f, _package_of(f))
+            if mod == "augkit.lab" or mod.startswith("augkit.lab.")
+        }
+    )
     assert not bad, "product code imports the lab package:\n" + "\n".join(bad)
 
 
 def test_bench_imports_nothing_from_tests_and_does_not_patch_sys_path():
     benches = sorted(REPO.glob("bench/*.py"))
     assert benches
-    bad = sorted({f"{f.relative_to(REPO)}:{line}" for f in benches
-                  for line, mod in _imported_modules(f, "bench") if mod == "tests" or mod.startswith("tests.")})
+    bad = sorted(
+        {
+            f"{f.relative_to(REPO)}:{line}"
+            for f in benches
+            for line, mod in _imported_modules(f, "bench")
+            if mod == "tests" or mod.startswith("tests.")
+        }
+    )
     assert not bad, "bench imports from tests/ (move it to augkit/lab):\n" + "\n".join(bad)
     # augkit and cli come from the installed (editable) package; the one sys.path entry a bench
     # may add is another checkout to measure beside this one (AUGKIT_BENCH_ROOT).
     for f in benches:
         src = f.read_text()
         for node in ast.walk(ast.parse(src, str(f))):
-            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                    and node.func.attr in ("insert", "append") and ast.unparse(node.func.value) == "sys.path"):
-                assert "AUGKIT_BENCH_ROOT" in ast.unparse(node), f"{f.relative_to(REPO)}:{node.lineno}: sys.path patched"
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr in ("insert", "append")
+                and ast.unparse(node.func.value) == "sys.path"
+            ):
+                assert "AUGKIT_BENCH_ROOT" in ast.unparse(node), (
+                    f"{f.relative_to(REPO)}:{node.lineno}: sys.path patched"
+                )
 
 
 # ---- never-arrows of the layers (issue 18, item 7) ----------------------------------------------
@@ -178,8 +212,12 @@ def test_bench_imports_nothing_from_tests_and_does_not_patch_sys_path():
 #: Top-level names of the GL stack (the ``render`` extra).
 GL_MODULES = ("OpenGL", "pyrender", "pyrender2", "pyglet")
 #: Where torch may be imported: the torch stages and the lab.
-TORCH_PACKAGES = (("augkit", "shape"), ("augkit", "train"), ("augkit", "lab"),
-                  ("augkit", "experiment"))  # the ablation orchestrator: CUDA check, torch version of each run
+TORCH_PACKAGES = (
+    ("augkit", "shape"),
+    ("augkit", "train"),
+    ("augkit", "lab"),
+    ("augkit", "experiment"),
+)  # the ablation orchestrator: CUDA check, torch version of each run
 #: Known exceptions, file -> reason.
 TORCH_ELSEWHERE = {
     "augkit/annotate/pipeline.py": "its worker initialiser sets torch's thread count for the shape-space decodes",
@@ -197,9 +235,15 @@ def _product_imports():
 def test_geometry_imports_nothing_else_of_augkit():
     imports = _product_imports()
     assert any(rel.parts[:2] == ("augkit", "geometry") for rel, _, _ in imports)
-    bad = sorted({f"{rel}:{line} {mod}" for rel, line, mod in imports if rel.parts[:2] == ("augkit", "geometry")
-                  and mod.split(".")[0] in ("augkit", "cli", "tests") and not (
-                      mod == "augkit.geometry" or mod.startswith("augkit.geometry."))})
+    bad = sorted(
+        {
+            f"{rel}:{line} {mod}"
+            for rel, line, mod in imports
+            if rel.parts[:2] == ("augkit", "geometry")
+            and mod.split(".")[0] in ("augkit", "cli", "tests")
+            and not (mod == "augkit.geometry" or mod.startswith("augkit.geometry."))
+        }
+    )
     assert not bad, "augkit.geometry (the bottom layer, numpy only) imports other augkit code:\n" + "\n".join(bad)
 
 
@@ -215,8 +259,13 @@ def test_torch_is_imported_only_by_shape_train_and_lab():
     imports = _product_imports()
     torch_users = {(rel, line) for rel, line, mod in imports if mod.split(".")[0] == "torch"}
     assert any(rel.parts[:2] == ("augkit", "train") for rel, _ in torch_users)
-    bad = sorted({f"{rel}:{line}" for rel, line in torch_users
-                  if rel.parts[:2] not in TORCH_PACKAGES and rel.as_posix() not in TORCH_ELSEWHERE})
+    bad = sorted(
+        {
+            f"{rel}:{line}"
+            for rel, line in torch_users
+            if rel.parts[:2] not in TORCH_PACKAGES and rel.as_posix() not in TORCH_ELSEWHERE
+        }
+    )
     assert not bad, "torch imported outside augkit/shape, augkit/train, augkit/lab:\n" + "\n".join(bad)
     # an exception that no longer imports torch is dropped from the list
     stale = set(TORCH_ELSEWHERE) - {rel.as_posix() for rel, _ in torch_users}
@@ -261,9 +310,13 @@ def import_graph(root, tops=("augkit", "cli")):
                 else:
                     src = node.module or ""
                 targets = [f"{src}.{a.name}" if f"{src}.{a.name}" in files else src for a in node.names]
-            elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
-                  and isinstance(node.args[0].value, str)
-                  and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"):
+            elif (
+                isinstance(node, ast.Call)
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+                and isinstance(node.args[0].value, str)
+                and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"
+            ):
                 targets = [node.args[0].value]
             else:
                 continue
@@ -301,6 +354,7 @@ def find_cycles(graph):
                 out.append(sorted(comp))
 
     import sys as _sys
+
     _sys.setrecursionlimit(max(_sys.getrecursionlimit(), 10_000))
     for v in sorted(graph):
         if v not in index:
@@ -310,7 +364,9 @@ def find_cycles(graph):
 
 def _describe(graph, comp):
     s = set(comp)
-    return "\n".join(f"  {a} -> {b}  ({graph[a][b][0]}:{graph[a][b][1]})" for a in comp for b in sorted(graph[a]) if b in s)
+    return "\n".join(
+        f"  {a} -> {b}  ({graph[a][b][0]}:{graph[a][b][1]})" for a in comp for b in sorted(graph[a]) if b in s
+    )
 
 
 def test_no_import_cycles():
@@ -318,7 +374,8 @@ def test_no_import_cycles():
     assert len(graph) > 50 and any(graph.values())
     cycles = [c for c in find_cycles(graph) if frozenset(c) not in KNOWN_CYCLES]
     assert not cycles, "import cycles (break them by moving the shared piece down):\n" + "\n\n".join(
-        _describe(graph, c) for c in cycles)
+        _describe(graph, c) for c in cycles
+    )
     stale = set(KNOWN_CYCLES) - {frozenset(c) for c in find_cycles(graph)}
     assert not stale, f"KNOWN_CYCLES lists cycles that no longer exist: {stale}"
 

@@ -32,11 +32,13 @@ def test_installed_layout_outside_the_checkout(tmp_path):
         "print(augkit.__file__)\n"
         "print(r.bundle_root())\n"
         "print(len(load_frame(r.bundled_kitti_root(), '000008').labels), r.bundled_space_path().is_file(),\n"
-        "      assets.QUATERNIUS_MANIFEST.is_file(), parametric.SPEC_PATH.is_file(), assets.REPO_ROOT == r.bundle_root())\n"
+        "      assets.QUATERNIUS_MANIFEST.is_file(), parametric.SPEC_PATH.is_file(), assets.REPO_ROOT == "
+        "r.bundle_root())\n"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AUGKIT_DATA")}
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                       env={**env, "PYTHONPATH": str(site)})
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env={**env, "PYTHONPATH": str(site)}
+    )
     assert r.returncode == 0, r.stderr
     mod, root, checks = r.stdout.splitlines()
     assert mod.startswith(str(site)) and root == str(site / "augkit" / "_bundled")

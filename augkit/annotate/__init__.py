@@ -7,8 +7,15 @@ writes SHAPES.jsonl (``docs/pipeline_formats.md``) and returns its records.
 
 from augkit.annotate.instances import ExtractConfig, InstanceEvidence, extract_instances
 from augkit.annotate.objective import FitConfig, FitProblem, build_problem
-from augkit.annotate.pipeline import (AnnotateConfig, FitInstance, FitSetup, ShapeFit, annotate_frame, annotate_frames,
-                                     fit_instance)
+from augkit.annotate.pipeline import (
+    AnnotateConfig,
+    FitInstance,
+    FitSetup,
+    ShapeFit,
+    annotate_frame,
+    annotate_frames,
+    fit_instance,
+)
 from augkit.annotate.records import space_sha256, without_seconds
 from augkit.annotate.search import SearchResult, greedy_search, refine_gradient
 from augkit.annotate.segment import MaskConfig, derive_masks

@@ -92,8 +92,9 @@ def height_above(plane: np.ndarray | None, points_cam: np.ndarray) -> np.ndarray
     return points_cam @ plane[:3] + plane[3]
 
 
-def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size, indices,
-                      cfg: ExtractConfig = ExtractConfig()) -> dict[int, InstanceEvidence]:
+def extract_instances(
+    points_velo: np.ndarray | None, calib, labels, image_size, indices, cfg: ExtractConfig = ExtractConfig()
+) -> dict[int, InstanceEvidence]:
     """Cut each selected label's evidence out of one scan.
 
     Parameters
@@ -113,15 +114,16 @@ def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size,
     empty3 = np.zeros((0, 3))
     if points_velo is None or len(points_velo) == 0:
         for k in indices:
-            out[k] = InstanceEvidence(k, boxes[k].copy(), empty3, empty3, np.zeros(0, bool),
-                                      np.zeros(3), empty3)
+            out[k] = InstanceEvidence(k, boxes[k].copy(), empty3, empty3, np.zeros(0, bool), np.zeros(3), empty3)
         return out
     pts = calib.velo_to_rect(points_velo)
     origin = calib.velo_to_rect(np.zeros((1, 3)))[0]
     plane = ground_plane(pts)
     ground = height_above(plane, pts) < cfg.ground_clearance
     real = np.array([t != "DontCare" for t in labels.type])
-    inside_any = points_in_boxes(pts, boxes[real], margin=cfg.box_margin) if real.any() else np.zeros((0, len(pts)), bool)
+    inside_any = (
+        points_in_boxes(pts, boxes[real], margin=cfg.box_margin) if real.any() else np.zeros((0, len(pts)), bool)
+    )
     owner = np.full(len(pts), -1)
     real_idx = np.flatnonzero(real)
     for j in range(len(real_idx))[::-1]:
@@ -150,12 +152,15 @@ def extract_instances(points_velo: np.ndarray | None, calib, labels, image_size,
             r = cfg.occlusion_radius_px
             x1, y1 = pix[cand].min(0) - r
             x2, y2 = pix[cand].max(0) + r
-            foreign = in_img & ~mine & ~ground & (pix[:, 0] >= x1) & (pix[:, 0] <= x2) & (pix[:, 1] >= y1) & (pix[:, 1] <= y2)
+            foreign = (
+                in_img & ~mine & ~ground & (pix[:, 0] >= x1) & (pix[:, 0] <= x2) & (pix[:, 1] >= y1) & (pix[:, 1] <= y2)
+            )
             if foreign.any():
                 zb = np.full((y2 - y1 + 1, x2 - x1 + 1), np.inf, np.float32)
                 np.minimum.at(zb, (pix[foreign, 1] - y1, pix[foreign, 0] - x1), depth[foreign].astype(np.float32))
-                zb = cv2.erode(zb, np.ones((2 * r + 1, 2 * r + 1), np.uint8), borderType=cv2.BORDER_CONSTANT,
-                               borderValue=np.inf)
+                zb = cv2.erode(
+                    zb, np.ones((2 * r + 1, 2 * r + 1), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf
+                )
                 near = zb[pix[cand, 1] - y1, pix[cand, 0] - x1] < depth[cand] - cfg.occlusion_depth_m
                 pos = np.searchsorted(sel_idx, cand)
                 vis[pos[near]] = False

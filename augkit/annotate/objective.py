@@ -202,7 +202,7 @@ class FitProblem:
         zero = np.zeros(B)
         terms = {t: zero.copy() for t in TERMS}
         if "pts" in values and c.use_lidar:
-            s2 = c.robust_scale ** 2
+            s2 = c.robust_scale**2
             v = np.clip(values["pts"].astype(np.float64), -1.0, 1.0)
             r = (v * v / (v * v + s2)).mean(1)
             vm = np.clip(values["mirrored"].astype(np.float64), -1.0, 1.0)
@@ -218,8 +218,12 @@ class FitProblem:
             union = ((occ + t - occ * t) * w).sum(1) + self.mask_const_union
             terms["mask"] = 1.0 - inter / np.maximum(union, 1e-9)
         terms["prior"] = sphere_angle(np.asarray(latents, np.float64), np.asarray(start, np.float64)) ** 2
-        obj = (c.w_lidar * terms["lidar"] + c.w_free * terms["free_space"] + c.w_mask * terms["mask"]
-               + c.w_prior * terms["prior"])
+        obj = (
+            c.w_lidar * terms["lidar"]
+            + c.w_free * terms["free_space"]
+            + c.w_mask * terms["mask"]
+            + c.w_prior * terms["prior"]
+        )
         return obj, terms
 
     def evaluate(self, tsdfs: np.ndarray, latents: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -237,9 +241,18 @@ class FitProblem:
         return self.score(self.sample(tsdfs), latents, start)
 
 
-def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarray, through_obj: np.ndarray,
-                  mask: np.ndarray | None, ignore: np.ndarray | None, P2: np.ndarray, bbox: np.ndarray,
-                  grid: GridSpec, cfg: FitConfig = FitConfig()) -> FitProblem:
+def build_problem(
+    box: np.ndarray,
+    points_obj: np.ndarray,
+    origin_obj: np.ndarray,
+    through_obj: np.ndarray,
+    mask: np.ndarray | None,
+    ignore: np.ndarray | None,
+    P2: np.ndarray,
+    bbox: np.ndarray,
+    grid: GridSpec,
+    cfg: FitConfig = FitConfig(),
+) -> FitProblem:
     """Precompute the objective of one instance.
 
     Parameters
@@ -301,7 +314,9 @@ def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarra
         vc = vm @ R.T + box[:3]
         uv, depth = project(vc, P2)
         # Cell size: at least the voxels' projected spacing (no holes) and the region / mask_cells.
-        sp = st * (normalised_to_metric(grid.spacing[None] + grid.lo, dims)[0] - normalised_to_metric(grid.lo[None], dims)[0])
+        sp = st * (
+            normalised_to_metric(grid.spacing[None] + grid.lo, dims)[0] - normalised_to_metric(grid.lo[None], dims)[0]
+        )
         f = P2[0, 0]
         zmin = max(float(depth.min()), 0.5)
         vox_px = f * float(np.max(sp)) / zmin
@@ -310,12 +325,21 @@ def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarra
         nx = int(np.ceil((rx2 - rx1 + 1) / cs))
         ny = int(np.ceil((ry2 - ry1 + 1) / cs))
         # Per-cell target and ignore fractions (pixels binned into cells).
-        yy, xx = np.mgrid[ry1:ry2 + 1, rx1:rx2 + 1]
-        cell_pix = (np.floor((yy - ry1) / cs).astype(np.int64) * nx + np.floor((xx - rx1) / cs).astype(np.int64)).ravel()
+        yy, xx = np.mgrid[ry1 : ry2 + 1, rx1 : rx2 + 1]
+        cell_pix = (
+            np.floor((yy - ry1) / cs).astype(np.int64) * nx + np.floor((xx - rx1) / cs).astype(np.int64)
+        ).ravel()
         npix = np.bincount(cell_pix, minlength=nx * ny).astype(np.float64)
-        tgt = np.bincount(cell_pix, weights=mask[ry1:ry2 + 1, rx1:rx2 + 1].ravel().astype(np.float64), minlength=nx * ny)
-        ign = np.zeros(nx * ny) if ignore is None else np.bincount(
-            cell_pix, weights=ignore[ry1:ry2 + 1, rx1:rx2 + 1].ravel().astype(np.float64), minlength=nx * ny)
+        tgt = np.bincount(
+            cell_pix, weights=mask[ry1 : ry2 + 1, rx1 : rx2 + 1].ravel().astype(np.float64), minlength=nx * ny
+        )
+        ign = (
+            np.zeros(nx * ny)
+            if ignore is None
+            else np.bincount(
+                cell_pix, weights=ignore[ry1 : ry2 + 1, rx1 : rx2 + 1].ravel().astype(np.float64), minlength=nx * ny
+            )
+        )
         with np.errstate(invalid="ignore", divide="ignore"):
             tfrac = np.where(npix > 0, tgt / npix, 0.0)
             # The silhouette's cell occupancy means "some of the shape projects here", so
@@ -323,7 +347,13 @@ def build_problem(box: np.ndarray, points_obj: np.ndarray, origin_obj: np.ndarra
             tfrac = np.clip(tfrac / cfg.mask_cover, 0.0, 1.0)
             ifrac = np.where(npix > 0, ign / npix, 1.0)
         used = (ifrac < 0.5) & (npix > 0)
-        ok = (depth > 0.1) & (uv[:, 0] >= rx1 - 0.5) & (uv[:, 0] < rx2 + 0.5) & (uv[:, 1] >= ry1 - 0.5) & (uv[:, 1] < ry2 + 0.5)
+        ok = (
+            (depth > 0.1)
+            & (uv[:, 0] >= rx1 - 0.5)
+            & (uv[:, 0] < rx2 + 0.5)
+            & (uv[:, 1] >= ry1 - 0.5)
+            & (uv[:, 1] < ry2 + 0.5)
+        )
         cx = np.clip(np.floor((uv[ok, 0] + 0.5 - rx1) / cs).astype(np.int64), 0, nx - 1)
         cy = np.clip(np.floor((uv[ok, 1] + 0.5 - ry1) / cs).astype(np.int64), 0, ny - 1)
         vcell = cy * nx + cx

@@ -33,7 +33,7 @@ from augkit.pipeline.executors import LocalExecutor
 from augkit.pipeline.runner import Done, LineJournal, open_settings, run_items
 from augkit.resources import bundled_space_path
 from augkit.shape.mesh import mesh_silhouette, point_to_mesh_distance, tsdf_to_mesh
-from augkit.shape.space import DECODE_THREADS, decoding_space, ShapeSpace
+from augkit.shape.space import DECODE_THREADS, ShapeSpace, decoding_space
 
 
 @dataclass(frozen=True)
@@ -153,8 +153,18 @@ def fit_instance(setup: FitSetup, inst: FitInstance, rng: np.random.Generator) -
     box = inst.labels.boxes[inst.k]
     dims = box_dims_lhw(box)
     ev = inst.lidar
-    prob = build_problem(box, ev.points_obj, ev.origin_obj, ev.through_obj, inst.mask, inst.ignore, inst.P2,
-                         inst.labels.bbox[inst.k], space.grid, cfg.fit)
+    prob = build_problem(
+        box,
+        ev.points_obj,
+        ev.origin_obj,
+        ev.through_obj,
+        inst.mask,
+        inst.ignore,
+        inst.P2,
+        inst.labels.bbox[inst.k],
+        space.grid,
+        cfg.fit,
+    )
     fit = _search(prob, space, cfg, inst, rng)
     measure = (dims, box, ev.points_obj, inst.mask, inst.ignore, inst.P2, inst.image_size)
     p2s, iou, mesh = _measures(space, fit.tsdf, *measure)
@@ -180,8 +190,11 @@ def fit_instance(setup: FitSetup, inst: FitInstance, rng: np.random.Generator) -
         "mask_iou": _r(iou, 4),
         "points_to_surface_m": _r(p2s, 4),
         "quality": {"ok": not reasons, "reason": "; ".join(reasons)},
-        "mean_shape": {"objective": _r(fit.mean_objective, 8), "mask_iou": _r(m_iou, 4),
-                       "points_to_surface_m": _r(m_p2s, 4)},
+        "mean_shape": {
+            "objective": _r(fit.mean_objective, 8),
+            "mask_iou": _r(m_iou, 4),
+            "points_to_surface_m": _r(m_p2s, 4),
+        },
         "decodes": int(fit.decodes),
         "seconds": round(time.perf_counter() - t0, 3),
     }
@@ -196,8 +209,9 @@ def _search(prob, space, cfg: AnnotateConfig, inst: FitInstance, rng: np.random.
         res = greedy_search(prob, space, starts, rng)
         if cfg.refine:
             res = refine_gradient(prob, space, res, starts[res.start])
-        return _Fitted(res.latent, res.start, res.objective, res.terms, res.tsdf, res.start_objectives["all"],
-                       res.n_decodes)
+        return _Fitted(
+            res.latent, res.start, res.objective, res.terms, res.tsdf, res.start_objectives["all"], res.n_decodes
+        )
     latent = starts["all"] / np.linalg.norm(starts["all"])
     tsdf = space.decode_tsdf(latent)[0]
     obj_a, terms_a = prob.evaluate(tsdf[None], latent[None], latent)
@@ -250,8 +264,17 @@ def instance_rng(seed: int, frame_id: str, k: int) -> np.random.Generator:
     return np.random.default_rng([seed, fid, k])
 
 
-def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int, sha: str,
-                   masks_dir: Path | None = None, skip: frozenset = frozenset()) -> list[ShapeFit]:
+def annotate_frame(
+    space,
+    root,
+    frame_id: str,
+    cfg: AnnotateConfig,
+    *,
+    seed: int,
+    sha: str,
+    masks_dir: Path | None = None,
+    skip: frozenset = frozenset(),
+) -> list[ShapeFit]:
     """Fit every selected instance of one frame (label lines in ``skip`` are left out)."""
     frame = load_frame(root, frame_id)
     labels = frame.labels
@@ -267,8 +290,18 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
             continue
         mask, src = masks.get(k, (None, "none"))
         ignore = occluder_pixels(masks, order, k, frame.image.shape[:2])
-        inst = FitInstance(frame.frame_id, k, labels, evidence[k], mask, src, ignore, frame.calib.P2,
-                           frame.image_size, frame.points_velo is not None)
+        inst = FitInstance(
+            frame.frame_id,
+            k,
+            labels,
+            evidence[k],
+            mask,
+            src,
+            ignore,
+            frame.calib.P2,
+            frame.image_size,
+            frame.points_velo is not None,
+        )
         fits.append(fit_instance(setup, inst, instance_rng(seed, frame.frame_id, k)))
     return fits
 
@@ -277,6 +310,7 @@ def annotate_frame(space, root, frame_id: str, cfg: AnnotateConfig, *, seed: int
 # Workers
 # --------------------------------------------------------------------------------------
 _WORKER: dict = {}
+
 
 def _worker_init(space):
     """``space``: the shape space's path (a worker process loads it) or, in this process, the
@@ -333,9 +367,21 @@ def _selected_instances(r: Path, frame_ids, classes) -> dict[str, list[int]]:
     return out
 
 
-def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: AnnotateConfig = AnnotateConfig(),
-                    seed: int = 0, workers: int = 1, masks_dir=None, export_dir=None, preview_dir=None,
-                    progress: bool = True, executor=None) -> list[dict]:
+def annotate_frames(
+    root,
+    frame_ids,
+    out_path,
+    *,
+    space_path=None,
+    cfg: AnnotateConfig = AnnotateConfig(),
+    seed: int = 0,
+    workers: int = 1,
+    masks_dir=None,
+    export_dir=None,
+    preview_dir=None,
+    progress: bool = True,
+    executor=None,
+) -> list[dict]:
     """Fit every selected instance of ``frame_ids`` and write SHAPES.jsonl to ``out_path``.
 
     Resumable: records already in ``out_path`` (or in its ``.partial`` journal) are kept and
@@ -390,9 +436,12 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
                 if rec.space_sha256 != sha:
                     raise AnnotateError(
                         f"{rec.where}: record made with shape space {rec.space_sha256}, this run uses {sha} "
-                        f"({space_path}, latent size {space.latent_dim}); use another --out or the same --shape-space")
+                        f"({space_path}, latent size {space.latent_dim}); use another --out or the same --shape-space"
+                    )
                 if len(rec.latent) != space.latent_dim:
-                    raise AnnotateError(f"{rec.where}: latent of size {len(rec.latent)}, the space has {space.latent_dim}")
+                    raise AnnotateError(
+                        f"{rec.where}: latent of size {len(rec.latent)}, the space has {space.latent_dim}"
+                    )
                 done[rec.key] = rec.raw
     # Records kept from an earlier run must have been made as this run would make them.
     wrote_settings = open_settings(spath, settings, prior=out_path.is_file() or journal.is_file(), error=AnnotateError)
@@ -413,10 +462,23 @@ def annotate_frames(root, frame_ids, out_path, *, space_path=None, cfg: Annotate
     lines = LineJournal(journal)
     lines.start()
     try:
-        run_items(_frame_job, jobs, journal=lines, executor=executor or LocalExecutor(workers), init=_worker_init,
-                  init_args=(str(space_path),), local_init_args=(space,), on_done=keep, ordered=True,
-                  desc="annotate-shapes", unit="inst", total=n_all, initial=n_all - n_todo, progress=progress,
-                  shared=[p for p in (out_path.parent, export_dir, preview_dir) if p is not None])
+        run_items(
+            _frame_job,
+            jobs,
+            journal=lines,
+            executor=executor or LocalExecutor(workers),
+            init=_worker_init,
+            init_args=(str(space_path),),
+            local_init_args=(space,),
+            on_done=keep,
+            ordered=True,
+            desc="annotate-shapes",
+            unit="inst",
+            total=n_all,
+            initial=n_all - n_todo,
+            progress=progress,
+            shared=[p for p in (out_path.parent, export_dir, preview_dir) if p is not None],
+        )
     except BaseException:
         lines.close()
         if lines.is_empty():
@@ -441,9 +503,17 @@ def run_settings(cfg: AnnotateConfig, *, seed: int, space_sha: str, masks_dir) -
     Written beside the records as ``<out>.settings.json``; a resume must match it."""
     from dataclasses import asdict
 
-    out = {"version": SETTINGS_VERSION, "space_sha256": space_sha, "seed": int(seed), "classes": list(cfg.classes),
-           "refine": cfg.refine, "min_points": cfg.min_points, "max_truncation": cfg.max_truncation,
-           "max_occlusion": cfg.max_occlusion, "masks": None if masks_dir is None else str(Path(masks_dir).resolve())}
+    out = {
+        "version": SETTINGS_VERSION,
+        "space_sha256": space_sha,
+        "seed": int(seed),
+        "classes": list(cfg.classes),
+        "refine": cfg.refine,
+        "min_points": cfg.min_points,
+        "max_truncation": cfg.max_truncation,
+        "max_occlusion": cfg.max_occlusion,
+        "masks": None if masks_dir is None else str(Path(masks_dir).resolve()),
+    }
     for part in ("fit", "extract", "mask"):
         for k, v in asdict(getattr(cfg, part)).items():
             out[f"{part}.{k}"] = list(v) if isinstance(v, tuple) else v

@@ -19,12 +19,23 @@ from augkit.io import atomic_path
 from augkit.kitti import load_frame
 from augkit.shape.mesh import mesh_silhouette
 
-_COLOURS = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212)]
+_COLOURS = [
+    (230, 25, 75),
+    (60, 180, 75),
+    (255, 225, 25),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+    (240, 50, 230),
+    (210, 245, 60),
+    (250, 190, 212),
+]
 
 
-def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float | None = None,
-                 depth_m: float | None = None) -> None:
+def draw_preview(
+    root, frame_id: str, fits, out_png: str | Path, px_per_m: float | None = None, depth_m: float | None = None
+) -> None:
     """Write the preview PNG of one frame (atomically).
 
     The bird's-eye view spans the fitted cars (plus 5 m) unless ``px_per_m`` / ``depth_m`` are given.
@@ -47,8 +58,9 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
         x1, y1 = frame.labels.bbox[f.record["label_index"]][:2]
         p2s = f.record["points_to_surface_m"]
         txt = f"#{f.record['label_index']} " + ("" if p2s is None else f"{100 * p2s:.1f}cm")
-        cv2.putText(img, txt, (int(x1), max(12, int(y1) - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            img, txt, (int(x1), max(12, int(y1) - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+        )
     xs = [float(f.box[0]) for f in fits] or [0.0]
     far = max([float(f.box[2]) for f in fits] or [40.0])
     x0 = 0.5 * (min(xs) + max(xs))
@@ -80,9 +92,17 @@ def draw_preview(root, frame_id: str, fits, out_png: str | Path, px_per_m: float
             v = np.asarray(f.mesh.vertices) @ yaw_to_matrix(f.box[6]).T + f.box[:3]
             hull = cv2.convexHull(np.rint(to_px(v[:, 0], v[:, 2]) * 4).astype(np.int32))
             cv2.polylines(bev, [hull], True, col, 1, cv2.LINE_AA, shift=2)
-    cv2.putText(bev, f"{frame_id}: BEV 0-{depth_m:.0f} m ({px_per_m:.0f} px/m): scan grey, label boxes grey, "
-                     "fitted footprints coloured",
-                (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (220, 220, 220), 1, cv2.LINE_AA)
+    cv2.putText(
+        bev,
+        f"{frame_id}: BEV 0-{depth_m:.0f} m ({px_per_m:.0f} px/m): scan grey, label boxes grey, "
+        "fitted footprints coloured",
+        (8, 18),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        (220, 220, 220),
+        1,
+        cv2.LINE_AA,
+    )
     out = np.concatenate([img, bev], 0)
     with atomic_path(out_png) as tmp:
         cv2.imwrite(str(tmp), out, [cv2.IMWRITE_PNG_COMPRESSION, 9])

@@ -95,7 +95,7 @@ def start_models(space, starts: dict, probe: float):
     probes = np.concatenate([_exp(z, probe * b) for z, b in zip(Z0, bases)])
     T = space.decode_tsdf(np.concatenate([Z0, probes]))
     S, m = len(names), len(bases[0])
-    out = (names, Z0, T[:S], bases, [T[S + i * m:S + (i + 1) * m] for i in range(S)])
+    out = (names, Z0, T[:S], bases, [T[S + i * m : S + (i + 1) * m] for i in range(S)])
     _START_CACHE.clear()  # one space per process at a time
     _START_CACHE[key] = (space, out)
     return out
@@ -129,13 +129,24 @@ def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.G
         v0 = {k: v[i].astype(np.float32) for k, v in vals.items()}
         pv = problem.sample(probeT[i])
         J = {k: (pv[k] - v0[k][None]) / c.probe for k in pv}
-        st.append({"c": Z0[i], "B": bases[i], "J": J, "d": np.zeros(len(bases[i])), "v": v0,
-                   "z": Z0[i].copy(), "f": float(f[i]), "T": T0[i], "terms": {k: float(t[i]) for k, t in terms.items()},
-                   "trust": c.step0})
+        st.append(
+            {
+                "c": Z0[i],
+                "B": bases[i],
+                "J": J,
+                "d": np.zeros(len(bases[i])),
+                "v": v0,
+                "z": Z0[i].copy(),
+                "f": float(f[i]),
+                "T": T0[i],
+                "terms": {k: float(t[i]) for k, t in terms.items()},
+                "trust": c.step0,
+            }
+        )
     active = np.ones(S, bool)
     for it in range(c.outer):
         if it == 1 and c.keep_starts < S:
-            keep = np.argsort([s["f"] for s in st], kind="stable")[:c.keep_starts]
+            keep = np.argsort([s["f"] for s in st], kind="stable")[: c.keep_starts]
             active[:] = False
             active[keep] = True
         for i in range(S):
@@ -154,7 +165,7 @@ def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.G
             for j, (i, b) in enumerate(zip(need, nb)):
                 s = st[i]
                 s["c"], s["B"], s["d"] = s["z"].copy(), b, np.zeros(m)
-                s["J"] = {k: (pv[k][j * m:(j + 1) * m] - s["v"][k][None]) / c.probe for k in pv}
+                s["J"] = {k: (pv[k][j * m : (j + 1) * m] - s["v"][k][None]) / c.probe for k in pv}
         ends = []
         for i in act:
             s = st[i]
@@ -197,8 +208,9 @@ def linearised_search(problem: FitProblem, space, starts: dict, rng: np.random.G
                 pred = s["v"][k] + dd.astype(np.float32) @ s["J"][k]
                 s["J"][k] = (s["J"][k] + np.outer(dd / (dd @ dd), vt[k] - pred)).astype(np.float32)
             if fv[j] < s["f"]:
-                s.update(d=ends[j], v=vt, z=Zv[j], f=float(fv[j]), T=Tv[j],
-                         terms={k: float(t[j]) for k, t in tv.items()})
+                s.update(
+                    d=ends[j], v=vt, z=Zv[j], f=float(fv[j]), T=Tv[j], terms={k: float(t[j]) for k, t in tv.items()}
+                )
                 s["trust"] = min(max(s["trust"], 2 * step), 4 * c.step0)
             else:
                 s["trust"] = 0.5 * step
@@ -230,7 +242,7 @@ def plain_search(problem: FitProblem, space, starts: dict, rng: np.random.Genera
     active = np.ones(len(names), bool)
     for r in range(c.rounds):
         if r == c.prune_after and c.keep_starts < len(names):
-            keep = np.argsort(cur_f, kind="stable")[:c.keep_starts]
+            keep = np.argsort(cur_f, kind="stable")[: c.keep_starts]
             active[:] = False
             active[keep] = True
         active &= sigma >= c.step_min
@@ -257,8 +269,15 @@ def plain_search(problem: FitProblem, space, starts: dict, rng: np.random.Genera
     return SearchResult(cur_z[w].copy(), names[w], float(cur_f[w]), cur_terms[w], cur_T[w].copy(), start_obj, n_dec)
 
 
-def refine_gradient(problem: FitProblem, space, res: SearchResult, start_latent: np.ndarray, steps: int = 5,
-                    h: float = 0.01, lr: float = 0.05) -> SearchResult:
+def refine_gradient(
+    problem: FitProblem,
+    space,
+    res: SearchResult,
+    start_latent: np.ndarray,
+    steps: int = 5,
+    h: float = 0.01,
+    lr: float = 0.05,
+) -> SearchResult:
     """Gradient steps from a search result (central differences in the tangent space, backtracking).
 
     Keeps the greedy result when no step improves it, so the objective never gets worse.
@@ -273,7 +292,7 @@ def refine_gradient(problem: FitProblem, space, res: SearchResult, start_latent:
         probes = np.concatenate([np.cos(h) * z + np.sin(h) * basis, np.cos(h) * z - np.sin(h) * basis])
         fp, _ = problem.evaluate(space.decode_tsdf(probes), probes, start_latent)
         n_dec += len(probes)
-        g = (fp[:d - 1] - fp[d - 1:]) / (2 * h)
+        g = (fp[: d - 1] - fp[d - 1 :]) / (2 * h)
         gn = np.linalg.norm(g)
         if gn < 1e-9:
             break

@@ -89,7 +89,7 @@ def lidar_mask(points_cam: np.ndarray, P2: np.ndarray, bbox: np.ndarray, image_s
     m = _fill_holes(m)
     x1, y1, x2, y2 = _box_int(bbox, W, H)
     box = np.zeros_like(m)
-    box[y1:y2 + 1, x1:x2 + 1] = True
+    box[y1 : y2 + 1, x1 : x2 + 1] = True
     return m & box
 
 
@@ -101,8 +101,14 @@ def _box_int(bbox, W, H):
     return x1, y1, x2, y2
 
 
-def grabcut_refine(image_rgb: np.ndarray, seed_mask: np.ndarray, point_pix: np.ndarray, bbox: np.ndarray,
-                   forbidden: np.ndarray, cfg: MaskConfig) -> np.ndarray | None:
+def grabcut_refine(
+    image_rgb: np.ndarray,
+    seed_mask: np.ndarray,
+    point_pix: np.ndarray,
+    bbox: np.ndarray,
+    forbidden: np.ndarray,
+    cfg: MaskConfig,
+) -> np.ndarray | None:
     """GrabCut in the 2D box seeded by the lidar mask; None when it fails or is implausible.
 
     Deterministic: OpenCV's RNG (GrabCut's GMM initialisation) is re-seeded for every call.
@@ -113,12 +119,12 @@ def grabcut_refine(image_rgb: np.ndarray, seed_mask: np.ndarray, point_pix: np.n
     x1, y1, x2, y2 = _box_int(bbox, W, H)
     m = cfg.margin_px
     cx1, cy1, cx2, cy2 = max(0, x1 - m), max(0, y1 - m), min(W - 1, x2 + m), min(H - 1, y2 + m)
-    crop = np.ascontiguousarray(image_rgb[cy1:cy2 + 1, cx1:cx2 + 1, ::-1])
+    crop = np.ascontiguousarray(image_rgb[cy1 : cy2 + 1, cx1 : cx2 + 1, ::-1])
     gc = np.full(crop.shape[:2], cv2.GC_BGD, np.uint8)
     inbox = np.zeros(crop.shape[:2], bool)
-    inbox[y1 - cy1:y2 - cy1 + 1, x1 - cx1:x2 - cx1 + 1] = True
+    inbox[y1 - cy1 : y2 - cy1 + 1, x1 - cx1 : x2 - cx1 + 1] = True
     gc[inbox] = cv2.GC_PR_BGD
-    seed = seed_mask[cy1:cy2 + 1, cx1:cx2 + 1]
+    seed = seed_mask[cy1 : cy2 + 1, cx1 : cx2 + 1]
     gc[seed & inbox] = cv2.GC_PR_FGD
     p = point_pix - [cx1, cy1]
     ok = (p[:, 0] >= 0) & (p[:, 0] < crop.shape[1]) & (p[:, 1] >= 0) & (p[:, 1] < crop.shape[0])
@@ -126,7 +132,7 @@ def grabcut_refine(image_rgb: np.ndarray, seed_mask: np.ndarray, point_pix: np.n
     fg = np.zeros(crop.shape[:2], bool)
     fg[p[:, 1], p[:, 0]] = True
     gc[fg & inbox] = cv2.GC_FGD
-    gc[forbidden[cy1:cy2 + 1, cx1:cx2 + 1]] = cv2.GC_BGD
+    gc[forbidden[cy1 : cy2 + 1, cx1 : cx2 + 1]] = cv2.GC_BGD
     if not (gc == cv2.GC_FGD).any() or min(crop.shape[:2]) < 4:
         return None
     ch, cw = crop.shape[:2]
@@ -157,15 +163,16 @@ def grabcut_refine(image_rgb: np.ndarray, seed_mask: np.ndarray, point_pix: np.n
         keep = np.unique(lab[fg & res])
         res = np.isin(lab, keep[keep > 0])
     out = np.zeros((H, W), bool)
-    out[cy1:cy2 + 1, cx1:cx2 + 1] = res
+    out[cy1 : cy2 + 1, cx1 : cx2 + 1] = res
     a_seed, a_out = int(seed_mask.sum()), int(out.sum())
     if a_seed == 0 or not (0.5 * a_seed <= a_out <= 2.0 * a_seed):
         return None
     return out
 
 
-def derive_masks(image_rgb: np.ndarray, calib, labels, evidence: dict, order: list[int],
-                 cfg: MaskConfig = MaskConfig()) -> dict[int, tuple[np.ndarray | None, str]]:
+def derive_masks(
+    image_rgb: np.ndarray, calib, labels, evidence: dict, order: list[int], cfg: MaskConfig = MaskConfig()
+) -> dict[int, tuple[np.ndarray | None, str]]:
     """Masks of the objects in ``order`` (nearest first) from their evidence.
 
     Returns

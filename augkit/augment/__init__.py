@@ -2,8 +2,15 @@
 depth test, labels (new cars and updated real ones), masks, depth, the resumable dataset run
 (:func:`render_dataset`); the one-command pipeline is :func:`augkit.build.build_dataset`."""
 
-from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.augment.dataset import RenderSummary, render_dataset
+from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 
-__all__ = ["AugmentConfig", "AugmentedFrame", "Augmenter", "FrameInputs", "augment_frame", "RenderSummary",
-           "render_dataset"]
+__all__ = [
+    "AugmentConfig",
+    "AugmentedFrame",
+    "Augmenter",
+    "FrameInputs",
+    "augment_frame",
+    "RenderSummary",
+    "render_dataset",
+]

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from augkit.geometry import split_P
 from augkit.geometry import (
     box_dims_lhw,
     box_extents,
@@ -22,6 +21,7 @@ from augkit.geometry import (
     points_in_boxes,
     project,
     ray_box_slabs,
+    split_P,
     yaw_to_matrix,
 )
 from augkit.placement import GroundPlane
@@ -332,23 +332,28 @@ def instance_stats(vis, n: int, image_size, window=(slice(None), slice(None))) -
     ys, xs = np.nonzero(sub)
     ids = sub[ys, xs]
     ys, xs = ys + r0, xs + c0
-    counts = np.bincount(ids, minlength=n + 1)[1:n + 1]
+    counts = np.bincount(ids, minlength=n + 1)[1 : n + 1]
     boxes = np.full((n, 4), np.nan)
     W, H = image_size
     for k in range(n):
         sel = ids == k + 1
         if sel.any():
             x, y = xs[sel], ys[sel]
-            boxes[k] = [max(0.0, x.min() - 0.5), max(0.0, y.min() - 0.5), min(W - 1.0, x.max() + 0.5),
-                        min(H - 1.0, y.max() + 0.5)]
+            boxes[k] = [
+                max(0.0, x.min() - 0.5),
+                max(0.0, y.min() - 0.5),
+                min(W - 1.0, x.max() + 0.5),
+                min(H - 1.0, y.max() + 0.5),
+            ]
     return counts, boxes
 
 
 # --------------------------------------------------------------------------------------
 # One frame's pixels (the composite side of augkit.augment.frame, which orchestrates)
 # --------------------------------------------------------------------------------------
-def scene_occlusion(labels, real, scene_depth, ground, P2, image_size, *, input_mask=None,
-                    clearance_m: float = 0.25) -> tuple[dict, np.ndarray | None]:
+def scene_occlusion(
+    labels, real, scene_depth, ground, P2, image_size, *, input_mask=None, clearance_m: float = 0.25
+) -> tuple[dict, np.ndarray | None]:
     """What can hide a new car in a frame, computed once per frame: ``(regions, occ)``.
 
     ``regions``: label index -> :class:`Region`, the visible pixels of each labelled object
@@ -362,8 +367,9 @@ def scene_occlusion(labels, real, scene_depth, ground, P2, image_size, *, input_
     if input_mask is not None:
         regions = {int(k): Region.from_mask(input_mask == k + 1) for k in real}
     else:
-        regions = {int(k): real_object_region(labels.boxes[k], labels.bbox[k], scene_depth, ground, P2, (W, H))
-                   for k in real}
+        regions = {
+            int(k): real_object_region(labels.boxes[k], labels.bbox[k], scene_depth, ground, P2, (W, H)) for k in real
+        }
     occ = occluder_map(scene_depth, ground, P2, clearance_m=clearance_m)
     if occ is None and len(real):
         # No scene depth (no scan, no depth_2): the labelled objects still hide what is behind them.
@@ -420,8 +426,18 @@ def composite_depth(scene_depth, cars: Visible, car_depth) -> np.ndarray:
     return depth
 
 
-def frame_mask(labels, scene_depth, ground, P2, image_size, *, input_mask=None, regions=None,
-               cars: Visible | None = None, car_id_offset: int = 0) -> np.ndarray:
+def frame_mask(
+    labels,
+    scene_depth,
+    ground,
+    P2,
+    image_size,
+    *,
+    input_mask=None,
+    regions=None,
+    cars: Visible | None = None,
+    car_id_offset: int = 0,
+) -> np.ndarray:
     """mask_2 of a frame, (H, W) int32 with ``k + 1`` on the visible pixels of label line ``k``.
 
     The labelled objects' pixels are ``input_mask``'s when given, else their estimated regions

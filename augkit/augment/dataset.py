@@ -38,7 +38,7 @@ import numpy as np
 from augkit.augment.frame import AugmentConfig, AugmentedFrame, Augmenter, FrameInputs, augment_frame
 from augkit.errors import KittiFormatError, RenderError
 from augkit.formats.manifest import read_frame_record, record_text, write_manifest
-from augkit.io import atomic_path, atomic_write_text, sha256_16
+from augkit.io import atomic_path, sha256_16
 from augkit.pipeline.runner import Done, FileJournal, Overlap, clean_temporaries, open_settings, run_items, shard_frames
 
 _RECORDS = ".render"
@@ -55,8 +55,9 @@ def check_out_dir(root: Path, out: Path) -> None:
         raise RenderError(f"--out {out} contains the input dataset {r}; choose a folder beside it")
 
 
-def run_settings(cfg: AugmentConfig, seed: int, library, depth_dir, frames: list[str], lidar=None,
-                 planes: bool = False) -> dict:
+def run_settings(
+    cfg: AugmentConfig, seed: int, library, depth_dir, frames: list[str], lidar=None, planes: bool = False
+) -> dict:
     """What the bytes of the output depend on (besides the inputs): compared on every start
     (``lidar``: :class:`augkit.augment.lidar.LidarConfig`, default resimulated returns)."""
     from augkit.augment.lidar import LidarConfig
@@ -75,8 +76,15 @@ def run_settings(cfg: AugmentConfig, seed: int, library, depth_dir, frames: list
     }
 
 
-_OUTPUTS = (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin"), ("depth_2", "png"),
-            ("mask_2", "png"), ("planes", "txt"))
+_OUTPUTS = (
+    ("image_2", "png"),
+    ("label_2", "txt"),
+    ("calib", "txt"),
+    ("velodyne", "bin"),
+    ("depth_2", "png"),
+    ("mask_2", "png"),
+    ("planes", "txt"),
+)
 
 
 def _start_over(out: Path, frames: list[str]) -> None:
@@ -132,16 +140,32 @@ def _depth_u16(depth_m: np.ndarray) -> np.ndarray:
 _STATE: dict = {}
 
 
-def _init_worker(meshlib, cfg: AugmentConfig, root: str, out: str, seed: int, depth_dir, preview: bool,
-                 lidar=None, planes: bool = False) -> None:
+def _init_worker(
+    meshlib,
+    cfg: AugmentConfig,
+    root: str,
+    out: str,
+    seed: int,
+    depth_dir,
+    preview: bool,
+    lidar=None,
+    planes: bool = False,
+) -> None:
     """The state of :func:`process_frame` in this process (a worker's threads are set by the
     runner, :func:`augkit.pipeline.runner.set_threads`)."""
     from augkit.augment.meshlib import MeshLibrary
 
     # In-process runs hand over the library they validated (its meshes are loaded already).
     lib = meshlib if isinstance(meshlib, MeshLibrary) else MeshLibrary(meshlib, cfg.min_mesh_quality)
-    _STATE.update(library=lib, cfg=cfg, root=Path(root), out=Path(out), seed=seed,
-                  depth_dir=None if depth_dir is None else Path(depth_dir), preview=preview)
+    _STATE.update(
+        library=lib,
+        cfg=cfg,
+        root=Path(root),
+        out=Path(out),
+        seed=seed,
+        depth_dir=None if depth_dir is None else Path(depth_dir),
+        preview=preview,
+    )
     from augkit.augment.lidar import LidarConfig
 
     _STATE.update(lidar=lidar or LidarConfig(), planes=bool(planes))
@@ -191,9 +215,17 @@ def prepare_frame(frame_id: str) -> tuple:
     t1 = time.perf_counter()
     depth, source = scene_depth_of(frame, st["depth_dir"], points_rect)
     t2 = time.perf_counter()
-    scene = prepare_scene(frame, st["library"], st["cfg"], rng=frame_rng(st["seed"], frame_id), scene_depth=depth,
-                          depth_source=source, input_mask=input_mask, points_rect=points_rect,
-                          vehicles=dataset_vehicles(root, st["cfg"]))
+    scene = prepare_scene(
+        frame,
+        st["library"],
+        st["cfg"],
+        rng=frame_rng(st["seed"], frame_id),
+        scene_depth=depth,
+        depth_source=source,
+        input_mask=input_mask,
+        points_rect=points_rect,
+        vehicles=dataset_vehicles(root, st["cfg"]),
+    )
     return frame, input_mask, depth, source, scene, t1 - t0, t2 - t1, time.perf_counter() - t2
 
 
@@ -236,8 +268,12 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
     frame, input_mask, depth, source, scene, dt_load, dt_depth, dt_scene = prepared
     t2 = time.perf_counter()
     renderer = get_renderer(*frame.image_size)
-    res: AugmentedFrame = augment_frame(FrameInputs(frame, depth, source, input_mask),
-                                        Augmenter(st["cfg"], st["library"], renderer), scene=scene, timings=t)
+    res: AugmentedFrame = augment_frame(
+        FrameInputs(frame, depth, source, input_mask),
+        Augmenter(st["cfg"], st["library"], renderer),
+        scene=scene,
+        timings=t,
+    )
     t3 = time.perf_counter()
     rec = {**res.record, "seed": int(st["seed"]), "frame_seed": [int(st["seed"]), int(frame_id)]}
 
@@ -246,8 +282,9 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
 
         # The scan (--lidar resim) and the road plane: here, so that with a writer thread the
         # resimulation overlaps the next frame's render; the record (written last) gets its fields.
-        scan_bytes, plane = frame_outputs(frame, res, scene.ground, st["library"], st["lidar"], st["planes"],
-                                          st["seed"], rec, t)
+        scan_bytes, plane = frame_outputs(
+            frame, res, scene.ground, st["library"], st["lidar"], st["planes"], st["seed"], rec, t
+        )
         tw = time.perf_counter()
         tr = out / "training"
         if res.changed:
@@ -258,8 +295,9 @@ def process_frame(frame_id: str, *, timings: dict | None = None, writer=None, pr
             _copy(frame.path("label_2"), tr / "label_2" / f"{frame_id}.txt")
         _write_file(tr / "depth_2" / f"{frame_id}.png", encode_png(_depth_u16(res.depth)))
         m = res.mask
-        _write_file(tr / "mask_2" / f"{frame_id}.png",
-                           encode_png(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16)))
+        _write_file(
+            tr / "mask_2" / f"{frame_id}.png", encode_png(m.astype(np.uint8 if m.max(initial=0) < 256 else np.uint16))
+        )
         _copy(frame.path("calib"), tr / "calib" / f"{frame_id}.txt")
         if scan_bytes is not None:  # --lidar resim with new cars: the resimulated scan
             _write_file(tr / "velodyne" / f"{frame_id}.bin", scan_bytes)
@@ -305,6 +343,7 @@ _OVERLAP = Overlap(prepare_frame, _overlapped)
 
 # -- the run --------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class RenderSummary:
     """What a run did."""
@@ -319,10 +358,24 @@ class RenderSummary:
     seconds: float
 
 
-def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
-                   workers: int = 1, shard: tuple[int, int] = (1, 1), frames: list[str] | None = None,
-                   depth_dir=None, preview: bool = False, progress: bool = True,
-                   redo_if_changed: bool = False, lidar=None, planes: bool = False, executor=None) -> RenderSummary:
+def render_dataset(
+    kitti_root,
+    meshlib,
+    out,
+    *,
+    cfg: AugmentConfig = AugmentConfig(),
+    seed: int = 0,
+    workers: int = 1,
+    shard: tuple[int, int] = (1, 1),
+    frames: list[str] | None = None,
+    depth_dir=None,
+    preview: bool = False,
+    progress: bool = True,
+    redo_if_changed: bool = False,
+    lidar=None,
+    planes: bool = False,
+    executor=None,
+) -> RenderSummary:
     """Render an augmented KITTI set into ``out`` (see the module docstring for the layout).
 
     Parameters
@@ -371,8 +424,11 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     have = set(list_frames(root))
     missing = [f for f in all_frames if f not in have]
     if missing:
-        raise KittiFormatError(root, f"frame {missing[0]} has no image / calib / label file"
-                                     + (f" ({len(missing)} frames missing)" if len(missing) > 1 else ""))
+        raise KittiFormatError(
+            root,
+            f"frame {missing[0]} has no image / calib / label file"
+            + (f" ({len(missing)} frames missing)" if len(missing) > 1 else ""),
+        )
     if depth_dir is not None:
         if not Path(depth_dir).is_dir():
             raise RenderError(f"--depth {depth_dir}: not a directory")
@@ -401,8 +457,13 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     if vehicles is not None:
         settings["label_vehicles"] = {"sha256": vehicles.sha256, "n": len(vehicles), "files": vehicles.n_files}
     out.mkdir(parents=True, exist_ok=True)
-    open_settings(out / "render_config.json", settings, prior=(out / "render_config.json").is_file(),
-                  error=RenderError, on_change=(lambda: _start_over(out, all_frames)) if redo_if_changed else None)
+    open_settings(
+        out / "render_config.json",
+        settings,
+        prior=(out / "render_config.json").is_file(),
+        error=RenderError,
+        on_change=(lambda: _start_over(out, all_frames)) if redo_if_changed else None,
+    )
     clean_temporaries(_temporary_folders(out))
     mine = shard_frames(all_frames, k, n)
     rec_dir = out / _RECORDS
@@ -410,20 +471,48 @@ def render_dataset(kitti_root, meshlib, out, *, cfg: AugmentConfig = AugmentConf
     done_before = [f for f in mine if journal.has(f)]
     todo = [f for f in mine if f not in set(done_before)]
 
-    init = (cfg, str(root), str(out), int(seed), None if depth_dir is None else str(depth_dir), bool(preview), lidar,
-            planes)
+    init = (
+        cfg,
+        str(root),
+        str(out),
+        int(seed),
+        None if depth_dir is None else str(depth_dir),
+        bool(preview),
+        lidar,
+        planes,
+    )
     # In this process the library validated above is handed over (its meshes are loaded).
-    run_items(_job, todo, journal=journal, executor=executor, init=_init_worker, init_args=(str(library.root), *init),
-              local_init_args=(library, *init), overlap=_OVERLAP, desc="render", unit="frame", total=len(mine),
-              initial=len(done_before), progress=progress, shared=out)
+    run_items(
+        _job,
+        todo,
+        journal=journal,
+        executor=executor,
+        init=_init_worker,
+        init_args=(str(library.root), *init),
+        local_init_args=(library, *init),
+        overlap=_OVERLAP,
+        desc="render",
+        unit="frame",
+        total=len(mine),
+        initial=len(done_before),
+        progress=progress,
+        shared=out,
+    )
 
     complete = all((rec_dir / f"{f}.json").is_file() for f in all_frames)
     if complete:
         _finish(out, all_frames, preview)
     recs = [read_frame_record(rec_dir / f"{f}.json") for f in mine]
-    return RenderSummary(out, len(mine), len(done_before), sum(r.augmented for r in recs),
-                         sum(not r.augmented for r in recs), sum(len(r.cars) for r in recs),
-                         complete, time.perf_counter() - t_start)
+    return RenderSummary(
+        out,
+        len(mine),
+        len(done_before),
+        sum(r.augmented for r in recs),
+        sum(not r.augmented for r in recs),
+        sum(len(r.cars) for r in recs),
+        complete,
+        time.perf_counter() - t_start,
+    )
 
 
 def _finish(out: Path, frames: list[str], preview: bool) -> None:

@@ -35,7 +35,7 @@ from augkit.augment.composite import (
 from augkit.augment.shading import ShadingConfig, calibrate_frame, shade_and_blend
 from augkit.errors import KittiFormatError
 from augkit.geometry import box_to_corners, project
-from augkit.kitti import format_labels, Labels, resolve_root
+from augkit.kitti import Labels, format_labels, resolve_root
 from augkit.placement import (
     GroundConfig,
     GroundPlane,
@@ -178,8 +178,18 @@ class Scene:
     """(H, W) bool road mask (``--road-masks``), or None."""
 
 
-def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generator, scene_depth=None,
-                  depth_source: str = "none", input_mask=None, points_rect=None, vehicles=None) -> Scene:
+def prepare_scene(
+    frame,
+    library,
+    cfg: AugmentConfig,
+    *,
+    rng: np.random.Generator,
+    scene_depth=None,
+    depth_source: str = "none",
+    input_mask=None,
+    points_rect=None,
+    vehicles=None,
+) -> Scene:
     """Split ``rng`` into the frame's streams and compute what every try reads: the road
     plane (RANSAC on the ground stream), the labelled objects' regions, the occluder map,
     the sorted scan, the scan's support map, the heading and placement priors and the road
@@ -193,8 +203,14 @@ def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
     g_ground, g_place, g_noise = rng.spawn(3)
     lab = frame.labels
     real = np.nonzero(lab.type != "DontCare")[0]
-    record = {"frame": frame.frame_id, "depth_source": depth_source, "cars": [], "rejected": [],
-              "updated_labels": [], "ground": None}
+    record = {
+        "frame": frame.frame_id,
+        "depth_source": depth_source,
+        "cars": [],
+        "rejected": [],
+        "updated_labels": [],
+        "ground": None,
+    }
     if points_rect is None and frame.points_velo is not None:
         points_rect = frame.calib.velo_to_rect(frame.points_velo)
     ground = None
@@ -210,16 +226,31 @@ def prepare_scene(frame, library, cfg: AugmentConfig, *, rng: np.random.Generato
         record.update(status="unchanged", reason=f"no ground plane ({why}; use --ground-height)", tries=0)
         return Scene(g_place, g_noise, real, record, None)
     record["ground"] = ground.to_json()
-    regions, occ = scene_occlusion(lab, real, scene_depth, ground, P2, (W, H), input_mask=input_mask,
-                                   clearance_m=pcfg.ground_clearance_m)
-    points_sorted = None if points_rect is None else sort_points(points_rect, pcfg, ground=ground,
-                                                                 max_radius_m=library.max_bev_radius())
+    regions, occ = scene_occlusion(
+        lab, real, scene_depth, ground, P2, (W, H), input_mask=input_mask, clearance_m=pcfg.ground_clearance_m
+    )
+    points_sorted = (
+        None
+        if points_rect is None
+        else sort_points(points_rect, pcfg, ground=ground, max_radius_m=library.max_bev_radius())
+    )
     t_cal = time.perf_counter()
     calibration = calibrate_frame(frame.image, lab, P2, cfg.shading) if cfg.shading.active else None
     t_cal = time.perf_counter() - t_cal
     place = _placement_scene(frame, library, cfg, ground, points_rect, vehicles, record)
-    return Scene(g_place, g_noise, real, record, ground, regions, occ, points_sorted, calibration=calibration,
-                 calibration_s=t_cal, **place)
+    return Scene(
+        g_place,
+        g_noise,
+        real,
+        record,
+        ground,
+        regions,
+        occ,
+        points_sorted,
+        calibration=calibration,
+        calibration_s=t_cal,
+        **place,
+    )
 
 
 def _placement_scene(frame, library, cfg: AugmentConfig, ground, points_rect, vehicles, record) -> dict:
@@ -236,17 +267,22 @@ def _placement_scene(frame, library, cfg: AugmentConfig, ground, points_rect, ve
     if pcfg.support.mode == "none":
         info["support"] = "off (--support none)"
     elif points_rect is None or ground.source != "lidar":
-        info["support"] = "not tested: no velodyne scan" if points_rect is None else \
-            "not tested: no road plane from the scan (--ground-height)"
+        info["support"] = (
+            "not tested: no velodyne scan"
+            if points_rect is None
+            else "not tested: no road plane from the scan (--ground-height)"
+        )
     else:
         real = lab.type != "DontCare"
-        support = SupportMap(points_rect, ground, scanner_origin(frame.calib), fov_deg, pcfg.support,
-                             labelled_boxes=lab.boxes[real])
+        support = SupportMap(
+            points_rect, ground, scanner_origin(frame.calib), fov_deg, pcfg.support, labelled_boxes=lab.boxes[real]
+        )
         info["support"] = "scan"
         info["support_map"] = support.summary()
     fov = tuple(math.radians(v) for v in fov_deg)
-    hp = frame_heading_prior(pcfg.heading_prior, lab, vehicles, fov, spread_deg=pcfg.heading_spread_deg,
-                             perturb_deg=pcfg.max_perturb_deg)
+    hp = frame_heading_prior(
+        pcfg.heading_prior, lab, vehicles, fov, spread_deg=pcfg.heading_spread_deg, perturb_deg=pcfg.max_perturb_deg
+    )
     eligible, mesh_headings, excluded = list(range(len(library))), {}, []
     if hp is not None:
         eligible = []
@@ -271,8 +307,14 @@ def _placement_scene(frame, library, cfg: AugmentConfig, ground, points_rect, ve
         road = read_road_mask(cfg.road_masks, frame.frame_id, (W, H))
         info["road_mask_px"] = int(road.sum())
     record["placement"] = info
-    return dict(support=support, eligible=eligible, mesh_headings=mesh_headings,
-                heading_source=None if hp is None else hp.source, position=position, road=road)
+    return dict(
+        support=support,
+        eligible=eligible,
+        mesh_headings=mesh_headings,
+        heading_source=None if hp is None else hp.source,
+        position=position,
+        road=road,
+    )
 
 
 def read_road_mask(folder, frame_id: str, image_size) -> np.ndarray:
@@ -319,8 +361,11 @@ def check_frame_pngs(folder, root, frame_ids, *, option: str, missing: str, noun
     folder, img_dir = Path(folder), Path(resolve_root(root)) / "image_2"
     no_mask = [f for f in frame_ids if not (folder / f"{f}.png").is_file()]
     if no_mask:
-        raise KittiFormatError(folder / f"{no_mask[0]}.png", f"{option} has no {missing} for this frame"
-                               + (f" ({len(no_mask)} frames have none)" if len(no_mask) > 1 else ""))
+        raise KittiFormatError(
+            folder / f"{no_mask[0]}.png",
+            f"{option} has no {missing} for this frame"
+            + (f" ({len(no_mask)} frames have none)" if len(no_mask) > 1 else ""),
+        )
     for f in frame_ids:
         path = folder / f"{f}.png"
         try:
@@ -334,7 +379,6 @@ def check_frame_pngs(folder, root, frame_ids, *, option: str, missing: str, noun
             W, H = im.size
         if size != (W, H):
             raise KittiFormatError(path, f"{noun} is {size[0]} x {size[1]}, the image is {W} x {H}")
-
 
 
 # --------------------------------------------------------------------------------------
@@ -393,9 +437,15 @@ class StepClock:
             self.add(key, time.perf_counter() - t0)
 
 
-def augment_frame(inputs: FrameInputs, aug: Augmenter, *, rng: np.random.Generator | None = None,
-                  scene: Scene | None = None, placements: list[Placement] | None = None,
-                  timings: dict | None = None) -> AugmentedFrame:
+def augment_frame(
+    inputs: FrameInputs,
+    aug: Augmenter,
+    *,
+    rng: np.random.Generator | None = None,
+    scene: Scene | None = None,
+    placements: list[Placement] | None = None,
+    timings: dict | None = None,
+) -> AugmentedFrame:
     """Augment one frame with up to ``aug.cfg.num_cars`` library cars: the one dispatch of the
     three entry modes.
 
@@ -415,16 +465,24 @@ def augment_frame(inputs: FrameInputs, aug: Augmenter, *, rng: np.random.Generat
         if rng is None:
             raise TypeError("augment_frame needs rng (to prepare the scene) or a prepared scene")
         with clock.timed("scene"):
-            scene = prepare_scene(inputs.frame, aug.library, aug.cfg, rng=rng, scene_depth=inputs.scene_depth,
-                                  depth_source=inputs.depth_source, input_mask=inputs.input_mask,
-                                  points_rect=inputs.points_rect)
+            scene = prepare_scene(
+                inputs.frame,
+                aug.library,
+                aug.cfg,
+                rng=rng,
+                scene_depth=inputs.scene_depth,
+                depth_source=inputs.depth_source,
+                input_mask=inputs.input_mask,
+                points_rect=inputs.points_rect,
+            )
     if placements is None:
         return augment_sampled(inputs, aug, scene, clock)
     return augment_placed(inputs, aug, scene, placements, clock)
 
 
-def augment_sampled(inputs: FrameInputs, aug: Augmenter, scene: Scene,
-                    clock: StepClock | None = None) -> AugmentedFrame:
+def augment_sampled(
+    inputs: FrameInputs, aug: Augmenter, scene: Scene, clock: StepClock | None = None
+) -> AugmentedFrame:
     """Entry mode *sampled*: cars drawn from the scene's placement stream, kept when they pass the
     rejection tests and, rendered, the exact tests (:func:`_place_and_test`)."""
     clock = StepClock() if clock is None else clock
@@ -435,8 +493,9 @@ def augment_sampled(inputs: FrameInputs, aug: Augmenter, scene: Scene,
     return _finish(inputs, aug, scene, record, rendered, tries, clock)
 
 
-def augment_placed(inputs: FrameInputs, aug: Augmenter, scene: Scene, placements: list[Placement],
-                   clock: StepClock | None = None) -> AugmentedFrame:
+def augment_placed(
+    inputs: FrameInputs, aug: Augmenter, scene: Scene, placements: list[Placement], clock: StepClock | None = None
+) -> AugmentedFrame:
     """Entry mode *placed*: ``placements`` rendered and composited as given (no tests; ``try`` 0)."""
     clock = StepClock() if clock is None else clock
     record = _new_record(scene)
@@ -452,8 +511,15 @@ def _new_record(scene: Scene) -> dict:
     return dict(scene.record, cars=[], rejected=[], updated_labels=[])
 
 
-def _finish(inputs: FrameInputs, aug: Augmenter, scene: Scene, record: dict, rendered: Rendered | None,
-            tries: int, clock: StepClock) -> AugmentedFrame:
+def _finish(
+    inputs: FrameInputs,
+    aug: Augmenter,
+    scene: Scene,
+    record: dict,
+    rendered: Rendered | None,
+    tries: int,
+    clock: StepClock,
+) -> AugmentedFrame:
     """The steps after the last render: full silhouettes -> composite -> labels (or the frame
     unchanged when no car is kept)."""
     frame, cfg = inputs.frame, aug.cfg
@@ -561,12 +627,30 @@ def _draw_cars(draws: _Draws, frame, aug: Augmenter, scene: Scene, rejected: lis
         draws.tries += 1
         avail = [i for i in eligible if i not in draws.used] or list(eligible)
         idx = avail[int(scene.g_place.integers(len(avail)))]
-        p = draw_placement(library.choice(idx), scene.ground, P2, size, pcfg, rng=scene.g_place,
-                           heading=scene.mesh_headings.get(idx), heading_source=scene.heading_source,
-                           position=scene.position)
-        reason = check_placement(p, labelled_boxes=lab.boxes[scene.real], labelled_box2d=lab.bbox[scene.real],
-                                 placed=draws.cars, points_rect=scene.points_sorted, occluders=scene.occ, P2=P2,
-                                 image_size=size, cfg=pcfg, support=scene.support, road_mask=scene.road)
+        p = draw_placement(
+            library.choice(idx),
+            scene.ground,
+            P2,
+            size,
+            pcfg,
+            rng=scene.g_place,
+            heading=scene.mesh_headings.get(idx),
+            heading_source=scene.heading_source,
+            position=scene.position,
+        )
+        reason = check_placement(
+            p,
+            labelled_boxes=lab.boxes[scene.real],
+            labelled_box2d=lab.bbox[scene.real],
+            placed=draws.cars,
+            points_rect=scene.points_sorted,
+            occluders=scene.occ,
+            P2=P2,
+            image_size=size,
+            cfg=pcfg,
+            support=scene.support,
+            road_mask=scene.road,
+        )
         if reason:
             rejected.append(_rejected(draws.tries, p, reason))
             continue
@@ -575,8 +659,9 @@ def _draw_cars(draws: _Draws, frame, aug: Augmenter, scene: Scene, rejected: lis
         draws.used.add(idx)
 
 
-def _render(placed: Placed, frame, aug: Augmenter, scene: Scene, clock: StepClock, *,
-            with_full: bool = False) -> Rendered:
+def _render(
+    placed: Placed, frame, aug: Augmenter, scene: Scene, clock: StepClock, *, with_full: bool = False
+) -> Rendered:
     """The render step: the placed cars in one GL pass, depth-tested against the scene's occluders."""
     P2 = frame.calib.P2
     with clock.timed("placement"):  # the cars' meshes (read on their first use)
@@ -636,9 +721,18 @@ def _full_counts(cars, items, layers, renderer, P2, clock: StepClock | None = No
     depths = [project(box_to_corners(p.box), P2)[1] for p in cars]
     for k in range(len(cars)):
         bk = boxes[k]
-        alone = all(not (np.isfinite(b).all() and b[0] - 3 <= bk[2] + 3 and bk[0] - 3 <= b[2] + 3
-                         and b[1] - 3 <= bk[3] + 3 and bk[1] - 3 <= b[3] + 3 and depths[j].min() < depths[k].max())
-                    for j, b in enumerate(boxes) if j != k)
+        alone = all(
+            not (
+                np.isfinite(b).all()
+                and b[0] - 3 <= bk[2] + 3
+                and bk[0] - 3 <= b[2] + 3
+                and b[1] - 3 <= bk[3] + 3
+                and bk[1] - 3 <= b[3] + 3
+                and depths[j].min() < depths[k].max()
+            )
+            for j, b in enumerate(boxes)
+            if j != k
+        )
         if alone:
             out.append(int((layers.instance[layers.window] == k + 1).sum()))  # 0 outside the window
         else:
@@ -653,8 +747,14 @@ def _rejected(try_no: int, p: Placement, reason: str) -> dict:
     """A rejected try for the manifest (what was tried and why not; kept short: a frame may
     have dozens)."""
     j = p.to_json()
-    return {"try": try_no, "mesh": j["mesh"], "box": j["box"], "alpha": j["alpha"], "perturb_deg": j["perturb_deg"],
-            "reason": reason}
+    return {
+        "try": try_no,
+        "mesh": j["mesh"],
+        "box": j["box"],
+        "alpha": j["alpha"],
+        "perturb_deg": j["perturb_deg"],
+        "reason": reason,
+    }
 
 
 # --------------------------------------------------------------------------------------
@@ -689,11 +789,24 @@ def _composite(inputs: FrameInputs, aug: Augmenter, scene: Scene, rendered: Rend
     else:  # shadows, light gain, edge blur (augkit.augment.shading)
         with clock.timed("shading"):
             calibration = scene.calibration or calibrate_frame(frame.image, lab, frame.calib.P2, cfg.shading)
-            out, shading = shade_and_blend(image, layers.color, vis.ids, vis.window, list(rendered.placed.cars),
-                                           calibration=calibration, cfg=cfg.shading, ground=scene.ground,
-                                           P2=frame.calib.P2, occ=scene.occ, scene_depth=inputs.scene_depth,
-                                           labels=lab, library=aug.library, kitti_root=frame.root,
-                                           depth=layers.depth, timings=clock.values)
+            out, shading = shade_and_blend(
+                image,
+                layers.color,
+                vis.ids,
+                vis.window,
+                list(rendered.placed.cars),
+                calibration=calibration,
+                cfg=cfg.shading,
+                ground=scene.ground,
+                P2=frame.calib.P2,
+                occ=scene.occ,
+                scene_depth=inputs.scene_depth,
+                labels=lab,
+                library=aug.library,
+                kitti_root=frame.root,
+                depth=layers.depth,
+                timings=clock.values,
+            )
         clock.add("shading_calibration", scene.calibration_s)
     with clock.timed("composite"):
         depth = composite_depth(inputs.scene_depth, vis, layers.depth)
@@ -721,9 +834,17 @@ def _labels(inputs: FrameInputs, cfg: AugmentConfig, scene: Scene, rendered: Ren
     updated = _hidden_label_updates(frame, lines, scene.regions, rendered.visible.covered, cfg)
     new, cars = _new_car_labels(rendered, scene, shading, len(lines), cfg)
     text = "".join(ln + "\n" for ln in lines) + format_labels(new)
-    mask = frame_mask(frame.labels, inputs.scene_depth, scene.ground, frame.calib.P2, frame.image_size,
-                      input_mask=inputs.input_mask, regions=scene.regions, cars=rendered.visible,
-                      car_id_offset=len(lines))
+    mask = frame_mask(
+        frame.labels,
+        inputs.scene_depth,
+        scene.ground,
+        frame.calib.P2,
+        frame.image_size,
+        input_mask=inputs.input_mask,
+        regions=scene.regions,
+        cars=rendered.visible,
+        car_id_offset=len(lines),
+    )
     return FrameLabels(text, mask, cars, updated)
 
 
@@ -749,10 +870,15 @@ def _hidden_label_updates(frame, lines: list[str], regions: dict, covered, cfg: 
         else:
             after_box = box_after_hiding(before_box, covered, size)
             lines[j] = _edit_line(lines[j], after_occ, after_box)
-        updated.append({
-            "label_index": j, "hidden_px": int(hid.sum()), "visible_px_before": reg.count,
-            "occluded": [before_occ, after_occ],
-            "bbox": [[round(float(v), 2) for v in before_box], [float(f"{v:.2f}") for v in after_box]]})
+        updated.append(
+            {
+                "label_index": j,
+                "hidden_px": int(hid.sum()),
+                "visible_px_before": reg.count,
+                "occluded": [before_occ, after_occ],
+                "bbox": [[round(float(v), 2) for v in before_box], [float(f"{v:.2f}") for v in after_box]],
+            }
+        )
     return updated
 
 
@@ -770,21 +896,37 @@ def _new_car_labels(rendered: Rendered, scene: Scene, shading: list, first_index
         occ_frac = 1.0 - n_vis / max(full[k], 1)
         occl[k] = occlusion_level(occ_frac, cfg.occlusion_thresholds)
         trunc[k] = min(max(p.truncation, 0.0), 1.0)
-        records.append({**p.to_json(), "try": tries[k], "label_index": first_index + k,
-                        "visible_px": n_vis, "full_px": int(full[k]),
-                        "occluded_fraction": round(occ_frac, 6), "occluded": int(occl[k]),
-                        "truncated": round(float(trunc[k]), 2),
-                        "bbox": [float(f"{v:.2f}") for v in boxes2d[k]],
-                        "support": None if scene.support is None else scene.support.evaluate(p.box),
-                        **_shading_fields(shading[k])})
+        records.append(
+            {
+                **p.to_json(),
+                "try": tries[k],
+                "label_index": first_index + k,
+                "visible_px": n_vis,
+                "full_px": int(full[k]),
+                "occluded_fraction": round(occ_frac, 6),
+                "occluded": int(occl[k]),
+                "truncated": round(float(trunc[k]), 2),
+                "bbox": [float(f"{v:.2f}") for v in boxes2d[k]],
+                "support": None if scene.support is None else scene.support.evaluate(p.box),
+                **_shading_fields(shading[k]),
+            }
+        )
     boxes = np.stack([p.box for p in cars])
     label_2d = boxes2d
     if cfg.bbox2d == "projected":
         # p.box2d: corners_to_box2d of p.box as the label stores it (make_placement rounds the
         # box first), so a reader re-projecting the written 3D box gets the written 2D box.
         label_2d = np.stack([p.box2d for p in cars])
-    new = Labels(np.array(["Car"] * n), trunc, occl, np.array([p.alpha for p in cars]), label_2d,
-                 boxes[:, 3:6], boxes[:, 0:3], boxes[:, 6])
+    new = Labels(
+        np.array(["Car"] * n),
+        trunc,
+        occl,
+        np.array([p.alpha for p in cars]),
+        label_2d,
+        boxes[:, 3:6],
+        boxes[:, 0:3],
+        boxes[:, 6],
+    )
     return new, records
 
 

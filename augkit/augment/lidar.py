@@ -85,6 +85,7 @@ class LidarConfig:
 
 # -- rays against triangles -----------------------------------------------------------------
 
+
 def _cross(a, b):
     ax, ay, az = a[:, 0], a[:, 1], a[:, 2]
     bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
@@ -264,6 +265,7 @@ def first_hits_cars(casters: list, dirs, reach=None) -> tuple[np.ndarray, np.nda
 
 # -- frames ---------------------------------------------------------------------------------
 
+
 def velo_affine(calib) -> tuple[np.ndarray, np.ndarray]:
     """``(A, b)`` with ``X_rect = A X_velo + b`` (``R0_rect Tr_velo_to_cam``)."""
     Tr = np.asarray(calib.Tr_velo_to_cam, dtype=np.float64).reshape(3, 4)
@@ -287,6 +289,7 @@ def car_mesh_rect(mesh, T_cam_from_obj) -> tuple[np.ndarray, np.ndarray]:
 
 # -- the scanner's beam pattern --------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class BeamPattern:
     """The lasers of a scan (velodyne frame): laser ``b`` fires from ``(0, 0, h[b])`` with slope
@@ -301,8 +304,13 @@ class BeamPattern:
     fit_deg: float  # worst laser's 90th-percentile fit residual (nearest rank)
 
     def to_json(self) -> dict:
-        return {"source": "scan", "lasers": len(self.h), "azimuth_step_deg": round(float(np.degrees(self.azimuth_step)), 5),
-                "fit_p90_deg": round(self.fit_deg, 5), "empty_rays": int(len(self.empty_azimuth))}
+        return {
+            "source": "scan",
+            "lasers": len(self.h),
+            "azimuth_step_deg": round(float(np.degrees(self.azimuth_step)), 5),
+            "fit_p90_deg": round(self.fit_deg, 5),
+            "empty_rays": int(len(self.empty_azimuth)),
+        }
 
 
 def estimate_pattern(points_velo) -> tuple[BeamPattern | None, str]:
@@ -371,6 +379,7 @@ def estimate_pattern(points_velo) -> tuple[BeamPattern | None, str]:
 
 # -- reflectance ----------------------------------------------------------------------------
 
+
 def source_reflectance(record_raw: dict) -> list | None:
     """The MESHLIB record's ``reflectance_deciles`` (None when the record has none)."""
     v = record_raw.get("reflectance_deciles")
@@ -389,10 +398,12 @@ def check_record_reflectance(record_raw: dict, where: str) -> None:
     if v is not None and not num(v):
         raise MeshLibraryError(f"{where}: 'reflectance_median' must be a number in [0, 1] or null, got {v!r}")
     q = record_raw.get("reflectance_deciles")
-    if q is not None and not (isinstance(q, list) and len(q) == 11 and all(num(x) for x in q)
-                              and all(a <= b for a, b in zip(q, q[1:]))):
-        raise MeshLibraryError(f"{where}: 'reflectance_deciles' must be 11 non-decreasing numbers in [0, 1] "
-                               f"or null, got {json_short(q)}")
+    if q is not None and not (
+        isinstance(q, list) and len(q) == 11 and all(num(x) for x in q) and all(a <= b for a, b in zip(q, q[1:]))
+    ):
+        raise MeshLibraryError(
+            f"{where}: 'reflectance_deciles' must be 11 non-decreasing numbers in [0, 1] or null, got {json_short(q)}"
+        )
 
 
 def json_short(v) -> str:
@@ -415,6 +426,7 @@ def frame_reflectance(frame) -> tuple[list, str]:
 
 # -- the resimulation -----------------------------------------------------------------------
 
+
 @dataclass(frozen=True, eq=False)
 class ScanResult:
     """The new scan (N', 4) float32 and its manifest record."""
@@ -425,12 +437,23 @@ class ScanResult:
     """Per output point: the car it lies on (-1: an original point left as it was)."""
 
 
-def resimulate(points_velo, calib, cars_rect: list, reflectance: list, *, P2=None, image_size=None,
-               rng: np.random.Generator, cfg: LidarConfig = LidarConfig(), pattern=None) -> ScanResult:
+def resimulate(
+    points_velo,
+    calib,
+    cars_rect: list,
+    reflectance: list,
+    *,
+    P2=None,
+    image_size=None,
+    rng: np.random.Generator,
+    cfg: LidarConfig = LidarConfig(),
+    pattern=None,
+) -> ScanResult:
     """The scan of a frame with the cars ``cars_rect`` (``(vertices, faces)`` or triangles (F, 3, 3)
     each, rectified frame) in it.
 
-    ``reflectance``: per car, 11 quantiles (0, 10, ..., 100 %) its returns' reflectance is drawn from. ``P2`` and ``image_size``: camera 2, for the camera-ray
+    ``reflectance``: per car, 11 quantiles (0, 10, ..., 100 %) its returns' reflectance is drawn from. ``P2`` and
+    ``image_size``: camera 2, for the camera-ray
     test (step 3; skipped when None). ``pattern``: :func:`estimate_pattern`'s result when the
     caller has it. ``rng`` draws the range noise, then the reflectance (moved points in scan
     order, then new returns).
@@ -517,14 +540,25 @@ def resimulate(points_velo, calib, cars_rect: list, reflectance: list, *, P2=Non
     orig = np.arange(N + n_new) < N
     per_car = []
     for k in range(K):
-        per_car.append({"moved": int((orig & on_car & (all_car == k)).sum()),
-                        "removed": int((orig & gone & (gone_by == k)).sum()),
-                        "added": int((~orig & on_car & (all_car == k)).sum()),
-                        "reflectance_median": round(float(rq[k, 5]), 4)})
-    rec = {"mode": "resim", "points_in": int(N), "points_out": int(len(out)),
-           "moved": sum(c["moved"] for c in per_car), "removed": sum(c["removed"] for c in per_car),
-           "added": sum(c["added"] for c in per_car), "pattern": rec_pattern,
-           "range_noise_m": sigma, "cars": per_car}
+        per_car.append(
+            {
+                "moved": int((orig & on_car & (all_car == k)).sum()),
+                "removed": int((orig & gone & (gone_by == k)).sum()),
+                "added": int((~orig & on_car & (all_car == k)).sum()),
+                "reflectance_median": round(float(rq[k, 5]), 4),
+            }
+        )
+    rec = {
+        "mode": "resim",
+        "points_in": int(N),
+        "points_out": int(len(out)),
+        "moved": sum(c["moved"] for c in per_car),
+        "removed": sum(c["removed"] for c in per_car),
+        "added": sum(c["added"] for c in per_car),
+        "pattern": rec_pattern,
+        "range_noise_m": sigma,
+        "cars": per_car,
+    }
     return ScanResult(out, rec, np.where(on_car, all_car, -1)[keep])
 
 
@@ -534,7 +568,9 @@ def scan_rng(seed: int, frame_id: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(frame_id), 0x11DA])
 
 
-def augment_scan(frame, placements, library, *, rng: np.random.Generator, cfg: LidarConfig = LidarConfig()) -> ScanResult:
+def augment_scan(
+    frame, placements, library, *, rng: np.random.Generator, cfg: LidarConfig = LidarConfig()
+) -> ScanResult:
     """The resimulated scan of ``frame`` (with ``points_velo``) with the accepted ``placements``
     (:class:`augkit.placement.Placement`, meshes from ``library``) in it; the record's cars
     also say where each car's reflectance came from."""
@@ -551,8 +587,9 @@ def augment_scan(frame, placements, library, *, rng: np.random.Generator, cfg: L
             s = "mesh"
         refl.append(v)
         src.append(s)
-    res = resimulate(frame.points_velo, frame.calib, tris, refl, P2=frame.calib.P2, image_size=frame.image_size,
-                     rng=rng, cfg=cfg)
+    res = resimulate(
+        frame.points_velo, frame.calib, tris, refl, P2=frame.calib.P2, image_size=frame.image_size, rng=rng, cfg=cfg
+    )
     for c, s in zip(res.record["cars"], src):
         c["reflectance_source"] = s
     return res
@@ -603,6 +640,7 @@ def _new_returns(pattern: BeamPattern, cars: list, casters: list, cfg: LidarConf
 
 # -- road planes ----------------------------------------------------------------------------
 
+
 def plane_text(ground) -> str:
     """``planes/NNNNNN.txt`` of a road plane: the header of KITTI's planes files, then
     ``a b c d`` with ``a x + b y + c z + d = 0`` in the rectified camera frame, the normal
@@ -628,6 +666,7 @@ def read_plane(path) -> np.ndarray:
 
 # -- the render stage's hook ----------------------------------------------------------------
 
+
 def check_library(library) -> None:
     """Every record's ``reflectance_median`` is a number in [0, 1] or absent (MeshLibraryError
     naming ``index.jsonl:LINE`` otherwise), before anything is written."""
@@ -635,8 +674,9 @@ def check_library(library) -> None:
         check_record_reflectance(rec.raw, f"{library.index_path}:{rec.line}")
 
 
-def frame_outputs(frame, res, ground, library, cfg: LidarConfig, planes: bool, seed: int, record: dict,
-                  timings: dict | None = None) -> tuple[bytes | None, str | None]:
+def frame_outputs(
+    frame, res, ground, library, cfg: LidarConfig, planes: bool, seed: int, record: dict, timings: dict | None = None
+) -> tuple[bytes | None, str | None]:
     """What ``render`` writes for a frame's ``velodyne`` and ``planes`` files: ``(scan bytes, or
     None to copy the input's bytes; planes text, or None)``. Adds ``record["lidar"]`` (and per
     new car ``record["cars"][k]["lidar"]``) and, with ``planes``, ``record["plane_written"]``."""
@@ -650,8 +690,15 @@ def frame_outputs(frame, res, ground, library, cfg: LidarConfig, planes: bool, s
     elif cfg.mode == "copy":
         record["lidar"] = {"mode": "copy", "points_in": int(len(pts)), "points_out": int(len(pts))}
     elif not res.changed or not res.placements:
-        record["lidar"] = {"mode": "resim", "points_in": int(len(pts)), "points_out": int(len(pts)), "moved": 0,
-                           "removed": 0, "added": 0, "cars": []}
+        record["lidar"] = {
+            "mode": "resim",
+            "points_in": int(len(pts)),
+            "points_out": int(len(pts)),
+            "moved": 0,
+            "removed": 0,
+            "added": 0,
+            "cars": [],
+        }
     else:
         scan = augment_scan(frame, res.placements, library, rng=scan_rng(seed, frame.frame_id), cfg=cfg)
         record["lidar"] = {k: v for k, v in scan.record.items() if k != "cars"}

@@ -21,10 +21,10 @@ import numpy as np
 
 from augkit.errors import MeshLibraryError
 from augkit.formats.meshlib import MeshRecord, read_index
+from augkit.formats.quality import reasons
 from augkit.geometry import box_extents
 from augkit.geometry.body import car_body_box
 from augkit.placement import MeshChoice
-from augkit.formats.quality import reasons
 
 __all__ = ["MeshLibrary", "MeshRecord"]
 
@@ -68,7 +68,8 @@ class MeshLibrary:
             i, f, why = self.excluded[0]
             raise MeshLibraryError(
                 f"{self.index_path}: no mesh passes --min-mesh-quality {self.min_quality:g} ({len(self.excluded)} "
-                f"excluded; line {i} {f}: {why}); lower it, or 0 to draw every mesh")
+                f"excluded; line {i} {f}: {why}); lower it, or 0 to draw every mesh"
+            )
         self._n_lines = n_lines
         self._cache: dict[int, object] = {}
 
@@ -76,9 +77,11 @@ class MeshLibrary:
         """One line for a person when the gate passed ungraded records, else ``""``."""
         if not self.n_ungraded or self.min_quality <= 0:
             return ""
-        return (f"{self.index_path}: {self.n_ungraded} of {self._n_lines} meshes have no quality verdict (a library "
-                f"from before format 2); the --min-mesh-quality gate passed them: rebuild the library with "
-                f"`augkit extract-meshes` to grade them")
+        return (
+            f"{self.index_path}: {self.n_ungraded} of {self._n_lines} meshes have no quality verdict (a library "
+            f"from before format 2); the --min-mesh-quality gate passed them: rebuild the library with "
+            f"`augkit extract-meshes` to grade them"
+        )
 
     def _gate(self, rec: MeshRecord) -> str | None:
         """None when the record passes the gate, else the reason."""
@@ -89,7 +92,9 @@ class MeshLibrary:
         if score >= self.min_quality:
             return None
 
-        return f"quality {score:.2f} < {self.min_quality:g}" + (f" ({r})" if (r := reasons(rec.raw, self.min_quality)) else "")
+        return f"quality {score:.2f} < {self.min_quality:g}" + (
+            f" ({r})" if (r := reasons(rec.raw, self.min_quality)) else ""
+        )
 
     def __len__(self) -> int:
         return len(self.records)
@@ -98,8 +103,16 @@ class MeshLibrary:
         """Placement's view of record ``index`` (with the mesh's tight bounds and its body's
         z range without side mirrors; loads it)."""
         rec = self.records[index]
-        return MeshChoice(index, rec.file, rec.dims_lhw, rec.alpha, np.asarray(self.mesh(index).bounds),
-                          self.body_z(index), rec.source_depth, rec.position)
+        return MeshChoice(
+            index,
+            rec.file,
+            rec.dims_lhw,
+            rec.alpha,
+            np.asarray(self.mesh(index).bounds),
+            self.body_z(index),
+            rec.source_depth,
+            rec.position,
+        )
 
     def body_z(self, index: int) -> tuple[float, float]:
         """(z_min, z_max) of mesh ``index``'s body without side mirrors, m: KITTI label widths
@@ -146,7 +159,8 @@ class MeshLibrary:
             raise MeshLibraryError(
                 f"{where}: mesh bounds {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} do not fit the "
                 f"object-frame box of dims_lhw {rec.dims_lhw.tolist()} (x forward, y down, z left, origin at the "
-                f"bottom-face centre, metres)")
+                f"bottom-face centre, metres)"
+            )
         return m
 
     def max_bev_radius(self) -> float:

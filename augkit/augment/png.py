@@ -30,8 +30,9 @@ def _deflate(raw: bytes) -> bytes:
     except ImportError as e:
         from augkit.errors import MissingDependencyError
 
-        raise MissingDependencyError("augkit render needs isal (ISA-L deflate): pip install 'augkit[render]' "
-                                     "or pip install isal") from e
+        raise MissingDependencyError(
+            "augkit render needs isal (ISA-L deflate): pip install 'augkit[render]' or pip install isal"
+        ) from e
     return isal_zlib.compress(raw, 1)
 
 
@@ -58,7 +59,12 @@ def encode_png(array: np.ndarray) -> bytes:
     raw = np.ascontiguousarray(a).view(np.uint8).reshape(H, W * bpp)
     rows = np.empty((H, W * bpp + 1), np.uint8)
     rows[:, 0] = 1  # filter type 1: sub
-    rows[:, 1:bpp + 1] = raw[:, :bpp]
-    np.subtract(raw[:, bpp:], raw[:, :-bpp], out=rows[:, bpp + 1:])  # uint8: modulo 256, as PNG wants
+    rows[:, 1 : bpp + 1] = raw[:, :bpp]
+    np.subtract(raw[:, bpp:], raw[:, :-bpp], out=rows[:, bpp + 1 :])  # uint8: modulo 256, as PNG wants
     ihdr = struct.pack(">IIBBBBB", W, H, depth, color_type, 0, 0, 0)
-    return _SIGNATURE + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", _deflate(memoryview(rows).cast("B"))) + _chunk(b"IEND", b"")
+    return (
+        _SIGNATURE
+        + _chunk(b"IHDR", ihdr)
+        + _chunk(b"IDAT", _deflate(memoryview(rows).cast("B")))
+        + _chunk(b"IEND", b"")
+    )

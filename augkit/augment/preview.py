@@ -25,12 +25,19 @@ def _draw_boxes(img: np.ndarray, boxes, P2, color, thickness=2) -> None:
             continue
         uv = h[:, :2] / h[:, 2:3]
         for e0, e1 in BOX_EDGES:
-            cv2.line(img, tuple(np.round(uv[e0]).astype(int)), tuple(np.round(uv[e1]).astype(int)), color,
-                     thickness, cv2.LINE_AA)
+            cv2.line(
+                img,
+                tuple(np.round(uv[e0]).astype(int)),
+                tuple(np.round(uv[e1]).astype(int)),
+                color,
+                thickness,
+                cv2.LINE_AA,
+            )
         # front face crossed, as `augkit inspect` draws it
         for e0, e1 in ((0, 5), (1, 4)):
-            cv2.line(img, tuple(np.round(uv[e0]).astype(int)), tuple(np.round(uv[e1]).astype(int)), color, 1,
-                     cv2.LINE_AA)
+            cv2.line(
+                img, tuple(np.round(uv[e0]).astype(int)), tuple(np.round(uv[e1]).astype(int)), color, 1, cv2.LINE_AA
+            )
 
 
 def before_after_image(frame, res) -> np.ndarray:
@@ -72,13 +79,20 @@ def draw_histograms(out: Path, frames: list[str], path) -> None:
         new_a += lab.alpha[n_in:].tolist()
         new_z += lab.location[n_in:, 2].tolist()
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2), dpi=80)
-    for a, (b, nw, bins, name) in zip(ax, ((before_a, new_a, np.linspace(-np.pi, np.pi, 13), "alpha (rad)"),
-                                            (before_z, new_z, np.linspace(0, 60, 13), "depth z (m)"))):
+    for a, (b, nw, bins, name) in zip(
+        ax,
+        (
+            (before_a, new_a, np.linspace(-np.pi, np.pi, 13), "alpha (rad)"),
+            (before_z, new_z, np.linspace(0, 60, 13), "depth z (m)"),
+        ),
+    ):
         a.hist([b, nw], bins=bins, stacked=True, color=["#d33", "#3b3"], label=["input cars", "new cars"])
         a.set_xlabel(name)
         a.set_ylabel("cars")
     ax[0].legend(fontsize=8)
-    fig.suptitle(f"{len(frames)} frames: {len(before_a)} input cars, {len(new_a)} new cars (stacked = after)", fontsize=10)
+    fig.suptitle(
+        f"{len(frames)} frames: {len(before_a)} input cars, {len(new_a)} new cars (stacked = after)", fontsize=10
+    )
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")

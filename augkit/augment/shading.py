@@ -44,6 +44,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from augkit.augment.composite import _rays, add_object_occluders, blend_window, grow_window, rect_slices
 from augkit.errors import KittiFormatError
 from augkit.geometry import box_to_corners, corners_to_box2d, project
@@ -118,8 +119,10 @@ class ShadingConfig:
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"gain_bounds must satisfy 0 < low <= 1 <= high, got {self.gain_bounds}")
         if self.max_blur_px < 0 or self.colour_bound < 0 or not 0 <= self.gain_exponent <= 1:
-            raise ValueError(f"max_blur_px, colour_bound must be >= 0 and gain_exponent in [0, 1], got "
-                             f"{self.max_blur_px}, {self.colour_bound}, {self.gain_exponent}")
+            raise ValueError(
+                f"max_blur_px, colour_bound must be >= 0 and gain_exponent in [0, 1], got "
+                f"{self.max_blur_px}, {self.colour_bound}, {self.gain_exponent}"
+            )
 
     @property
     def active(self) -> bool:
@@ -138,6 +141,7 @@ def luma(image) -> np.ndarray:
 
 
 # -- statistics (shared with bench/bench_realism.py) -------------------------------------------
+
 
 def contact_strips(box2d, image_size) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
     """The two strips of :func:`contact_ratio` for a 2D box ``x1 y1 x2 y2`` (the projected 3D
@@ -197,8 +201,7 @@ _SIGMAS = np.linspace(0.25, 4.0, 151)
 _RATIOS = _step_ratio(_SIGMAS)
 
 
-def edge_spread(lum, region=None, *, min_contrast: float = 24.0, min_edges: int = 20,
-                ratios_only: bool = False):
+def edge_spread(lum, region=None, *, min_contrast: float = 24.0, min_edges: int = 20, ratios_only: bool = False):
     """Median edge spread (px) of the strong edges of ``lum`` in ``region``: the sigma of the
     Gaussian blur that would give a step edge the same contrast-to-gradient ratio.
 
@@ -290,8 +293,13 @@ def real_car_boxes(labels, P2, image_size, *, min_height_px: float = 25.0) -> li
             if j == k:
                 continue
             sl = rect_slices(labels.bbox[j], image_size)
-            if sl is not None and sl[0].start < rs.stop and rs.start < sl[0].stop and sl[1].start < cs.stop \
-                    and cs.start < sl[1].stop:
+            if (
+                sl is not None
+                and sl[0].start < rs.stop
+                and rs.start < sl[0].stop
+                and sl[1].start < cs.stop
+                and cs.start < sl[1].stop
+            ):
                 clash = True
                 break
         if not clash:
@@ -315,9 +323,13 @@ class FrameCalibration:
     edge_source: str
 
     def to_json(self) -> dict:
-        return {"contact_ratio": round(self.contact_ratio, 4), "contact_source": self.contact_source,
-                "real_contact_ratios": {str(k): round(v, 4) for k, v in self.contact_ratios.items()},
-                "edge_spread_px": round(self.edge_spread, 4), "edge_source": self.edge_source}
+        return {
+            "contact_ratio": round(self.contact_ratio, 4),
+            "contact_source": self.contact_source,
+            "real_contact_ratios": {str(k): round(v, 4) for k, v in self.contact_ratios.items()},
+            "edge_spread_px": round(self.edge_spread, 4),
+            "edge_source": self.edge_source,
+        }
 
 
 def calibrate_frame(image, labels, P2, cfg: ShadingConfig, lum=None) -> FrameCalibration:
@@ -350,14 +362,17 @@ def calibrate_frame(image, labels, P2, cfg: ShadingConfig, lum=None) -> FrameCal
             if sl is not None and 25 <= sl[0].stop - sl[0].start <= 150:
                 w = grow_window(sl, (H, W), 4)  # the box's edges pooled over the frame's boxes
                 inside = np.zeros((w[0].stop - w[0].start, w[1].stop - w[1].start), bool)
-                inside[sl[0].start - w[0].start:sl[0].stop - w[0].start, sl[1].start - w[1].start:sl[1].stop - w[1].start] = True
+                inside[
+                    sl[0].start - w[0].start : sl[0].stop - w[0].start,
+                    sl[1].start - w[1].start : sl[1].stop - w[1].start,
+                ] = True
                 pooled.append(edge_spread(L[w], inside, ratios_only=True))
     spread = spread_of_ratios(np.concatenate(pooled)) if pooled else None
     esrc = "real cars"
     if spread is None:
         below = np.zeros((H, W), bool)
         r0 = int(np.clip(P2[1, 2], 0, H - 1))
-        below[r0 + 8:r0 + 56] = True
+        below[r0 + 8 : r0 + 56] = True
         spread, esrc = edge_spread(L, below), "image"
     if spread is None:
         spread, esrc = DEFAULT_EDGE_SPREAD, "default"
@@ -376,6 +391,7 @@ class _Luma:
 
 
 # -- road geometry -----------------------------------------------------------------------------
+
 
 def _pixel_rays(us, vs, P2):
     """Rays ``r`` and offset ``t2`` with ``X = depth r - t2`` for pixels ``(us, vs)`` (as
@@ -464,8 +480,11 @@ def shadow_occupancy(box, ground, P2, image_size, cfg: ShadingConfig, occ=None, 
     rs, cs = win
     # the road point of each pixel of the window, by broadcasting a row vector of columns
     # against a column vector of rows (without forming the (N, 3) points)
-    x, y, t2 = _pixel_rays(np.arange(cs.start, cs.stop, dtype=np.float64)[None, :],
-                           np.arange(rs.start, rs.stop, dtype=np.float64)[:, None], P2)
+    x, y, t2 = _pixel_rays(
+        np.arange(cs.start, cs.stop, dtype=np.float64)[None, :],
+        np.arange(rs.start, rs.stop, dtype=np.float64)[:, None],
+        P2,
+    )
     n = np.asarray(ground.normal, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (float(n @ t2) - float(ground.offset)) / (n[0] * x + n[1] * y + n[2])
@@ -502,7 +521,7 @@ def strip_occupancy(a, win, box2d, image_size) -> float | None:
         return None
     r0, r1 = max(rs.start, wr.start), min(rs.stop, wr.stop)
     c0, c1 = max(cs.start, wc.start), min(cs.stop, wc.stop)
-    inside = a[r0 - wr.start:r1 - wr.start, c0 - wc.start:c1 - wc.start] if r1 > r0 and c1 > c0 else a[:0, :0]
+    inside = a[r0 - wr.start : r1 - wr.start, c0 - wc.start : c1 - wc.start] if r1 > r0 and c1 > c0 else a[:0, :0]
     return float(inside.sum()) / n
 
 
@@ -518,7 +537,7 @@ def apply_shadows(image, shadows) -> np.ndarray:
     c1 = max(w[1].stop for w, _, _ in shadows)
     mult = np.ones((r1 - r0, c1 - c0), np.float32)
     for (rs, cs), a, s in shadows:
-        mult[rs.start - r0:rs.stop - r0, cs.start - c0:cs.stop - c0] *= 1.0 - np.float32(s) * a
+        mult[rs.start - r0 : rs.stop - r0, cs.start - c0 : cs.stop - c0] *= 1.0 - np.float32(s) * a
     out = image.copy()
     sub = out[r0:r1, c0:c1].astype(np.float32) * mult[..., None]
     out[r0:r1, c0:c1] = np.clip(np.rint(sub), 0, 255).astype(np.uint8)
@@ -527,8 +546,20 @@ def apply_shadows(image, shadows) -> np.ndarray:
 
 # -- light -------------------------------------------------------------------------------------
 
-def road_rgb(image, box, normal, offset, P2, *, exclude=None, occ=None, min_px: int = 30,
-             ring_m: tuple[float, float] = (0.3, 1.5), step_m: float = 0.2) -> np.ndarray | None:
+
+def road_rgb(
+    image,
+    box,
+    normal,
+    offset,
+    P2,
+    *,
+    exclude=None,
+    occ=None,
+    min_px: int = 30,
+    ring_m: tuple[float, float] = (0.3, 1.5),
+    step_m: float = 0.2,
+) -> np.ndarray | None:
     """Median RGB (3,) float of the road around a box: points of the plane ``normal . X +
     offset = 0`` on a ``step_m`` grid at ``ring_m`` from its footprint, projected; a point
     counts where its pixel is in the image, outside ``exclude`` ((H, W) bool: other objects'
@@ -744,7 +775,7 @@ def blend_blurred(first, image, color, covered, windows: dict, sigma: float, all
         band = (A > 1.0 / 512) & (A < 1.0 - 1.0 / 512) & (m | allowed[win])
         inner = np.zeros(m.shape, bool)  # only the car's window grown by the reach is written
         rs, cs = grow_window(w, covered.shape, r + 1)
-        inner[rs.start - win[0].start:rs.stop - win[0].start, cs.start - win[1].start:cs.stop - win[1].start] = True
+        inner[rs.start - win[0].start : rs.stop - win[0].start, cs.start - win[1].start : cs.stop - win[1].start] = True
         band &= inner
         if not band.any():
             continue
@@ -790,9 +821,25 @@ def _behind_cars(occ, depth, covered, window, reach: int) -> np.ndarray:
     return out
 
 
-def shade_and_blend(image, color, vis, window, placements, *, calibration: FrameCalibration, cfg: ShadingConfig,
-                    ground, P2, occ, scene_depth, labels, library, kitti_root, depth,
-                    timings: dict | None = None) -> tuple[np.ndarray, list[dict]]:
+def shade_and_blend(
+    image,
+    color,
+    vis,
+    window,
+    placements,
+    *,
+    calibration: FrameCalibration,
+    cfg: ShadingConfig,
+    ground,
+    P2,
+    occ,
+    scene_depth,
+    labels,
+    library,
+    kitti_root,
+    depth,
+    timings: dict | None = None,
+) -> tuple[np.ndarray, list[dict]]:
     """The composite of :func:`augkit.augment.frame.augment_frame` with the steps of ``cfg``:
     shadows on the road (:func:`shadow_occupancy`, :func:`apply_shadows`), each car's colour
     times its light gain (:func:`light_gain`), then the blend (:func:`blend_blurred` with each
@@ -832,8 +879,11 @@ def shade_and_blend(image, color, vis, window, placements, *, calibration: Frame
             s = (1.0 - r) / abar if abar and abar > 0.05 else 1.0 - r
             s = float(np.clip(s, 0.0, cfg.max_shadow_strength))
             shadows.append((win, a, s))
-            recs[k].update(shadow_strength=round(s, 4), shadow_strip_occupancy=None if abar is None else round(abar, 4),
-                           shadow_window=[win[1].start, win[0].start, win[1].stop, win[0].stop])
+            recs[k].update(
+                shadow_strength=round(s, 4),
+                shadow_strip_occupancy=None if abar is None else round(abar, 4),
+                shadow_window=[win[1].start, win[0].start, win[1].stop, win[0].stop],
+            )
             recs[k]["_shadow"] = len(shadows) - 1
         bg = apply_shadows(image, shadows)
         covered = vis > 0
@@ -851,9 +901,12 @@ def shade_and_blend(image, color, vis, window, placements, *, calibration: Frame
             tgt = road_rgb(image, p.box, ground.normal, ground.offset, P2, exclude=exclude, occ=occ_any)
             g = light_gain(tgt, src, cfg)
             gains[k + 1] = g
-            recs[k].update(gain=[round(float(v), 4) for v in g], gain_source=how if tgt is not None else "none",
-                           road_rgb_target=None if tgt is None else [round(float(v), 1) for v in tgt],
-                           road_rgb_source=None if src is None else [round(float(v), 1) for v in src])
+            recs[k].update(
+                gain=[round(float(v), 4) for v in g],
+                gain_source=how if tgt is not None else "none",
+                road_rgb_target=None if tgt is None else [round(float(v), 1) for v in tgt],
+                road_rgb_source=None if src is None else [round(float(v), 1) for v in src],
+            )
         color = apply_gains(color, vis, gains, windows)
     import time
 
@@ -877,8 +930,9 @@ def shade_and_blend(image, color, vis, window, placements, *, calibration: Frame
     # one sigma for the frame's cars (where two cars meet, their edges blur as one)
     sigma = blur_sigma(calibration.edge_spread, float(np.median(befores)) if befores else None, cfg)
     reach = int(np.ceil(3 * sigma)) if sigma > 0 else 0
-    out, counts = blend_blurred(first, bg, color, covered, windows, sigma,
-                                _behind_cars(occ_any, depth, covered, window, reach))
+    out, counts = blend_blurred(
+        first, bg, color, covered, windows, sigma, _behind_cars(occ_any, depth, covered, window, reach)
+    )
     for k in range(len(placements)):
         recs[k].update(blur_sigma_px=round(sigma, 4), edge_reach_px=reach, edge_px_outside=counts.get(k + 1, 0))
     return out, recs

@@ -69,7 +69,6 @@ MIN_OVERLAP = {
 NEIGHBOUR = {"Car": "Van", "Pedestrian": "Person_sitting"}
 
 
-
 # --------------------------------------------------------------------------------------------
 # Input
 # --------------------------------------------------------------------------------------------
@@ -95,8 +94,9 @@ def _flatten(labels: Sequence) -> _Objects:
     parts = [lab for lab in labels if len(lab)]
     if not parts:
         z = np.zeros(0)
-        return _Objects(frame, np.zeros(0, dtype="<U16"), z, np.zeros(0, np.int64), z, np.zeros((0, 4)),
-                        np.zeros((0, 7)), z)
+        return _Objects(
+            frame, np.zeros(0, dtype="<U16"), z, np.zeros(0, np.int64), z, np.zeros((0, 4)), np.zeros((0, 7)), z
+        )
 
     def cat(name):
         return np.concatenate([getattr(p, name) for p in parts])
@@ -161,7 +161,8 @@ def read_eval_labels(gt_dir, pred_dir, ids: Sequence[str] | None = None, *, allo
         raise EvaluationError(
             f"{pred_dir}: no prediction file for any of the {len(ids)} frames (expected e.g. "
             f"{pred_dir / (ids[0] + '.txt')}); check the path and frame ids, or allow it explicitly "
-            f"(--allow-no-predictions) to score them all as no detections")
+            f"(--allow-no-predictions) to score them all as no detections"
+        )
     return gt, pred, missing
 
 
@@ -432,8 +433,16 @@ def _evaluate_class(gt: _Objects, det: _Objects, cls: str) -> dict:
                     m = (ov[metric] > min_ov) & (ign_det[pj] != -1)
                     dc_hit = in_dontcare(min_ov) if metric == "bbox" else np.zeros(len(d_sel), bool)
                     counted = (ign_det == 0) & ~dc_hit
-                    edges = _make_edges(pi[m], pj[m], ov[metric][m], d_score[pj[m]], ign_det[pj[m]],
-                                        ign_gt[pi[m]], (sim_alpha if metric == "bbox" else sim_ry)[m], g_frame)
+                    edges = _make_edges(
+                        pi[m],
+                        pj[m],
+                        ov[metric][m],
+                        d_score[pj[m]],
+                        ign_det[pj[m]],
+                        ign_gt[pi[m]],
+                        (sim_alpha if metric == "bbox" else sim_ry)[m],
+                        g_frame,
+                    )
                     ud = np.unique(pj[m])
                     cache[key] = _curves(edges, n_gt, d_score, counted, counted[ud], with_aos)
                 precision, aos = cache[key]
@@ -465,8 +474,14 @@ def evaluate_labels(gt: Sequence, pred: Sequence, classes: Sequence[str] = ("Car
     return {c: _evaluate_class(g, d, c) for c in classes}
 
 
-def evaluate(gt_dir, pred_dir, ids: Sequence[str] | None = None, classes: Sequence[str] = ("Car",), *,
-             allow_no_predictions: bool = False) -> dict:
+def evaluate(
+    gt_dir,
+    pred_dir,
+    ids: Sequence[str] | None = None,
+    classes: Sequence[str] = ("Car",),
+    *,
+    allow_no_predictions: bool = False,
+) -> dict:
     """Evaluate a prediction directory against a KITTI label directory.
 
     See :func:`read_eval_labels` for the inputs and :func:`evaluate_labels` for the result.

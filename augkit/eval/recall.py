@@ -114,7 +114,9 @@ def recall_by_bins(
 
     pi, pj = _frame_pairs(g.frame[gi], d.frame[di])
     a, b = g.boxes[gi][pi], d.boxes[di][pj]
-    near = np.hypot(a[:, 0] - b[:, 0], a[:, 2] - b[:, 2]) <= 0.5 * (np.hypot(a[:, 4], a[:, 5]) + np.hypot(b[:, 4], b[:, 5]))
+    near = np.hypot(a[:, 0] - b[:, 0], a[:, 2] - b[:, 2]) <= 0.5 * (
+        np.hypot(a[:, 4], a[:, 5]) + np.hypot(b[:, 4], b[:, 5])
+    )
     hit = np.zeros(len(gi), dtype=bool)
     if near.any():
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -162,8 +164,14 @@ def plot_recall(bins: dict[str, RecallBins], path: str | os.PathLike, *, title: 
         ax_gt = ax.twinx()
         ax.set_zorder(ax_gt.get_zorder() + 1)
         ax.patch.set_visible(False)
-        ax_gt.bar(x, share, width=0.8, color="#c9d3df", edgecolor="#8c9bb0",
-                  label="ground-truth share (count at the bar's foot)")
+        ax_gt.bar(
+            x,
+            share,
+            width=0.8,
+            color="#c9d3df",
+            edgecolor="#8c9bb0",
+            label="ground-truth share (count at the bar's foot)",
+        )
         for xi, n in zip(x, rb.n_gt):
             ax_gt.text(xi, 0.5, str(int(n)), ha="center", va="bottom", fontsize=7, color="#4a5a70")
         ax_gt.set_ylabel("share of ground truth [%]", color="#4a5a70")
@@ -172,8 +180,15 @@ def plot_recall(bins: dict[str, RecallBins], path: str | os.PathLike, *, title: 
         ax.plot(x, rec, "-o", color="#c0392b", lw=2, ms=5, label=f"recall (BEV IoU > {min_iou:g})")
         for xi, r in zip(x, rec):
             if np.isfinite(r):
-                ax.annotate(f"{r:.0f}", (xi, r), textcoords="offset points", xytext=(0, 6), ha="center",
-                            fontsize=7, color="#c0392b")
+                ax.annotate(
+                    f"{r:.0f}",
+                    (xi, r),
+                    textcoords="offset points",
+                    xytext=(0, 6),
+                    ha="center",
+                    fontsize=7,
+                    color="#c0392b",
+                )
         ax.set_ylim(0, 112)
         ax.set_ylabel("recall [%]", color="#c0392b")
         ax.set_xticks(x)
@@ -182,7 +197,9 @@ def plot_recall(bins: dict[str, RecallBins], path: str | os.PathLike, *, title: 
         ax.grid(axis="y", alpha=0.3)
         total = int(rb.n_gt.sum())
         overall = 100.0 * rb.n_recalled.sum() / max(total, 1)
-        ax.set_title(f"{'Depth' if key == 'depth' else 'Orientation'}: {overall:.1f} % of {total} recalled", fontsize=10)
+        ax.set_title(
+            f"{'Depth' if key == 'depth' else 'Orientation'}: {overall:.1f} % of {total} recalled", fontsize=10
+        )
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax_gt.get_legend_handles_labels()
     # One legend for both panels, outside the data.

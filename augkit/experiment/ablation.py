@@ -109,10 +109,16 @@ def git_commit() -> dict:
     if not (here / ".git").exists():
         return {"commit": None, "dirty": None}
     try:
-        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], check=False, capture_output=True,
-                             text=True, timeout=20)
-        st = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], check=False,
-                            capture_output=True, text=True, timeout=20)
+        sha = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], check=False, capture_output=True, text=True, timeout=20
+        )
+        st = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=20,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return {"commit": None, "dirty": None}
     if sha.returncode != 0:
@@ -183,8 +189,10 @@ def _check_device(device: str) -> None:
         import torch
 
         if not torch.cuda.is_available():
-            raise ExperimentError(f"--device cuda: torch {torch.__version__} sees no CUDA device; "
-                                  "use --device cpu (with --preset cpu_smoke on a CPU)")
+            raise ExperimentError(
+                f"--device cuda: torch {torch.__version__} sees no CUDA device; "
+                "use --device cpu (with --preset cpu_smoke on a CPU)"
+            )
 
 
 def _evaluate_run(kitti_dir: Path, pred_dir: Path, val_ids) -> dict:
@@ -195,17 +203,37 @@ def _evaluate_run(kitti_dir: Path, pred_dir: Path, val_ids) -> dict:
         raise ExperimentError(f"{pred_dir}: no prediction for {len(missing)} val frames ({', '.join(missing[:5])})")
     ap = evaluate_labels(gt, pred, ["Car"])["Car"]
     bins = recall_by_bins(gt, pred, cls="Car", difficulty=RECALL_DIFFICULTY, min_iou=0.5)
-    rec = {k: {"edges": [None if math.isinf(e) else float(e) for e in b.edges],
-               "labels": b.labels, "quantity": b.quantity, "n_gt": [int(x) for x in b.n_gt],
-               "n_recalled": [int(x) for x in b.n_recalled],
-               "recall": [None if math.isnan(x) else round(float(x), 6) for x in b.recall]} for k, b in bins.items()}
+    rec = {
+        k: {
+            "edges": [None if math.isinf(e) else float(e) for e in b.edges],
+            "labels": b.labels,
+            "quantity": b.quantity,
+            "n_gt": [int(x) for x in b.n_gt],
+            "n_recalled": [int(x) for x in b.n_recalled],
+            "recall": [None if math.isnan(x) else round(float(x), 6) for x in b.recall],
+        }
+        for k, b in bins.items()
+    }
     return {"ap": ap, "recall": rec, "n_val": len(val_ids)}
 
 
-def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_gpu", arms=ARMS, seeds=(0, 1, 2),
-                 device: str = "cuda", num_cars: int = 3, max_iters: int | None = None, resume: bool = False,
-                 threads: int = 1, workers: int = 1, progress: bool = True,
-                 echo: Callable[[str], None] = print) -> AblationSummary:
+def run_ablation(
+    kitti_root,
+    out,
+    *,
+    split: str = "chen",
+    preset: str = "paper_gpu",
+    arms=ARMS,
+    seeds=(0, 1, 2),
+    device: str = "cuda",
+    num_cars: int = 3,
+    max_iters: int | None = None,
+    resume: bool = False,
+    threads: int = 1,
+    workers: int = 1,
+    progress: bool = True,
+    echo: Callable[[str], None] = print,
+) -> AblationSummary:
     """Run the ablation into ``out`` (see the module docstring). Raises :class:`ExperimentError`
     (one line) for a bad split, missing frames, an output folder of something else, or a resume
     with other settings or changed inputs; nothing is written before those checks pass."""
@@ -229,42 +257,65 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
     base = scaled_preset(preset, max_iters)
     _check_device(device)
     out = Path(out)
-    if out.resolve() == kitti_dir.resolve() or kitti_dir.resolve() in out.resolve().parents \
-            or out.resolve() in kitti_dir.resolve().parents:
+    if (
+        out.resolve() == kitti_dir.resolve()
+        or kitti_dir.resolve() in out.resolve().parents
+        or out.resolve() in kitti_dir.resolve().parents
+    ):
         raise ExperimentError(f"--out {out} and --kitti {kitti_root} must not contain each other")
-    settings = {"version": FORMAT_VERSION, "kitti": str(kitti_dir.resolve()), "split": sp.digest(), "preset": preset,
-                "max_iters": base.max_iters, "arms": list(arms), "seeds": list(seeds), "device": device,
-                "num_cars": num_cars, "threads": threads, "build_seed": BUILD_SEED}
+    settings = {
+        "version": FORMAT_VERSION,
+        "kitti": str(kitti_dir.resolve()),
+        "split": sp.digest(),
+        "preset": preset,
+        "max_iters": base.max_iters,
+        "arms": list(arms),
+        "seeds": list(seeds),
+        "device": device,
+        "num_cars": num_cars,
+        "threads": threads,
+        "build_seed": BUILD_SEED,
+    }
     exp_json = out / "experiment.json"
     before = None
     if exp_json.is_file():
         if not resume:
-            raise ExperimentError(f"{out}: holds an experiment already; pass --resume to continue it or choose another --out")
+            raise ExperimentError(
+                f"{out}: holds an experiment already; pass --resume to continue it or choose another --out"
+            )
         try:
             before = json.loads(exp_json.read_text(encoding="utf-8"))
         except ValueError:
             raise ExperimentError(f"{exp_json}: not valid JSON (edited by hand?)") from None
         diff = _settings_diff(settings, before.get("settings", {}))
         if diff:
-            raise ExperimentError(f"{exp_json}: --resume with other settings ({'; '.join(diff[:4])}); "
-                                  "resume with the same options or choose another --out")
+            raise ExperimentError(
+                f"{exp_json}: --resume with other settings ({'; '.join(diff[:4])}); "
+                "resume with the same options or choose another --out"
+            )
     elif out.is_dir() and any(out.iterdir()):
         raise ExperimentError(f"{out}: not empty and holds no experiment.json; choose an empty or new --out")
     check_writable(out)
-    say(f"{sp.name} split, {len(sp.train)} train / {len(sp.val)} val frames of {kitti_dir}; arms {', '.join(arms)}; "
-        f"seeds {', '.join(map(str, seeds))}; preset {preset}, {base.max_iters} iterations per run on {device}")
+    say(
+        f"{sp.name} split, {len(sp.train)} train / {len(sp.val)} val frames of {kitti_dir}; arms {', '.join(arms)}; "
+        f"seeds {', '.join(map(str, seeds))}; preset {preset}, {base.max_iters} iterations per run on {device}"
+    )
     note = velodyne_note(kitti_dir, sp.train)
     if note:
         say(note)
 
     # ---- hash: what the runs are computed from -------------------------------------------------
     t = time.perf_counter()
-    inputs = {"train_frames_sha256": hash_frames(kitti_dir, sp.train, progress=progress, desc="hash train"),
-              "val_frames_sha256": hash_frames(kitti_dir, sp.val, progress=progress, desc="hash val")}
+    inputs = {
+        "train_frames_sha256": hash_frames(kitti_dir, sp.train, progress=progress, desc="hash train"),
+        "val_frames_sha256": hash_frames(kitti_dir, sp.val, progress=progress, desc="hash val"),
+    }
     if before is not None and before.get("inputs") != inputs:
         what = [k.split("_")[0] for k in inputs if before.get("inputs", {}).get(k) != inputs[k]]
-        raise ExperimentError(f"{exp_json}: ROOT's {' and '.join(what)} frames changed since the experiment began "
-                              f"(content digests differ); resume on the same data or choose another --out")
+        raise ExperimentError(
+            f"{exp_json}: ROOT's {' and '.join(what)} frames changed since the experiment began "
+            f"(content digests differ); resume on the same data or choose another --out"
+        )
     atomic_write_text(exp_json, json.dumps({"settings": settings, "inputs": inputs}, indent=1, sort_keys=True) + "\n")
     say(f"hash: {len(sp.train) + len(sp.val)} frames in {time.perf_counter() - t:.1f} s")
 
@@ -275,29 +326,53 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
     build_json = out / "build.json"
     if build_json.is_file():
         build = json.loads(build_json.read_text(encoding="utf-8"))
-        say(f"build: done before ({build['n_frames']} train frames, {build['n_meshes']} meshes, {build['n_cars']} new cars)")
+        say(
+            f"build: done before ({build['n_frames']} train frames, {build['n_meshes']} meshes, {build['n_cars']} "
+            "new cars)"
+        )
     else:
-        from augkit.build import build_dataset
         from augkit.augment.frame import AugmentConfig
+        from augkit.build import build_dataset
 
-        say(f"build: the augmented set of the {len(sp.train)} train frames (annotate-shapes -> extract-meshes -> render)")
+        say(
+            f"build: the augmented set of the {len(sp.train)} train frames (annotate-shapes -> extract-meshes -> "
+            "render)"
+        )
         t = time.perf_counter()
-        s = build_dataset(kitti_dir, aug, cfg=AugmentConfig(num_cars=num_cars), seed=BUILD_SEED, workers=workers,
-                          frames=list(sp.train), progress=progress, echo=lambda m: say(m))
+        s = build_dataset(
+            kitti_dir,
+            aug,
+            cfg=AugmentConfig(num_cars=num_cars),
+            seed=BUILD_SEED,
+            workers=workers,
+            frames=list(sp.train),
+            progress=progress,
+            echo=lambda m: say(m),
+        )
         src = library_sources(aug)
         train_set = set(sp.train)
         for key, frames in src.items():
             leak = [f for f in frames if f not in train_set]
             if leak:  # a guard: build_dataset was given the train ids only
-                raise ExperimentError(f"{aug}: the {key} sources include {len(leak)} frame(s) outside the train split "
-                                      f"({', '.join(leak[:5])}); the augmented set must come from train frames only")
+                raise ExperimentError(
+                    f"{aug}: the {key} sources include {len(leak)} frame(s) outside the train split "
+                    f"({', '.join(leak[:5])}); the augmented set must come from train frames only"
+                )
         n_meshes = sum(1 for ln in (aug / "MESHLIB" / "index.jsonl").read_text().splitlines() if ln.strip())
-        build = {"seconds": round(time.perf_counter() - t, 1), "n_frames": s.n_frames, "n_augmented": s.n_augmented,
-                 "n_cars": s.n_cars, "n_meshes": n_meshes, "sources": src,
-                 "sha256": {p: sha256_file(aug / p)[:16] for p in ("SHAPES.jsonl", "MESHLIB/index.jsonl", "manifest.jsonl")}}
+        build = {
+            "seconds": round(time.perf_counter() - t, 1),
+            "n_frames": s.n_frames,
+            "n_augmented": s.n_augmented,
+            "n_cars": s.n_cars,
+            "n_meshes": n_meshes,
+            "sources": src,
+            "sha256": {p: sha256_file(aug / p)[:16] for p in ("SHAPES.jsonl", "MESHLIB/index.jsonl", "manifest.jsonl")},
+        }
         atomic_write_text(build_json, json.dumps(build, indent=1, sort_keys=True) + "\n")
-        say(f"build: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_cars} new cars), {n_meshes} meshes from "
-            f"{len(src['meshlib'])} train frames, in {_fmt_s(build['seconds'])}")
+        say(
+            f"build: {s.n_frames} frames ({s.n_augmented} augmented, {s.n_cars} new cars), {n_meshes} meshes from "
+            f"{len(src['meshlib'])} train frames, in {_fmt_s(build['seconds'])}"
+        )
 
     # ---- runs: every arm x seed ---------------------------------------------------------------------
     import torch
@@ -322,16 +397,20 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
         if (a, s) in done:
             say(f"{tag}: done before")
             continue
-        left = sum(1 for j in jobs[k - 1:] if j not in done)
+        left = sum(1 for j in jobs[k - 1 :] if j not in done)
         cfg = arm_config(base, a, s)
         rd = run_dir(a, s)
         data = [view] + ([aug] if uses_synthetic(a) else [])
         shapes = [aug / "SHAPES.jsonl"]
         loss = "per-term losses" if a == "baseline" else f"lifting loss from iteration {cfg.lift_warmup_iters}"
-        say(f"{tag}: train {cfg.max_iters} iterations on {'train + augmented' if uses_synthetic(a) else 'train'} "
-            f"frames ({loss}); {_eta(spent, left)}")
+        say(
+            f"{tag}: train {cfg.max_iters} iterations on {'train + augmented' if uses_synthetic(a) else 'train'} "
+            f"frames ({loss}); {_eta(spent, left)}"
+        )
         t0 = time.perf_counter()
-        ts = train(data, rd / "train", cfg, device=device, resume=True, shapes_files=shapes, progress=progress, threads=threads)
+        ts = train(
+            data, rd / "train", cfg, device=device, resume=True, shapes_files=shapes, progress=progress, threads=threads
+        )
         t1 = time.perf_counter()
         say(f"{tag}: predict {len(sp.val)} val frames; {_eta(spent, left, t1 - t0)}")
         ps = predict(ts.checkpoint, kitti_dir, rd / "pred", frames=list(sp.val), device=device, progress=progress)
@@ -341,28 +420,53 @@ def run_ablation(kitti_root, out, *, split: str = "chen", preset: str = "paper_g
         t3 = time.perf_counter()
         spent.append(t3 - t0)
         m = ev["ap"]["strict"]["R40"]
-        records.append({
-            "arm": a, "seed": s, "config": cfg.to_dict(), "device": device, "threads": threads, "torch": torch.__version__,
-            **commit, "data": [str(p) for p in data], "shapes": [str(p) for p in shapes],
-            "inputs": {**inputs, "split": sp.digest(), "aug": build["sha256"]},
-            "iters": ts.iters, "frames": ts.frames, "detections": ps.detections,
-            "seconds": {"train": round(t1 - t0, 2), "predict": round(t2 - t1, 2), "evaluate": round(t3 - t2, 2)},
-            "ap_moderate_r40": {"bev": m["bev"][1], "3d": m["3d"][1]},
-        })
+        records.append(
+            {
+                "arm": a,
+                "seed": s,
+                "config": cfg.to_dict(),
+                "device": device,
+                "threads": threads,
+                "torch": torch.__version__,
+                **commit,
+                "data": [str(p) for p in data],
+                "shapes": [str(p) for p in shapes],
+                "inputs": {**inputs, "split": sp.digest(), "aug": build["sha256"]},
+                "iters": ts.iters,
+                "frames": ts.frames,
+                "detections": ps.detections,
+                "seconds": {"train": round(t1 - t0, 2), "predict": round(t2 - t1, 2), "evaluate": round(t3 - t2, 2)},
+                "ap_moderate_r40": {"bev": m["bev"][1], "3d": m["3d"][1]},
+            }
+        )
         atomic_write_text(runs_path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
-        say(f"{tag}: done in {_fmt_s(t3 - t0)} (train {t1 - t0:.1f} s, predict {t2 - t1:.1f} s, evaluate {t3 - t2:.1f} s); "
-            f"moderate R40 BEV {m['bev'][1]:.2f} / 3D {m['3d'][1]:.2f} AP")
+        say(
+            f"{tag}: done in {_fmt_s(t3 - t0)} (train {t1 - t0:.1f} s, predict {t2 - t1:.1f} s, evaluate "
+            f"{t3 - t2:.1f} s); "
+            f"moderate R40 BEV {m['bev'][1]:.2f} / 3D {m['3d'][1]:.2f} AP"
+        )
 
     # ---- table ----------------------------------------------------------------------------------------
     from augkit.experiment.table import aggregate, plot_arms_recall, write_table
 
     evals = {a: {s: json.loads((run_dir(a, s) / "eval.json").read_text(encoding="utf-8")) for s in seeds} for a in arms}
     ap, rec = aggregate(evals)
-    table = {"class": "Car", "settings": {k: settings[k] for k in ("split", "preset", "max_iters", "device", "num_cars")},
-             "arms": list(arms), "seeds": list(seeds), "ap": ap, "recall": rec}
+    table = {
+        "class": "Car",
+        "settings": {k: settings[k] for k in ("split", "preset", "max_iters", "device", "num_cars")},
+        "arms": list(arms),
+        "seeds": list(seeds),
+        "ap": ap,
+        "recall": rec,
+    }
     write_table(out, table)
-    plot_arms_recall(rec, out / "recall.png",
-                     title=f"Recall per bin, {sp.name} val ({len(sp.val)} frames), {preset}, {base.max_iters} iterations")
-    say(f"table: wrote {out / 'table.md'}, {out / 'table.json'}, {out / 'recall.png'} "
-        f"in {_fmt_s(time.perf_counter() - t_start)} ({len(jobs) - n_before} run(s) now, {n_before} before)")
+    plot_arms_recall(
+        rec,
+        out / "recall.png",
+        title=f"Recall per bin, {sp.name} val ({len(sp.val)} frames), {preset}, {base.max_iters} iterations",
+    )
+    say(
+        f"table: wrote {out / 'table.md'}, {out / 'table.json'}, {out / 'recall.png'} "
+        f"in {_fmt_s(time.perf_counter() - t_start)} ({len(jobs) - n_before} run(s) now, {n_before} before)"
+    )
     return AblationSummary(out, n_before, len(jobs) - n_before, time.perf_counter() - t_start, table)

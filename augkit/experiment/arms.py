@@ -59,10 +59,14 @@ def scaled_preset(preset: str, max_iters: int | None) -> TrainConfig:
         raise ExperimentError(f"--max-iters must be at least 1, got {n}")
     f = n / base.max_iters
     return dataclasses.replace(
-        base, max_iters=n, warmup_iters=round(base.warmup_iters * f),
+        base,
+        max_iters=n,
+        warmup_iters=round(base.warmup_iters * f),
         lr_steps=tuple(max(1, round(s * f)) for s in base.lr_steps),
         lift_warmup_iters=min(n - 1, max(1, round(base.lift_warmup_iters * f))) if n > 1 else 0,
-        checkpoint_every=min(base.checkpoint_every, n), log_every=min(base.log_every, n))
+        checkpoint_every=min(base.checkpoint_every, n),
+        log_every=min(base.log_every, n),
+    )
 
 
 def arm_config(base: TrainConfig, arm: str, seed: int) -> TrainConfig:

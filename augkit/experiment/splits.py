@@ -35,8 +35,13 @@ class Split:
     def digest(self) -> dict:
         """sha256 (16 hex) of each id list, as written one id per line: what a resume compares."""
         h = lambda ids: hashlib.sha256("".join(f"{i}\n" for i in ids).encode()).hexdigest()[:16]
-        return {"name": self.name, "n_train": len(self.train), "n_val": len(self.val),
-                "train_sha256": h(self.train), "val_sha256": h(self.val)}
+        return {
+            "name": self.name,
+            "n_train": len(self.train),
+            "n_val": len(self.val),
+            "train_sha256": h(self.train),
+            "val_sha256": h(self.val),
+        }
 
 
 def bundled_split_dir() -> Path:
@@ -65,8 +70,10 @@ def resolve_split(spec: str) -> Split:
             raise ExperimentError(f"{f}: split file lists no frame")
     both = sorted(set(train) & set(val))
     if both:
-        raise ExperimentError(f"{train_file} and {val_file} share {len(both)} frame(s) ({', '.join(both[:5])}"
-                              f"{', ...' if len(both) > 5 else ''}): train and val must not overlap")
+        raise ExperimentError(
+            f"{train_file} and {val_file} share {len(both)} frame(s) ({', '.join(both[:5])}"
+            f"{', ...' if len(both) > 5 else ''}): train and val must not overlap"
+        )
     return Split(name, tuple(train), tuple(val), train_file, val_file)
 
 
@@ -82,7 +89,8 @@ def check_frames_present(kitti_dir: Path, split: Split) -> None:
         raise ExperimentError(
             f"{kitti_dir}: {len(missing)} of the split's {n} frames are missing ({by['train']} train, {by['val']} val; "
             f"each needs image_2/, calib/ and label_2/ files), first: {', '.join(i for _, i in missing[:5])}; "
-            f"pass --split FILE_TRAIN,FILE_VAL listing the frames this root has")
+            f"pass --split FILE_TRAIN,FILE_VAL listing the frames this root has"
+        )
 
 
 def velodyne_note(kitti_dir: Path, train_ids) -> str | None:
@@ -92,6 +100,8 @@ def velodyne_note(kitti_dir: Path, train_ids) -> str | None:
     if not lack:
         return None
     head = ", ".join(lack[:5]) + (", ..." if len(lack) > 5 else "")
-    return (f"{len(lack)} of {len(train_ids)} train frames have no velodyne scan ({head}): annotate-shapes records the "
-            f"mean shape for their cars (no LIDAR points to fit), extract-meshes takes no mesh from them, render "
-            f"leaves them unchanged (no ground plane to place cars on), train has no depth-map supervision on them")
+    return (
+        f"{len(lack)} of {len(train_ids)} train frames have no velodyne scan ({head}): annotate-shapes records the "
+        f"mean shape for their cars (no LIDAR points to fit), extract-meshes takes no mesh from them, render "
+        f"leaves them unchanged (no ground plane to place cars on), train has no depth-map supervision on them"
+    )

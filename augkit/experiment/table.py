@@ -40,8 +40,11 @@ def _stat(values: list) -> dict:
     if len(vals) != len(values) or not vals:  # the devkit skipped it in some run
         return {"mean": None, "spread": None, "per_seed": values}
     a = np.asarray(vals, dtype=np.float64)
-    return {"mean": round(float(a.mean()), 4), "spread": round(float(a.std(ddof=1)), 4) if len(a) > 1 else None,
-            "per_seed": [round(float(v), 4) for v in vals]}
+    return {
+        "mean": round(float(a.mean()), 4),
+        "spread": round(float(a.std(ddof=1)), 4) if len(a) > 1 else None,
+        "per_seed": [round(float(v), 4) for v in vals],
+    }
 
 
 def aggregate(evals: dict, cls: str = "Car") -> tuple[dict, dict]:
@@ -50,16 +53,32 @@ def aggregate(evals: dict, cls: str = "Car") -> tuple[dict, dict]:
     ap, rec = {}, {}
     for arm, by_seed in evals.items():
         seeds = sorted(by_seed)
-        ap[arm] = {s: {r: {m: {d: _stat([by_seed[k]["ap"][s][r][m][i] for k in seeds]) for i, d in enumerate(DIFFICULTIES)}
-                           for m in METRICS} for r in RECALL_SETS} for s in IOU_SETS}
+        ap[arm] = {
+            s: {
+                r: {
+                    m: {d: _stat([by_seed[k]["ap"][s][r][m][i] for k in seeds]) for i, d in enumerate(DIFFICULTIES)}
+                    for m in METRICS
+                }
+                for r in RECALL_SETS
+            }
+            for s in IOU_SETS
+        }
         rec[arm] = {}
         for key in ("depth", "orientation"):
             first = by_seed[seeds[0]]["recall"][key]
             per = [by_seed[k]["recall"][key]["recall"] for k in seeds]
-            mean = [None if any(p[b] is None for p in per) else round(float(np.mean([p[b] for p in per])), 4)
-                    for b in range(len(first["n_gt"]))]
-            rec[arm][key] = {"edges": first["edges"], "labels": first["labels"], "quantity": first["quantity"],
-                             "n_gt": first["n_gt"], "recall_mean": mean, "recall_per_seed": per}
+            mean = [
+                None if any(p[b] is None for p in per) else round(float(np.mean([p[b] for p in per])), 4)
+                for b in range(len(first["n_gt"]))
+            ]
+            rec[arm][key] = {
+                "edges": first["edges"],
+                "labels": first["labels"],
+                "quantity": first["quantity"],
+                "n_gt": first["n_gt"],
+                "recall_mean": mean,
+                "recall_per_seed": per,
+            }
     return ap, rec
 
 
@@ -73,13 +92,20 @@ def table_markdown(table: dict) -> str:
     """The Markdown of ``table.json``'s content (see the module docstring)."""
     ap, s = table["ap"], table["settings"]
     n = len(table["seeds"])
-    spread = (f"mean ± sample standard deviation over {n} seeds ({', '.join(map(str, table['seeds']))})" if n > 1
-              else f"one seed ({table['seeds'][0]}): no spread")
-    title = (f"# Ablation: {table['class']} on the {s['split']['name']} split "
-             f"({s['split']['n_train']} train / {s['split']['n_val']} val frames)")
-    intro = (f"Preset `{s['preset']}`, {s['max_iters']} iterations per run, device `{s['device']}`; augmented set: "
-             f"up to {s['num_cars']} cars per train frame from a mesh library of the train frames. AP in percent "
-             f"(official KITTI protocol, augkit.eval), {spread}.")
+    spread = (
+        f"mean ± sample standard deviation over {n} seeds ({', '.join(map(str, table['seeds']))})"
+        if n > 1
+        else f"one seed ({table['seeds'][0]}): no spread"
+    )
+    title = (
+        f"# Ablation: {table['class']} on the {s['split']['name']} split "
+        f"({s['split']['n_train']} train / {s['split']['n_val']} val frames)"
+    )
+    intro = (
+        f"Preset `{s['preset']}`, {s['max_iters']} iterations per run, device `{s['device']}`; augmented set: "
+        f"up to {s['num_cars']} cars per train frame from a mesh library of the train frames. AP in percent "
+        f"(official KITTI protocol, augkit.eval), {spread}."
+    )
     lines = [title, "", intro, ""]
 
     def paper_table(r):
@@ -90,25 +116,47 @@ def table_markdown(table: dict) -> str:
             rows.append(f"| {arm} | " + " | ".join(cells) + " |")
         return rows
 
-    lines += ["## BEV / 3D AP at IoU 0.7, R11 (the layout of ROI-10D Table 3)", "", *paper_table("R11"), "",
-              "## BEV / 3D AP at IoU 0.7, R40", "", *paper_table("R40"), ""]
+    lines += [
+        "## BEV / 3D AP at IoU 0.7, R11 (the layout of ROI-10D Table 3)",
+        "",
+        *paper_table("R11"),
+        "",
+        "## BEV / 3D AP at IoU 0.7, R40",
+        "",
+        *paper_table("R40"),
+        "",
+    ]
     for r in RECALL_SETS:
         for iou, name in IOU_SETS.items():
-            lines += [f"## All metrics, {name}, {r}", "",
-                      "| Arm | " + " | ".join(f"{METRIC_NAMES[m]} {d[0].upper()}" for m in METRICS for d in DIFFICULTIES) + " |",
-                      "|" + "---|" * (1 + len(METRICS) * len(DIFFICULTIES))]
+            lines += [
+                f"## All metrics, {name}, {r}",
+                "",
+                "| Arm | "
+                + " | ".join(f"{METRIC_NAMES[m]} {d[0].upper()}" for m in METRICS for d in DIFFICULTIES)
+                + " |",
+                "|" + "---|" * (1 + len(METRICS) * len(DIFFICULTIES)),
+            ]
             for arm, t in ap.items():
-                lines.append(f"| {arm} | " + " | ".join(_cell(t[iou][r][m][d]) for m in METRICS for d in DIFFICULTIES) + " |")
+                lines.append(
+                    f"| {arm} | " + " | ".join(_cell(t[iou][r][m][d]) for m in METRICS for d in DIFFICULTIES) + " |"
+                )
             lines.append("")
-    lines += [("Recall per depth and orientation bin (every labelled val car, BEV IoU > 0.5): `recall.png`; "
-               "every run's config, commit and data hashes: `runs.jsonl`."), ""]
+    lines += [
+        (
+            "Recall per depth and orientation bin (every labelled val car, BEV IoU > 0.5): `recall.png`; "
+            "every run's config, commit and data hashes: `runs.jsonl`."
+        ),
+        "",
+    ]
     return "\n".join(lines)
 
 
 def write_table(exp_dir, table: dict) -> None:
     """``EXP/table.json`` and ``EXP/table.md``, atomically."""
     text = json.dumps(table, indent=1, sort_keys=False, ensure_ascii=False)
-    text = re.sub(r"\[\s+([^\[\]{}]*?)\s+\]", lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text)
+    text = re.sub(
+        r"\[\s+([^\[\]{}]*?)\s+\]", lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]", text
+    )
     atomic_write_text(os.path.join(exp_dir, "table.json"), text + "\n")
     atomic_write_text(os.path.join(exp_dir, "table.md"), table_markdown(table))
 
@@ -137,7 +185,9 @@ def plot_arms_recall(recall: dict, path, *, title: str = "") -> None:
         ax_gt.set_ylabel("share of val ground truth [%]", color="#4a5a70")
         lines = []
         for arm, r in recall.items():
-            per = np.array([[np.nan if v is None else v for v in p] for p in r[key]["recall_per_seed"]], dtype=np.float64)
+            per = np.array(
+                [[np.nan if v is None else v for v in p] for p in r[key]["recall_per_seed"]], dtype=np.float64
+            )
             with warnings.catch_warnings():  # a bin without ground truth is NaN in every seed
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, lo, hi = (100.0 * f(per, 0) for f in (np.nanmean, np.nanmin, np.nanmax))
@@ -154,7 +204,9 @@ def plot_arms_recall(recall: dict, path, *, title: str = "") -> None:
         ax.grid(axis="y", alpha=0.3)
         ax.set_title(f"{'Depth' if key == 'depth' else 'Orientation'}: {int(n_gt.sum())} val cars", fontsize=10)
         handles = lines + [bars]
-    fig.legend(handles, [h.get_label() for h in handles], loc="outside lower center", ncols=4, fontsize=8, frameon=False)
+    fig.legend(
+        handles, [h.get_label() for h in handles], loc="outside lower center", ncols=4, fontsize=8, frameon=False
+    )
     if title:
         fig.suptitle(title, fontsize=11)
     with atomic_path(path) as tmp:

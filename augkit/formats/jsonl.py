@@ -39,8 +39,14 @@ class FormatError(AugkitError, ValueError):
         return (self.__class__, (self.path, self.reason, self.line), self.__dict__)
 
 
-def read_jsonl(path: str | os.PathLike, *, what: str = "JSONL file", error: type[FormatError] = FormatError,
-               allow_partial_tail: bool = False, errors: list | None = None) -> list[tuple[int, object]]:
+def read_jsonl(
+    path: str | os.PathLike,
+    *,
+    what: str = "JSONL file",
+    error: type[FormatError] = FormatError,
+    allow_partial_tail: bool = False,
+    errors: list | None = None,
+) -> list[tuple[int, object]]:
     """``(line, value)`` of every non-blank line of ``path`` (1-based file lines).
 
     ``what`` names the file in file-level errors (``no such SHAPES file``); ``error`` is the

@@ -61,8 +61,10 @@ def _check(obj) -> None:
         raise ValueError(f"cars must be a list, got {json.dumps(cars)[:60]}")
     for k, c in enumerate(cars):
         if not (isinstance(c, dict) and isinstance(c.get("mesh"), str) and is_index(c.get("label_index"))):
-            raise ValueError(f"cars[{k}] must be an object with a 'mesh' string and a 'label_index' integer >= 0, "
-                             f"got {json.dumps(c)[:60]}")
+            raise ValueError(
+                f"cars[{k}] must be an object with a 'mesh' string and a 'label_index' integer >= 0, "
+                f"got {json.dumps(c)[:60]}"
+            )
 
 
 def parse_record(obj, source: str | os.PathLike, line: int) -> FrameRecord:
@@ -110,7 +112,9 @@ def read_manifest(path: str | os.PathLike) -> list[FrameRecord]:
     path = Path(path)
     if path.is_dir():
         path = path / MANIFEST
-    return [parse_record(obj, path, i) for i, obj in read_jsonl(path, what="render manifest", error=ManifestFormatError)]
+    return [
+        parse_record(obj, path, i) for i, obj in read_jsonl(path, what="render manifest", error=ManifestFormatError)
+    ]
 
 
 def write_manifest(path: str | os.PathLike, records) -> None:

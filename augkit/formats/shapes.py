@@ -19,8 +19,24 @@ from augkit.formats.jsonl import FormatError, is_index, json_line, read_jsonl, w
 
 #: The keys of the contract's table, every one in each record annotate-shapes writes (it also
 #: writes ``mean_shape``, an extra key readers ignore).
-FIELDS = ("frame", "label_index", "class", "box", "dims_lhw", "latent", "space_sha256", "start_median",
-          "objective", "terms", "n_points", "mask_source", "mask_iou", "points_to_surface_m", "quality", "seconds")
+FIELDS = (
+    "frame",
+    "label_index",
+    "class",
+    "box",
+    "dims_lhw",
+    "latent",
+    "space_sha256",
+    "start_median",
+    "objective",
+    "terms",
+    "n_points",
+    "mask_source",
+    "mask_iou",
+    "points_to_surface_m",
+    "quality",
+    "seconds",
+)
 #: What every reader needs.
 REQUIRED = ("frame", "label_index", "latent", "space_sha256")
 #: What extract-meshes needs besides (``for_meshes=True``).
@@ -101,15 +117,19 @@ def _parse(obj, for_meshes: bool) -> dict:
     """The checked fields of one record; ValueError with the reason."""
     if not isinstance(obj, dict):
         raise ValueError(f"not a SHAPES record (a JSON {type(obj).__name__}, not an object)")
-    need = ("frame", "label_index", "class", "box", "dims_lhw", "latent", "space_sha256", "quality") if for_meshes \
+    need = (
+        ("frame", "label_index", "class", "box", "dims_lhw", "latent", "space_sha256", "quality")
+        if for_meshes
         else REQUIRED
+    )
     missing = [k for k in need if k not in obj]
     if missing:
         raise ValueError(f"not a SHAPES record (missing {', '.join(missing)})")
     frame, k, z, sha = obj["frame"], obj["label_index"], obj["latent"], obj["space_sha256"]
     if not (isinstance(frame, str) and isinstance(sha, str) and is_index(k) and isinstance(z, list)):
-        raise ValueError("not a SHAPES record (frame and space_sha256 must be strings, "
-                         "label_index an integer >= 0, latent a list)")
+        raise ValueError(
+            "not a SHAPES record (frame and space_sha256 must be strings, label_index an integer >= 0, latent a list)"
+        )
     if not (len(frame) == 6 and frame.isdigit()):
         raise ValueError(f"frame must be a 6-digit string, got {json.dumps(frame)}")
     out = {"frame": frame, "label_index": k, "space_sha256": sha}
@@ -150,8 +170,9 @@ def parse_record(obj, source: str | os.PathLike, line: int, *, for_meshes: bool 
     return ShapeRecord(os.fspath(source), line, raw=obj, **f)
 
 
-def read_shapes(path: str | os.PathLike, *, for_meshes: bool = False, allow_partial_tail: bool = False,
-                errors: list | None = None) -> list[ShapeRecord]:
+def read_shapes(
+    path: str | os.PathLike, *, for_meshes: bool = False, allow_partial_tail: bool = False, errors: list | None = None
+) -> list[ShapeRecord]:
     """The records of a SHAPES.jsonl (or its ``.partial`` journal), in file order.
 
     ``allow_partial_tail``: a last line without its newline (a killed writer) is dropped.
@@ -164,8 +185,9 @@ def read_shapes(path: str | os.PathLike, *, for_meshes: bool = False, allow_part
         missing, unreadable or not UTF-8 (raised whatever ``errors`` is).
     """
     out, bad = [], None if errors is None else []
-    for i, obj in read_jsonl(path, what="SHAPES file", error=ShapesFormatError,
-                             allow_partial_tail=allow_partial_tail, errors=bad):
+    for i, obj in read_jsonl(
+        path, what="SHAPES file", error=ShapesFormatError, allow_partial_tail=allow_partial_tail, errors=bad
+    ):
         try:
             out.append(parse_record(obj, path, i, for_meshes=for_meshes))
         except ShapesFormatError as e:

@@ -13,7 +13,7 @@ from augkit.geometry.boxes import (
     ray_box_slabs,
 )
 from augkit.geometry.camera import backproject, corners_to_box2d, project, rect_to_velo, split_P, velo_to_rect
-from augkit.geometry.iou import bev_iou, box3d_iou, iou_2d, bev_iou_pairs, box3d_iou_pairs
+from augkit.geometry.iou import bev_iou, bev_iou_pairs, box3d_iou, box3d_iou_pairs, iou_2d
 from augkit.geometry.rotations import (
     allo_to_ego,
     ego_to_allo,

@@ -43,7 +43,8 @@ Corner order (:func:`augkit.geometry.box_to_corners`), object frame, x forward::
     y      :  0      0      0      0     -h     -h     -h     -h
     z      : +w/2   -w/2   -w/2   +w/2   +w/2   -w/2   -w/2   +w/2
 
-0-1-5-4 is the front face (``BOX_FACES`` lists faces counter-clockwise seen from outside); 0-3-7-4 the left side (+z); corners ``i`` and ``i + 4`` share
+0-1-5-4 is the front face (``BOX_FACES`` lists faces counter-clockwise seen from outside); 0-3-7-4 the left side
+(+z); corners ``i`` and ``i + 4`` share
 ``x, z``. This is the order of the KITTI devkit and most KITTI tools.
 
 Rotations
@@ -86,9 +87,7 @@ CORNER_SIGNS = np.array(
 )
 
 #: The 12 box edges as corner index pairs (bottom ring, top ring, pillars).
-BOX_EDGES = np.array(
-    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]]
-)
+BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 
 #: The 6 faces as corner index quadruples, outward-facing when seen from outside (CCW).
 BOX_FACES = np.array([[0, 4, 5, 1], [2, 6, 7, 3], [3, 7, 4, 0], [1, 5, 6, 2], [4, 7, 6, 5], [3, 0, 1, 2]])

@@ -25,8 +25,16 @@ import numpy as np
 
 from augkit.geometry.boxes import points_in_boxes
 
-__all__ = ["ANNOTATE_GROUND", "RENDER_GROUND", "LooseRoadPlaneSettings", "PlaneFitError", "RoadPlaneFit", "RoadPlaneSettings",
-           "fit_road_plane", "fit_plane_lstsq"]
+__all__ = [
+    "ANNOTATE_GROUND",
+    "RENDER_GROUND",
+    "LooseRoadPlaneSettings",
+    "PlaneFitError",
+    "RoadPlaneFit",
+    "RoadPlaneSettings",
+    "fit_road_plane",
+    "fit_plane_lstsq",
+]
 
 
 class PlaneFitError(ValueError):
@@ -80,8 +88,9 @@ class LooseRoadPlaneSettings(RoadPlaneSettings):
 RENDER_GROUND = RoadPlaneSettings()
 #: The plane annotate removes ground points with: every height below 0.8 m, 200 hypotheses
 #: scored on every candidate, within 15 deg of level, one vertical refit.
-ANNOTATE_GROUND = LooseRoadPlaneSettings(z_range=(2.0, 40.0), y_range=(0.8, np.inf), max_tilt_deg=15.0,
-                                         iterations=200, max_score_points=None, min_points=50)
+ANNOTATE_GROUND = LooseRoadPlaneSettings(
+    z_range=(2.0, 40.0), y_range=(0.8, np.inf), max_tilt_deg=15.0, iterations=200, max_score_points=None, min_points=50
+)
 
 
 @dataclass(frozen=True)
@@ -109,8 +118,13 @@ def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _candidates(p: np.ndarray, s: RoadPlaneSettings, exclude_boxes) -> np.ndarray:
-    keep = ((p[:, 2] >= s.z_range[0]) & (p[:, 2] <= s.z_range[1]) & (np.abs(p[:, 0]) <= s.max_abs_x)
-            & (p[:, 1] >= s.y_range[0]) & (p[:, 1] <= s.y_range[1]))
+    keep = (
+        (p[:, 2] >= s.z_range[0])
+        & (p[:, 2] <= s.z_range[1])
+        & (np.abs(p[:, 0]) <= s.max_abs_x)
+        & (p[:, 1] >= s.y_range[0])
+        & (p[:, 1] <= s.y_range[1])
+    )
     cand = p[keep]
     if exclude_boxes is None or not len(exclude_boxes) or not len(cand):
         return cand
@@ -144,8 +158,9 @@ def _refit_vertical(inl: np.ndarray) -> tuple[np.ndarray, float]:
     return nn / s, float(coef[2] / s)
 
 
-def fit_road_plane(points_rect, settings: RoadPlaneSettings = RENDER_GROUND, *, rng: np.random.Generator,
-                   exclude_boxes=None) -> RoadPlaneFit:
+def fit_road_plane(
+    points_rect, settings: RoadPlaneSettings = RENDER_GROUND, *, rng: np.random.Generator, exclude_boxes=None
+) -> RoadPlaneFit:
     """RANSAC + least-squares road plane of a LIDAR scan.
 
     Parameters

@@ -17,7 +17,15 @@ from augkit.geometry.camera import velo_to_rect
 from augkit.io import atomic_write_text
 from augkit.kitti._text import parse_finite, read_ascii
 
-CALIB_KEYS = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
+CALIB_KEYS = {
+    "P0": (3, 4),
+    "P1": (3, 4),
+    "P2": (3, 4),
+    "P3": (3, 4),
+    "R0_rect": (3, 3),
+    "Tr_velo_to_cam": (3, 4),
+    "Tr_imu_to_velo": (3, 4),
+}
 
 
 @dataclass(frozen=True, eq=False)

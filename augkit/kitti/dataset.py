@@ -29,7 +29,9 @@ def resolve_root(root: str | os.PathLike, split: str = "training") -> Path:
     for cand in (root / split, root):
         if all((cand / s).is_dir() for s in _SUBDIRS):
             return cand
-    raise KittiFormatError(root, f"not a KITTI object root: expected {split}/ or {', '.join(s + '/' for s in _SUBDIRS)} in it")
+    raise KittiFormatError(
+        root, f"not a KITTI object root: expected {split}/ or {', '.join(s + '/' for s in _SUBDIRS)} in it"
+    )
 
 
 def list_frames(root: str | os.PathLike) -> list[str]:
@@ -73,7 +75,9 @@ def check_frame_consistency(image_size, calib: Calib, labels: Labels, image_path
     cx, cy = calib.P2[0, 2], calib.P2[1, 2]
     if not (0.35 * W <= cx <= 0.65 * W and 0.3 * H <= cy <= 0.7 * H):
         raise KittiFormatError(
-            image_path, f"image is {W}x{H} but calib {calib.source} has principal point ({cx:.1f}, {cy:.1f}): wrong image for this frame?"
+            image_path,
+            f"image is {W}x{H} but calib {calib.source} has principal point ({cx:.1f}, {cy:.1f}): wrong image for "
+            "this frame?",
         )
     if len(labels):
         b = labels.bbox

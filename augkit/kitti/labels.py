@@ -13,13 +13,30 @@ from pathlib import Path
 import numpy as np
 
 from augkit.errors import KittiFormatError
-from augkit.kitti._text import parse_finite, read_ascii
 from augkit.io import atomic_write_text
+from augkit.kitti._text import parse_finite, read_ascii
 
 #: Object types of the KITTI object benchmark.
 KITTI_TYPES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare")
 
-_COLUMNS = ("type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z", "rotation_y", "score")
+_COLUMNS = (
+    "type",
+    "truncated",
+    "occluded",
+    "alpha",
+    "x1",
+    "y1",
+    "x2",
+    "y2",
+    "h",
+    "w",
+    "l",
+    "x",
+    "y",
+    "z",
+    "rotation_y",
+    "score",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,16 +71,32 @@ class Labels:
     def select(self, mask) -> "Labels":
         """The objects where ``mask`` (bool or index array) selects."""
         return Labels(
-            self.type[mask], self.truncated[mask], self.occluded[mask], self.alpha[mask], self.bbox[mask],
-            self.dims_hwl[mask], self.location[mask], self.rotation_y[mask],
-            None if self.score is None else self.score[mask], self.source,
+            self.type[mask],
+            self.truncated[mask],
+            self.occluded[mask],
+            self.alpha[mask],
+            self.bbox[mask],
+            self.dims_hwl[mask],
+            self.location[mask],
+            self.rotation_y[mask],
+            None if self.score is None else self.score[mask],
+            self.source,
         )
 
     @staticmethod
     def empty(with_score: bool = False) -> "Labels":
         z = np.zeros(0)
-        return Labels(np.zeros(0, dtype="<U16"), z, np.zeros(0, dtype=np.int64), z, np.zeros((0, 4)),
-                      np.zeros((0, 3)), np.zeros((0, 3)), z, z.copy() if with_score else None)
+        return Labels(
+            np.zeros(0, dtype="<U16"),
+            z,
+            np.zeros(0, dtype=np.int64),
+            z,
+            np.zeros((0, 4)),
+            np.zeros((0, 3)),
+            np.zeros((0, 3)),
+            z,
+            z.copy() if with_score else None,
+        )
 
     @staticmethod
     def concatenate(parts: list["Labels"]) -> "Labels":
@@ -73,8 +106,17 @@ class Labels:
         if len(scored) != 1:
             raise ValueError("cannot concatenate labels with and without scores")
         cat = lambda n: np.concatenate([getattr(p, n) for p in parts])  # noqa: E731
-        return Labels(cat("type"), cat("truncated"), cat("occluded"), cat("alpha"), cat("bbox"), cat("dims_hwl"),
-                      cat("location"), cat("rotation_y"), cat("score") if scored == {True} else None)
+        return Labels(
+            cat("type"),
+            cat("truncated"),
+            cat("occluded"),
+            cat("alpha"),
+            cat("bbox"),
+            cat("dims_hwl"),
+            cat("location"),
+            cat("rotation_y"),
+            cat("score") if scored == {True} else None,
+        )
 
 
 def _is_number(tok: str) -> bool:
@@ -124,8 +166,11 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
             near = [t for t in KITTI_TYPES if t.lower() == typ.lower()]
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             what = "number " if _is_number(typ) else ""
-            raise KittiFormatError(path, f"column 'type': expected an object type ({', '.join(KITTI_TYPES)}), "
-                                         f"got {what}{typ!r}{hint}", lineno)
+            raise KittiFormatError(
+                path,
+                f"column 'type': expected an object type ({', '.join(KITTI_TYPES)}), got {what}{typ!r}{hint}",
+                lineno,
+            )
         vals = [parse_finite(t, path, lineno, f"column '{_COLUMNS[i + 1]}'") for i, t in enumerate(toks[1:])]
         occ = vals[1]
         if occ != int(occ) or int(occ) not in (-1, 0, 1, 2, 3):
@@ -133,7 +178,9 @@ def parse_labels(text: str, path: str | os.PathLike | None = None, *, with_score
         if typ != "DontCare":
             # Predictions (and DontCare) carry -1 for "unknown".
             if not (0.0 <= vals[0] <= 1.0 or vals[0] == -1.0):
-                raise KittiFormatError(path, f"column 'truncated': expected a value in [0, 1] or -1, got {toks[1]!r}", lineno)
+                raise KittiFormatError(
+                    path, f"column 'truncated': expected a value in [0, 1] or -1, got {toks[1]!r}", lineno
+                )
             if min(vals[7:10]) < 0 and vals[7:10] != [-1.0, -1.0, -1.0]:
                 raise KittiFormatError(path, f"dimensions h w l must be >= 0, got {' '.join(toks[8:11])}", lineno)
         if vals[5] < vals[3] or vals[6] < vals[4]:
@@ -177,9 +224,19 @@ def format_labels(labels: Labels, *, decimals: int = 2, score_decimals: int = 4)
     out = []
     for i in range(len(labels)):
         typ = str(labels.type[i])
-        vals = [labels.truncated[i], labels.alpha[i], *labels.bbox[i], *labels.dims_hwl[i], *labels.location[i], labels.rotation_y[i]]
+        vals = [
+            labels.truncated[i],
+            labels.alpha[i],
+            *labels.bbox[i],
+            *labels.dims_hwl[i],
+            *labels.location[i],
+            labels.rotation_y[i],
+        ]
         if typ == "DontCare":
-            f = [(_fmt(v, decimals) if j in (2, 3, 4, 5) or float(v) != int(v) else str(int(v))) for j, v in enumerate(vals)]
+            f = [
+                (_fmt(v, decimals) if j in (2, 3, 4, 5) or float(v) != int(v) else str(int(v)))
+                for j, v in enumerate(vals)
+            ]
         else:
             f = [_fmt(v, decimals) for v in vals]
         toks = [typ, f[0], str(int(labels.occluded[i])), *f[1:]]

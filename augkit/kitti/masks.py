@@ -17,8 +17,9 @@ from augkit.errors import KittiFormatError
 from augkit.io import atomic_path
 
 
-def read_mask(path: str | os.PathLike, image_size: tuple[int, int] | None = None,
-              n_labels: int | None = None) -> np.ndarray:
+def read_mask(
+    path: str | os.PathLike, image_size: tuple[int, int] | None = None, n_labels: int | None = None
+) -> np.ndarray:
     """Read an instance mask -> (H, W) int32, 0 = background, k + 1 = label line k.
 
     Parameters
@@ -37,13 +38,15 @@ def read_mask(path: str | os.PathLike, image_size: tuple[int, int] | None = None
     if m.ndim != 2 or m.dtype not in (np.uint8, np.uint16):
         raise KittiFormatError(path, f"mask must be single-channel uint8 or uint16, got shape {m.shape} {m.dtype}")
     if image_size is not None and (m.shape[1], m.shape[0]) != tuple(image_size):
-        raise KittiFormatError(path, f"mask is {m.shape[1]} x {m.shape[0]}, its image is "
-                                     f"{image_size[0]} x {image_size[1]}")
+        raise KittiFormatError(
+            path, f"mask is {m.shape[1]} x {m.shape[0]}, its image is {image_size[0]} x {image_size[1]}"
+        )
     m = m.astype(np.int32)
     if n_labels is not None and m.size and int(m.max()) > n_labels:
         bad = int(m.max())
-        raise KittiFormatError(path, f"mask value {bad} names label line {bad - 1}, "
-                                     f"but the label file has {n_labels} lines")
+        raise KittiFormatError(
+            path, f"mask value {bad} names label line {bad - 1}, but the label file has {n_labels} lines"
+        )
     return m
 
 

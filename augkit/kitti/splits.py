@@ -35,7 +35,9 @@ def write_split(path: str | os.PathLike, ids) -> None:
     atomic_write_text(path, "".join(f"{int(i):06d}\n" for i in ids))
 
 
-def parse_frame_ids(spec: str | None, root: str | os.PathLike | None = None, *, option: str = "--frames") -> list[str] | None:
+def parse_frame_ids(
+    spec: str | None, root: str | os.PathLike | None = None, *, option: str = "--frames"
+) -> list[str] | None:
     """A ``--frames`` value -> 6-digit frame ids: a split file (:func:`read_split`) or a
     comma-separated list (``4,000008``). None: every frame of ``root``
     (:func:`~augkit.kitti.list_frames`), or None when no root is given (the caller's default).

@@ -62,8 +62,16 @@ def _moller_trumbore(orig: np.ndarray, d: np.ndarray, a: np.ndarray, b: np.ndarr
     return np.where(hit, t, np.inf)
 
 
-def _cast_binned(tris: np.ndarray, tri_ids: np.ndarray, coords: np.ndarray, rows: np.ndarray, cols: np.ndarray,
-                 ray_dir, origin: np.ndarray, chunk: int = 2_000_000):
+def _cast_binned(
+    tris: np.ndarray,
+    tri_ids: np.ndarray,
+    coords: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    ray_dir,
+    origin: np.ndarray,
+    chunk: int = 2_000_000,
+):
     """Nearest hit per ray of a ray grid.
 
     Parameters
@@ -115,7 +123,9 @@ def _cast_binned(tris: np.ndarray, tri_ids: np.ndarray, coords: np.ndarray, rows
 def _scene_tris(meshes) -> tuple[np.ndarray, np.ndarray]:
     tris = [np.asarray(m.triangles, np.float64) for m in meshes]
     ids = [np.full(len(t), i, np.int64) for i, t in enumerate(tris)]
-    return (np.concatenate(tris) if tris else np.zeros((0, 3, 3))), (np.concatenate(ids) if ids else np.zeros(0, np.int64))
+    return (np.concatenate(tris) if tris else np.zeros((0, 3, 3))), (
+        np.concatenate(ids) if ids else np.zeros(0, np.int64)
+    )
 
 
 def scan(meshes_cam, calib, ground_y: float, rng: np.random.Generator, sensor: Hdl64e = Hdl64e()):

@@ -73,8 +73,15 @@ def _roi_params(roi):
     return np.array([(x1 + x2) / 2, (y1 + y2) / 2]), np.array([x2 - x1, y2 - y1])
 
 
-def run_lifting_experiment(box, P2, roi, objective: Objective, seeds, cfg: LiftingExperimentConfig = LiftingExperimentConfig(),
-                           weights: dict | None = None) -> LiftingExperimentResult:
+def run_lifting_experiment(
+    box,
+    P2,
+    roi,
+    objective: Objective,
+    seeds,
+    cfg: LiftingExperimentConfig = LiftingExperimentConfig(),
+    weights: dict | None = None,
+) -> LiftingExperimentResult:
     """Optimise the lifting components of one box from ``len(seeds)`` random starts.
 
     Parameters
@@ -184,15 +191,30 @@ def plot_lifting_experiment(results: list[LiftingExperimentResult], path, *, tit
     for r in results:
         e = r.corner_error
         x = np.arange(len(e))
-        ax[0].plot(x, np.median(e, 1), color=colours.get(r.objective), label=f"{r.objective}: final mean {e[-1].mean() * 100:.2f} cm")
+        ax[0].plot(
+            x,
+            np.median(e, 1),
+            color=colours.get(r.objective),
+            label=f"{r.objective}: final mean {e[-1].mean() * 100:.2f} cm",
+        )
         ax[0].fill_between(x, e.min(1), e.max(1), color=colours.get(r.objective), alpha=0.2, lw=0)
     ax[0].axhline(0.02, color="k", ls=":", lw=1, label="2 cm")
-    ax[0].set(yscale="log", xlabel="SGD iteration", ylabel="mean corner error (m)", title="corner error, median and range over seeds")
+    ax[0].set(
+        yscale="log",
+        xlabel="SGD iteration",
+        ylabel="mean corner error (m)",
+        title="corner error, median and range over seeds",
+    )
     ax[0].legend(fontsize=8)
     lift = next((r for r in results if r.objective == "lifting"), results[0])
     for k, g in lift.grad_norm.items():
         ax[1].plot(np.median(g, 1), label=k, lw=1)
-    ax[1].set(yscale="log", xlabel="SGD iteration", ylabel="|dL/d component|", title=f"gradient norms under the {lift.objective} loss (median)")
+    ax[1].set(
+        yscale="log",
+        xlabel="SGD iteration",
+        ylabel="|dL/d component|",
+        title=f"gradient norms under the {lift.objective} loss (median)",
+    )
     ax[1].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
@@ -202,8 +224,16 @@ def plot_lifting_experiment(results: list[LiftingExperimentResult], path, *, tit
     plt.close(fig)
 
 
-def run_competing_experiment(boxes, P2s, rois, objective: Objective, seed: int, *, rank: int = 2,
-                             cfg: LiftingExperimentConfig = LiftingExperimentConfig()) -> np.ndarray:
+def run_competing_experiment(
+    boxes,
+    P2s,
+    rois,
+    objective: Objective,
+    seed: int,
+    *,
+    rank: int = 2,
+    cfg: LiftingExperimentConfig = LiftingExperimentConfig(),
+) -> np.ndarray:
     """The same components for several boxes, *competing* for shared parameters.
 
     The 10 lifting components of box ``i`` are ``b + A_i @ B`` (a shared bias ``b`` (10,),
@@ -218,15 +248,23 @@ def run_competing_experiment(boxes, P2s, rois, objective: Objective, seed: int, 
     t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float64)
     centre, size, P = t(np.stack(cs)), t(np.stack(ss)), t(np.stack(P2s))
     mean = t(CAR_MEAN_WHL)
-    gt_x = t(np.stack([np.concatenate([g["q_allo"][0], (g["uv"][0] - c) / s, g["depth"], g["dims_whl"][0] - CAR_MEAN_WHL])
-                       for g, c, s in zip(tg, cs, ss)]))
+    gt_x = t(
+        np.stack(
+            [
+                np.concatenate([g["q_allo"][0], (g["uv"][0] - c) / s, g["depth"], g["dims_whl"][0] - CAR_MEAN_WHL])
+                for g, c, s in zip(tg, cs, ss)
+            ]
+        )
+    )
     gt_c = t(np.stack([g["corners"][0] for g in tg]))
     g = torch.Generator().manual_seed(seed)
     b = torch.tensor([1.0, 0, 0, 0, 0, 0, 20.0, 0, 0, 0], dtype=torch.float64).requires_grad_(True)
     A = (0.1 * torch.randn(N, rank, generator=g, dtype=torch.float64)).requires_grad_(True)
     B = (0.1 * torch.randn(rank, 10, generator=g, dtype=torch.float64)).requires_grad_(True)
     W = [jacobian_weights(bx, Pi, r) for bx, Pi, r in zip(boxes, P2s, rois)]
-    wq, wc, wz, we = (t([w[k] for w in W]) if objective == "weighted" else torch.ones(N, dtype=torch.float64) for k in COMPONENTS)
+    wq, wc, wz, we = (
+        t([w[k] for w in W]) if objective == "weighted" else torch.ones(N, dtype=torch.float64) for k in COMPONENTS
+    )
     opt = torch.optim.SGD([b, A, B], lr=cfg.lr, momentum=cfg.momentum)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, [int(0.6 * cfg.steps), int(0.85 * cfg.steps)], 0.1)
     err = np.zeros((cfg.steps + 1, N))
@@ -241,8 +279,12 @@ def run_competing_experiment(boxes, P2s, rois, objective: Objective, seed: int, 
         if objective == "lifting":
             loss = per.sum()
         else:
-            loss = (wq * quat_distance(q, gt_x[:, :4]) + wc * (c - gt_x[:, 4:6]).abs().sum(-1)
-                    + wz * (z - gt_x[:, 6]).abs() + we * (e - gt_x[:, 7:]).abs().sum(-1)).sum()
+            loss = (
+                wq * quat_distance(q, gt_x[:, :4])
+                + wc * (c - gt_x[:, 4:6]).abs().sum(-1)
+                + wz * (z - gt_x[:, 6]).abs()
+                + we * (e - gt_x[:, 7:]).abs().sum(-1)
+            ).sum()
         opt.zero_grad()
         loss.backward()
         opt.step()

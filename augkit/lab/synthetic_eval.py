@@ -14,14 +14,16 @@ from pathlib import Path
 import numpy as np
 
 from augkit.geometry import box_to_corners, corners_to_box2d
-from augkit.kitti import format_labels, Labels
+from augkit.kitti import Labels, format_labels
 
 #: P2 of KITTI training frame 000000.
-P2_KITTI = np.array([
-    [7.215377e02, 0.0, 6.095593e02, 4.485728e01],
-    [0.0, 7.215377e02, 1.728540e02, 2.163791e-01],
-    [0.0, 0.0, 1.0, 2.745884e-03],
-])
+P2_KITTI = np.array(
+    [
+        [7.215377e02, 0.0, 6.095593e02, 4.485728e01],
+        [0.0, 7.215377e02, 1.728540e02, 2.163791e-01],
+        [0.0, 0.0, 1.0, 2.745884e-03],
+    ]
+)
 IMAGE_SIZE = (1242, 375)
 
 
@@ -39,9 +41,15 @@ def _labels(types, trunc, occ, boxes, box2d, score=None):
     # KITTI files keep two decimals; rounding here makes a written and re-read set identical.
     r = lambda a: np.round(a, 2)  # noqa: E731
     return Labels(
-        type=np.asarray(types, dtype="<U16"), truncated=r(trunc), occluded=np.asarray(occ, dtype=np.int64),
-        alpha=r(alpha), bbox=r(box2d), dims_hwl=r(boxes[:, 3:6]), location=r(boxes[:, 0:3]),
-        rotation_y=r(boxes[:, 6]), score=None if score is None else np.round(score, 4),
+        type=np.asarray(types, dtype="<U16"),
+        truncated=r(trunc),
+        occluded=np.asarray(occ, dtype=np.int64),
+        alpha=r(alpha),
+        bbox=r(box2d),
+        dims_hwl=r(boxes[:, 3:6]),
+        location=r(boxes[:, 0:3]),
+        rotation_y=r(boxes[:, 6]),
+        score=None if score is None else np.round(score, 4),
     )
 
 
@@ -59,15 +67,20 @@ def make_ground_truth(n_frames: int, rng: np.random.Generator, *, objects_per_fr
     y = 1.65 + rng.normal(0, 0.15, total)
     # Orientations cluster along the road (facing away / towards) with a spread, as in KITTI.
     road = rng.random(total) < 0.75
-    ry = np.where(road, rng.choice([-np.pi / 2, np.pi / 2], total) + rng.normal(0, 0.25, total),
-                  rng.uniform(-np.pi, np.pi, total))
+    ry = np.where(
+        road, rng.choice([-np.pi / 2, np.pi / 2], total) + rng.normal(0, 0.25, total), rng.uniform(-np.pi, np.pi, total)
+    )
     u = rng.random(total)
     kind = np.where(u < 0.87, "Car", np.where(u < 0.95, "Van", "Pedestrian"))
     hwl = np.where(
-        (kind == "Car")[:, None], np.c_[rng.normal(1.53, 0.1, total), rng.normal(1.63, 0.08, total), rng.normal(3.9, 0.35, total)],
-        np.where((kind == "Van")[:, None],
-                 np.c_[rng.normal(2.2, 0.2, total), rng.normal(1.9, 0.1, total), rng.normal(5.1, 0.4, total)],
-                 np.c_[rng.normal(1.75, 0.1, total), rng.normal(0.65, 0.08, total), rng.normal(0.85, 0.1, total)]))
+        (kind == "Car")[:, None],
+        np.c_[rng.normal(1.53, 0.1, total), rng.normal(1.63, 0.08, total), rng.normal(3.9, 0.35, total)],
+        np.where(
+            (kind == "Van")[:, None],
+            np.c_[rng.normal(2.2, 0.2, total), rng.normal(1.9, 0.1, total), rng.normal(5.1, 0.4, total)],
+            np.c_[rng.normal(1.75, 0.1, total), rng.normal(0.65, 0.08, total), rng.normal(0.85, 0.1, total)],
+        ),
+    )
     boxes = np.c_[x, y, z, hwl, _wrap(ry)]
     box2d, trunc = _project(boxes)
     keep = np.isfinite(box2d).all(1) & (trunc < 0.9)
@@ -89,8 +102,16 @@ def make_ground_truth(n_frames: int, rng: np.random.Generator, *, objects_per_fr
 
 
 def _append_dontcare(lab, box):
-    dc = Labels(np.array(["DontCare"], dtype="<U16"), np.array([-1.0]), np.array([-1]), np.array([-10.0]),
-                np.round(box[None], 2), -np.ones((1, 3)), np.full((1, 3), -1000.0), np.array([-10.0]))
+    dc = Labels(
+        np.array(["DontCare"], dtype="<U16"),
+        np.array([-1.0]),
+        np.array([-1]),
+        np.array([-10.0]),
+        np.round(box[None], 2),
+        -np.ones((1, 3)),
+        np.full((1, 3), -1000.0),
+        np.array([-10.0]),
+    )
     return Labels.concatenate([lab, dc])
 
 
@@ -118,9 +139,15 @@ def make_detections(gt: list, rng: np.random.Generator, *, fp_per_frame: float =
         # False positives anywhere in view, mostly low scores.
         nfp = rng.poisson(fp_per_frame)
         zf = rng.uniform(5, 60, nfp)
-        fp = np.c_[zf * np.tan(rng.uniform(-0.6, 0.6, nfp)), rng.normal(1.65, 0.2, nfp), zf,
-                   rng.normal(1.5, 0.1, nfp), rng.normal(1.6, 0.1, nfp), rng.normal(3.9, 0.3, nfp),
-                   rng.uniform(-np.pi, np.pi, nfp)]
+        fp = np.c_[
+            zf * np.tan(rng.uniform(-0.6, 0.6, nfp)),
+            rng.normal(1.65, 0.2, nfp),
+            zf,
+            rng.normal(1.5, 0.1, nfp),
+            rng.normal(1.6, 0.1, nfp),
+            rng.normal(3.9, 0.3, nfp),
+            rng.uniform(-np.pi, np.pi, nfp),
+        ]
         boxes = np.concatenate([noisy, d, fp])
         boxes[:, 6] = _wrap(boxes[:, 6])
         score = np.concatenate([quality + rng.normal(0, 0.1, n), quality[dup] * 0.5, rng.beta(2, 5, nfp)])
@@ -128,7 +155,7 @@ def make_detections(gt: list, rng: np.random.Generator, *, fp_per_frame: float =
         # A detector's 2D box is better than the projection of its 3D guess: start from the
         # true box of the detected objects, with pixel noise.
         box2d[:n] = lab.bbox[sel][found]
-        box2d[n:n + len(d)] = lab.bbox[sel][found][dup]
+        box2d[n : n + len(d)] = lab.bbox[sel][found][dup]
         size = np.hypot(box2d[:, 2] - box2d[:, 0], box2d[:, 3] - box2d[:, 1])[:, None]
         box2d = box2d + rng.normal(0, 1, box2d.shape) * (0.3 + 0.015 * np.nan_to_num(size))
         ok = np.isfinite(box2d).all(1)

@@ -44,8 +44,10 @@ def make_test_library(folder, n: int = 4, seed: int = 0, subdivisions: int = 2, 
     lines = []
     alphas = np.linspace(-2.8, 2.8, n) if alphas is None else np.asarray(alphas, dtype=np.float64)
     for i in range(n):
-        mesh = toy_car(*[(4.2, 1.45, 1.75), (3.6, 1.40, 1.65), (4.6, 1.70, 1.90), (4.9, 1.50, 1.85)][i % 4],
-                       subdivisions=subdivisions)
+        mesh = toy_car(
+            *[(4.2, 1.45, 1.75), (3.6, 1.40, 1.65), (4.6, 1.70, 1.90), (4.9, 1.50, 1.85)][i % 4],
+            subdivisions=subdivisions,
+        )
         lo, hi = mesh.bounds
         ext = hi - lo
         v = mesh.vertices
@@ -57,13 +59,25 @@ def make_test_library(folder, n: int = 4, seed: int = 0, subdivisions: int = 2, 
         fname = f"meshes/000000_{i}.glb"
         data = trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), include_normals=False)
         (folder / fname).write_bytes(data)
-        lines.append(json.dumps({
-            "file": fname, "frame": "000000", "label_index": i, "class": "Car",
-            "dims_lhw": [float(ext[0]), float(ext[1]), float(ext[2])],
-            "box": [0.0, 1.6, 15.0, float(ext[1]), float(ext[2]), float(ext[0]), 0.0],
-            "alpha": float(alphas[i]), "allo_quat_wxyz": [1.0, 0.0, 0.0, 0.0], "distance_m": 15.0,
-            "latent": [0.0] * 6, "space_sha256": "test", "n_faces": int(len(mesh.faces)),
-            "coverage": {"seen": 1.0, "mirrored": 0.0, "filled": 0.0},
-        }, sort_keys=True))
+        lines.append(
+            json.dumps(
+                {
+                    "file": fname,
+                    "frame": "000000",
+                    "label_index": i,
+                    "class": "Car",
+                    "dims_lhw": [float(ext[0]), float(ext[1]), float(ext[2])],
+                    "box": [0.0, 1.6, 15.0, float(ext[1]), float(ext[2]), float(ext[0]), 0.0],
+                    "alpha": float(alphas[i]),
+                    "allo_quat_wxyz": [1.0, 0.0, 0.0, 0.0],
+                    "distance_m": 15.0,
+                    "latent": [0.0] * 6,
+                    "space_sha256": "test",
+                    "n_faces": int(len(mesh.faces)),
+                    "coverage": {"seen": 1.0, "mirrored": 0.0, "filled": 0.0},
+                },
+                sort_keys=True,
+            )
+        )
     (folder / "index.jsonl").write_text("\n".join(lines) + "\n")
     return folder

@@ -33,9 +33,15 @@ class Executor(Protocol):
 
     workers: int
 
-    def map(self, job: Callable[[Any], Any], items: Iterable[Any], *, init: Callable[..., None] | None = None,
-            init_args: tuple = (), ordered: bool = False) -> Iterator[Any]:
-        ...
+    def map(
+        self,
+        job: Callable[[Any], Any],
+        items: Iterable[Any],
+        *,
+        init: Callable[..., None] | None = None,
+        init_args: tuple = (),
+        ordered: bool = False,
+    ) -> Iterator[Any]: ...
 
     def check_shared(self, path) -> None:
         """Make sure the workers of the next :meth:`map` see the folder ``path`` (written by the jobs)."""

@@ -38,8 +38,16 @@ __all__ = ["RayExecutor", "RayExecutorError", "FORWARDED_ENV"]
 #: Environment variables the workers get from this process when it has them set: the thread
 #: counts the stages and the CLI set (numpy's BLAS reads its count when numpy is imported, so
 #: it must be in the environment the worker starts with), the GL backend choice and the data root.
-FORWARDED_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-                 "LP_NUM_THREADS", "PYOPENGL_PLATFORM", "EGL_DEVICE_ID", "AUGKIT_DATA")
+FORWARDED_ENV = (
+    "OPENBLAS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "LP_NUM_THREADS",
+    "PYOPENGL_PLATFORM",
+    "EGL_DEVICE_ID",
+    "AUGKIT_DATA",
+)
 
 _TOKEN_PREFIX = ".augkit-ray-token-"
 
@@ -106,7 +114,8 @@ def _check_token(path: str, token: str) -> None:
         raise RayExecutorError(
             f"{p.parent} is not visible from the Ray worker on {socket.gethostname()} (a file written there by the "
             "driver is missing): --executor ray needs the output folder on a filesystem every node mounts at the "
-            "same path")
+            "same path"
+        )
 
 
 def _write_token(folder: Path) -> tuple[str, str]:
@@ -141,15 +150,19 @@ class RayExecutor:
         try:
             import ray
         except ImportError:
-            raise MissingDependencyError(
-                "--executor ray needs Ray: pip install 'augkit[cluster]'") from None
+            raise MissingDependencyError("--executor ray needs Ray: pip install 'augkit[cluster]'") from None
         self.workers = int(workers)
         self.address = address
         self._shared: list[Path] = []
         if not ray.is_initialized():
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report from a library
-            kw = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True,
-                      configure_logging=True, ignore_reinit_error=True)
+            kw = dict(
+                include_dashboard=False,
+                logging_level=logging.WARNING,
+                log_to_driver=True,
+                configure_logging=True,
+                ignore_reinit_error=True,
+            )
             try:
                 if address is None:
                     ray.init(num_cpus=self.workers, **kw)
@@ -168,8 +181,15 @@ class RayExecutor:
         just written there (then removed), or the map fails with a :class:`RayExecutorError`."""
         self._shared.append(Path(path))
 
-    def map(self, job: Callable[[Any], Any], items: Iterable[Any], *, init: Callable[..., None] | None = None,
-            init_args: tuple = (), ordered: bool = False) -> Iterator[Any]:
+    def map(
+        self,
+        job: Callable[[Any], Any],
+        items: Iterable[Any],
+        *,
+        init: Callable[..., None] | None = None,
+        init_args: tuple = (),
+        ordered: bool = False,
+    ) -> Iterator[Any]:
         import ray
         from ray.util import ActorPool
 

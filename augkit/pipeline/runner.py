@@ -41,9 +41,23 @@ from augkit.errors import AugkitError, OptionError
 from augkit.io import atomic_write_text
 from augkit.pipeline.executors import LocalExecutor
 
-__all__ = ["Done", "Overlap", "LineJournal", "FileJournal", "open_settings", "check_settings", "settings_mismatch",
-           "settings_text", "clean_temporaries", "worker_threads", "set_threads", "parse_shard", "shard_frames",
-           "run_items", "CRASH_AFTER_ENV"]
+__all__ = [
+    "Done",
+    "Overlap",
+    "LineJournal",
+    "FileJournal",
+    "open_settings",
+    "check_settings",
+    "settings_mismatch",
+    "settings_text",
+    "clean_temporaries",
+    "worker_threads",
+    "set_threads",
+    "parse_shard",
+    "shard_frames",
+    "run_items",
+    "CRASH_AFTER_ENV",
+]
 
 #: Test hook: with ``AUGKIT_TEST_CRASH_AFTER=N`` the process running the items is killed
 #: (``SIGKILL``, no clean-up) right after the N-th record of this run is journaled. The resume
@@ -52,6 +66,7 @@ CRASH_AFTER_ENV = "AUGKIT_TEST_CRASH_AFTER"
 
 
 # -- results -------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Done:
@@ -82,6 +97,7 @@ class Overlap:
 
 
 # -- journals ------------------------------------------------------------------------------
+
 
 class LineJournal:
     """One file, one JSON line per record, appended (``SHAPES.jsonl.partial``).
@@ -159,6 +175,7 @@ class FileJournal:
 
 # -- the settings file ---------------------------------------------------------------------
 
+
 def settings_text(settings: dict) -> str:
     """The bytes of a settings file: one JSON object, ``indent=1``, keys sorted."""
     return json.dumps(settings, indent=1, sort_keys=True) + "\n"
@@ -183,8 +200,10 @@ def settings_mismatch(path: Path, theirs: dict, mine: dict) -> str | None:
         return None
     shown = ", ".join(f"{k} was {a.get(k)!r}, now {b.get(k)!r}" for k in diff[:6])
     more = f" and {len(diff) - 6} more" if len(diff) > 6 else ""
-    return f"{path}: the outputs beside it were made with other settings ({shown}{more}); " \
-           "use another --out or the same settings"
+    return (
+        f"{path}: the outputs beside it were made with other settings ({shown}{more}); "
+        "use another --out or the same settings"
+    )
 
 
 def check_settings(path: str | os.PathLike, mine: dict, *, error: type[AugkitError] = AugkitError) -> None:
@@ -194,8 +213,10 @@ def check_settings(path: str | os.PathLike, mine: dict, *, error: type[AugkitErr
     try:
         theirs = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise error(f"{path}: missing, so the outputs beside it have unknown settings; "
-                    "use another --out (or delete the old outputs)") from None
+        raise error(
+            f"{path}: missing, so the outputs beside it have unknown settings; "
+            "use another --out (or delete the old outputs)"
+        ) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise error(f"{path}: not a settings file ({e})") from None
     if not isinstance(theirs, dict):
@@ -205,8 +226,14 @@ def check_settings(path: str | os.PathLike, mine: dict, *, error: type[AugkitErr
         raise error(msg)
 
 
-def open_settings(path: str | os.PathLike, mine: dict, *, prior: bool, error: type[AugkitError] = AugkitError,
-                  on_change: Callable[[], None] | None = None) -> bool:
+def open_settings(
+    path: str | os.PathLike,
+    mine: dict,
+    *,
+    prior: bool,
+    error: type[AugkitError] = AugkitError,
+    on_change: Callable[[], None] | None = None,
+) -> bool:
     """Check and write a stage's settings file before its first item runs.
 
     prior : the output holds results of an earlier run (their settings must be ``mine``).
@@ -242,6 +269,7 @@ def clean_temporaries(folders: Iterable[str | os.PathLike]) -> int:
 
 # -- threads -------------------------------------------------------------------------------
 
+
 def worker_threads(workers: int) -> int:
     """Threads each of ``workers`` processes may use: ``cpu_count // workers`` (at least 1)."""
     return max(1, (os.cpu_count() or 1) // max(1, int(workers)))
@@ -267,6 +295,7 @@ def _init_worker(threads: int, init: Callable[..., None] | None, init_args: tupl
 
 # -- shards --------------------------------------------------------------------------------
 
+
 def parse_shard(spec: str | None) -> tuple[int, int]:
     """``--shard K/N`` (1 <= K <= N) -> ``(K, N)``; None -> ``(1, 1)``."""
     if spec is None:
@@ -282,20 +311,35 @@ def parse_shard(spec: str | None) -> tuple[int, int]:
 
 def shard_frames(frames: Iterable[str], k: int, n: int) -> list[str]:
     """Frames of shard ``k`` of ``n``: every n-th of the sorted list, starting at the k-th."""
-    return sorted(frames)[k - 1::n]
+    return sorted(frames)[k - 1 :: n]
 
 
 # -- running the items ---------------------------------------------------------------------
+
 
 def _in_process(executor, n_items: int) -> bool:
     return isinstance(executor, LocalExecutor) and (executor.workers == 1 or n_items <= 1)
 
 
-def run_items(job: Callable[[Any], list[Done]], items: list, *, journal, executor=None,
-              init: Callable[..., None] | None = None, init_args: tuple = (), local_init_args: tuple | None = None,
-              on_done: Callable[[Done], None] | None = None, overlap: Overlap | None = None, ordered: bool = False,
-              desc: str, unit: str = "frame", total: int | None = None, initial: int = 0,
-              progress: bool = True, shared: str | os.PathLike | Iterable | None = None) -> None:
+def run_items(
+    job: Callable[[Any], list[Done]],
+    items: list,
+    *,
+    journal,
+    executor=None,
+    init: Callable[..., None] | None = None,
+    init_args: tuple = (),
+    local_init_args: tuple | None = None,
+    on_done: Callable[[Done], None] | None = None,
+    overlap: Overlap | None = None,
+    ordered: bool = False,
+    desc: str,
+    unit: str = "frame",
+    total: int | None = None,
+    initial: int = 0,
+    progress: bool = True,
+    shared: str | os.PathLike | Iterable | None = None,
+) -> None:
     """Run ``job`` over ``items`` on ``executor`` and journal every record as it arrives.
 
     Parameters
@@ -350,10 +394,11 @@ def run_items(job: Callable[[Any], list[Done]], items: list, *, journal, executo
             os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             threads = worker_threads(executor.workers)
             if shared is not None and hasattr(executor, "check_shared"):
-                for path in ([shared] if isinstance(shared, (str, os.PathLike)) else shared):
+                for path in [shared] if isinstance(shared, (str, os.PathLike)) else shared:
                     executor.check_shared(path)
-            for dones in executor.map(job, items, init=_init_worker, init_args=(threads, init, init_args),
-                                      ordered=ordered):
+            for dones in executor.map(
+                job, items, init=_init_worker, init_args=(threads, init, init_args), ordered=ordered
+            ):
                 take(dones)
     finally:
         bar.close()

@@ -2,6 +2,8 @@
 allocentric viewpoint with a bounded perturbation, and the rejection tests."""
 
 from augkit.placement.ground import GroundConfig, GroundPlane, GroundPlaneError, fit_ground_plane
+from augkit.placement.heading import DatasetVehicles, HeadingPrior, frame_heading_prior
+from augkit.placement.prior import PositionPrior, draw_placement
 from augkit.placement.sampling import (
     MeshChoice,
     Placement,
@@ -12,7 +14,5 @@ from augkit.placement.sampling import (
     sort_points,
 )
 from augkit.placement.support import SupportConfig, SupportMap
-from augkit.placement.heading import DatasetVehicles, HeadingPrior, frame_heading_prior
-from augkit.placement.prior import PositionPrior, draw_placement
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -54,12 +54,18 @@ class GroundPlane:
         return p @ np.asarray(self.normal) + self.offset
 
     def to_json(self) -> dict:
-        return {"normal": [round(float(v), 6) for v in self.normal], "offset": round(float(self.offset), 6),
-                "source": self.source, "n_inliers": int(self.n_inliers), "rms_m": round(float(self.rms_m), 6)}
+        return {
+            "normal": [round(float(v), 6) for v in self.normal],
+            "offset": round(float(self.offset), 6),
+            "source": self.source,
+            "n_inliers": int(self.n_inliers),
+            "rms_m": round(float(self.rms_m), 6),
+        }
 
 
-def fit_ground_plane(points_rect, *, rng: np.random.Generator, exclude_boxes=None,
-                     cfg: GroundConfig = RENDER_GROUND) -> GroundPlane:
+def fit_ground_plane(
+    points_rect, *, rng: np.random.Generator, exclude_boxes=None, cfg: GroundConfig = RENDER_GROUND
+) -> GroundPlane:
     """RANSAC + least-squares road plane of a LIDAR scan
     (:func:`augkit.geometry.planes.fit_road_plane`).
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from augkit.kitti import read_label, resolve_root
 
 #: Label types whose headings make the prior (and whose positions make the labels placement prior).
@@ -87,7 +88,7 @@ class DatasetVehicles:
                 az.append(np.arctan2(loc[:, 0], loc[:, 2]))
                 z.append(loc[:, 2])
                 h.append(heading_mod_pi(lab.rotation_y[k]))
-        cat = (lambda a: np.concatenate(a) if a else np.zeros(0))
+        cat = lambda a: np.concatenate(a) if a else np.zeros(0)
         A, Z, Hd = cat(az), cat(z), cat(h)
         digest = hashlib.sha256(np.round(np.stack([A, Z, Hd]) if len(A) else np.zeros((3, 0)), 6).tobytes())
         digest.update(str(len(files)).encode())
@@ -145,15 +146,21 @@ class HeadingPrior:
         return MeshHeadings(self.heading[idx], cum / cum[-1], self.spread)
 
     def to_json(self) -> dict:
-        out = {"source": self.source, "n": int(len(self.heading)),
-               "spread_deg": round(math.degrees(self.spread), 3)}
+        out = {"source": self.source, "n": int(len(self.heading)), "spread_deg": round(math.degrees(self.spread), 3)}
         if self.source == "labels":
             out["headings_deg"] = [round(float(v), 2) for v in np.degrees(self.heading)]
         return out
 
 
-def frame_heading_prior(mode: str, labels, vehicles: DatasetVehicles | None, fov_rad: tuple[float, float], *,
-                        spread_deg: float, perturb_deg: float) -> HeadingPrior | None:
+def frame_heading_prior(
+    mode: str,
+    labels,
+    vehicles: DatasetVehicles | None,
+    fov_rad: tuple[float, float],
+    *,
+    spread_deg: float,
+    perturb_deg: float,
+) -> HeadingPrior | None:
     """The heading prior of a frame for ``mode`` (``labels``, ``dataset`` or ``none``: None).
 
     ``labels``: the frame's vehicles, or the dataset's where it has none (or None when the

@@ -45,7 +45,9 @@ class PositionPrior:
     sigma_z: float = 2.0
 
     @staticmethod
-    def from_vehicles(v: DatasetVehicles, *, sigma_az_deg: float = 2.0, sigma_z_m: float = 2.0) -> "PositionPrior | None":
+    def from_vehicles(
+        v: DatasetVehicles, *, sigma_az_deg: float = 2.0, sigma_z_m: float = 2.0
+    ) -> "PositionPrior | None":
         if not len(v):
             return None
         o = np.argsort(v.azimuth, kind="stable")
@@ -62,9 +64,18 @@ def _column(P2, x: float, z: float) -> float:
     return float(fx * (x + t2x) / (z + t2z) + cx)
 
 
-def draw_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg: PlacementConfig, *,
-                   rng: np.random.Generator, heading: MeshHeadings | None = None, heading_source: str | None = None,
-                   position: PositionPrior | None = None) -> Placement:
+def draw_placement(
+    mesh: MeshChoice,
+    ground: GroundPlane,
+    P2,
+    image_size,
+    cfg: PlacementConfig,
+    *,
+    rng: np.random.Generator,
+    heading: MeshHeadings | None = None,
+    heading_source: str | None = None,
+    position: PositionPrior | None = None,
+) -> Placement:
     """One try (see the module docstring). ``heading``: the mesh's prior headings in this
     frame (``HeadingPrior.for_mesh``) or None; ``position``: the labels placement prior or None."""
     if heading is None and position is None:

@@ -170,8 +170,10 @@ class MeshChoice:
             return np.array([l, h, w]), np.zeros(3)
         lo, hi = np.asarray(self.bounds, dtype=np.float64)
         zlo, zhi = (lo[2], hi[2]) if self.body_z is None else self.body_z
-        return (np.array([hi[0] - lo[0], hi[1] - lo[1], zhi - zlo]),
-                np.array([(lo[0] + hi[0]) / 2, hi[1], (zlo + zhi) / 2]))
+        return (
+            np.array([hi[0] - lo[0], hi[1] - lo[1], zhi - zlo]),
+            np.array([(lo[0] + hi[0]) / 2, hi[1], (zlo + zhi) / 2]),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,10 +204,13 @@ class Placement:
         return {
             "heading_target": None if self.heading_target is None else round(float(self.heading_target), 4),
             "heading_source": self.heading_source,
-            "mesh": self.mesh.file, "mesh_index": self.mesh.index if self.mesh.record is None else self.mesh.record,
+            "mesh": self.mesh.file,
+            "mesh_index": self.mesh.index if self.mesh.record is None else self.mesh.record,
             "box": [round(float(v), 2) for v in self.box],
-            "alpha": round(float(self.alpha), 2), "alpha_source": round(float(self.mesh.alpha), 6),
-            "perturb_deg": round(float(self.perturb_deg), 4), "column_px": round(float(self.column_px), 3),
+            "alpha": round(float(self.alpha), 2),
+            "alpha_source": round(float(self.mesh.alpha), 6),
+            "perturb_deg": round(float(self.perturb_deg), 4),
+            "column_px": round(float(self.column_px), 3),
             "scale_lhw": [round(float(v), 6) for v in self.scale],
             "T_cam_from_obj": [[round(float(v), 6) for v in row] for row in self.T_cam_from_obj[:3]],
         }
@@ -217,8 +222,18 @@ def _r2(v) -> np.ndarray:
     return np.array([float(f"{x:.2f}") for x in np.atleast_1d(v)])
 
 
-def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: GroundPlane, P2, image_size,
-                   *, perturb_deg: float = 0.0, column_px: float = float("nan")) -> Placement:
+def make_placement(
+    mesh: MeshChoice,
+    x: float,
+    z: float,
+    alpha: float,
+    ground: GroundPlane,
+    P2,
+    image_size,
+    *,
+    perturb_deg: float = 0.0,
+    column_px: float = float("nan"),
+) -> Placement:
     """The placement of ``mesh`` with its bottom centre on the road at ``(x, z)`` and allocentric yaw ``alpha``.
 
     Everything is rounded to label precision first (see the module docstring).
@@ -239,8 +254,9 @@ def make_placement(mesh: MeshChoice, x: float, z: float, alpha: float, ground: G
     return Placement(mesh, box, alpha_r, float(perturb_deg), float(column_px), T, scale, b2d, float(trunc))
 
 
-def sample_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg: PlacementConfig,
-                     *, rng: np.random.Generator) -> Placement:
+def sample_placement(
+    mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg: PlacementConfig, *, rng: np.random.Generator
+) -> Placement:
     """One random try (see the module docstring). Draws exactly three numbers from ``rng``."""
     W, _ = image_size
     near, far = mesh.nearest_depth(cfg), cfg.depth_range[1]
@@ -255,8 +271,9 @@ def sample_placement(mesh: MeshChoice, ground: GroundPlane, P2, image_size, cfg:
     t2x = (P2[0, 3] - cx * t2z) / fx
     x = float((u - cx) * (z + t2z) / fx - t2x)
     perturb = d * cfg.max_perturb_deg
-    return make_placement(mesh, x, z, mesh.alpha + np.radians(perturb), ground, P2, image_size,
-                          perturb_deg=perturb, column_px=u)
+    return make_placement(
+        mesh, x, z, mesh.alpha + np.radians(perturb), ground, P2, image_size, perturb_deg=perturb, column_px=u
+    )
 
 
 def _grow(boxes, m):
@@ -265,8 +282,20 @@ def _grow(boxes, m):
     return b
 
 
-def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: list[Placement], points_rect,
-                    occluders, P2, image_size, cfg: PlacementConfig, support=None, road_mask=None) -> str:
+def check_placement(
+    p: Placement,
+    *,
+    labelled_boxes,
+    labelled_box2d,
+    placed: list[Placement],
+    points_rect,
+    occluders,
+    P2,
+    image_size,
+    cfg: PlacementConfig,
+    support=None,
+    road_mask=None,
+) -> str:
     """Why ``p`` is rejected (a short reason for the manifest), or ``""`` when it passes.
 
     Parameters
@@ -284,8 +313,10 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     if not lo <= p.box[2] <= hi:
         return f"depth {p.box[2]:.2f} m outside [{lo:g}, {hi:g}]"
     if p.box[2] < p.mesh.nearest_depth(cfg) - 0.005 - 1e-9:  # (the box stores z to 0.01 m)
-        return (f"texture magnified {p.mesh.source_depth / p.box[2]:.1f}x > {cfg.max_magnification:g}x "
-                f"(source depth {p.mesh.source_depth:.1f} m)")
+        return (
+            f"texture magnified {p.mesh.source_depth / p.box[2]:.1f}x > {cfg.max_magnification:g}x "
+            f"(source depth {p.mesh.source_depth:.1f} m)"
+        )
     if np.isnan(p.box2d).any() or p.truncation > cfg.max_truncation:
         return f"truncated {p.truncation:.2f} > {cfg.max_truncation:g}"
     if p.box2d[3] - p.box2d[1] < cfg.min_height_px:
@@ -302,8 +333,9 @@ def check_placement(p: Placement, *, labelled_boxes, labelled_box2d, placed: lis
     _, corner_depth = project(box_to_corners(p.box), P2)
     near = float(corner_depth.min())
     if cfg.occlusion == "avoid":
-        others = [(f"labelled object {k}", b) for k, b in enumerate(np.atleast_2d(labelled_box2d))] + \
-                 [(f"new car {k}", q.box2d) for k, q in enumerate(placed)]
+        others = [(f"labelled object {k}", b) for k, b in enumerate(np.atleast_2d(labelled_box2d))] + [
+            (f"new car {k}", q.box2d) for k, q in enumerate(placed)
+        ]
         for name, b in others:
             if len(b) == 4 and np.isfinite(b).all() and iou_2d(p.box2d[None], np.asarray(b)[None])[0, 0] > 0:
                 return f"avoid: 2D box meets {name}"
@@ -406,8 +438,13 @@ def _bev_overlap(mine, others) -> int:
     return int(np.argmax(ov)) if (ov > 0).any() else -1
 
 
-def sort_points(points_rect, cfg: "PlacementConfig | None" = None, *, ground: GroundPlane | None = None,
-                max_radius_m: float | None = None) -> np.ndarray:
+def sort_points(
+    points_rect,
+    cfg: "PlacementConfig | None" = None,
+    *,
+    ground: GroundPlane | None = None,
+    max_radius_m: float | None = None,
+) -> np.ndarray:
     """The points a placed car could contain, sorted by x: the form :func:`check_placement`
     reads fastest (computed once per frame).
 
@@ -455,4 +492,4 @@ def _scene_occluded_fraction(p: Placement, near: float, occluders) -> float:
     x2, y2 = int(min(W - 1, np.floor(p.box2d[2]))), int(min(H - 1, np.floor(p.box2d[3])))
     if x2 < x1 or y2 < y1:
         return 0.0
-    return float((occluders[y1:y2 + 1, x1:x2 + 1] < near - 0.3).mean())
+    return float((occluders[y1 : y2 + 1, x1 : x2 + 1] < near - 0.3).mean())

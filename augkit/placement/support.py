@@ -62,8 +62,23 @@ class SupportConfig:
     """Smallest share of the footprint's sample points that must be observed (not shadowed)."""
     sample_grid: tuple[int, int] = (5, 3)
     """Footprint samples along the length and the width."""
-    ring_edges_m: tuple[float, ...] = (3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 16.0, 19.0, 23.0, 27.0, 32.0, 38.0, 45.0,
-                                       55.0, 70.0)
+    ring_edges_m: tuple[float, ...] = (
+        3.0,
+        5.0,
+        7.0,
+        9.0,
+        11.0,
+        13.0,
+        16.0,
+        19.0,
+        23.0,
+        27.0,
+        32.0,
+        38.0,
+        45.0,
+        55.0,
+        70.0,
+    )
     """Range rings (m from the scanner) for the expected road-return density."""
     sector_deg: float = 2.0
     """Azimuth sectors of the density estimate, degrees; only those inside the image's field of view."""
@@ -127,8 +142,15 @@ class SupportMap:
     cfg : thresholds.
     """
 
-    def __init__(self, points_rect, ground: GroundPlane, origin_rect, fov_deg: tuple[float, float],
-                 cfg: SupportConfig = SupportConfig(), labelled_boxes=None):
+    def __init__(
+        self,
+        points_rect,
+        ground: GroundPlane,
+        origin_rect,
+        fov_deg: tuple[float, float],
+        cfg: SupportConfig = SupportConfig(),
+        labelled_boxes=None,
+    ):
         self.cfg = cfg
         o = np.asarray(origin_rect, dtype=np.float64)
         self.origin = (float(o[0]), float(o[2]))
@@ -267,16 +289,24 @@ class SupportMap:
         area = (b[5] + 2 * cfg.grow_m) * (b[4] + 2 * cfg.grow_m)
         exp = float(self.expected_density(r)) * area * (1.0 - hid)
         measurable = exp > 0 and hid <= 0.75
-        return {"observed": round(1.0 - float(sh.mean()), 4), "first_obstacle_m": None if first is None else round(first, 2),
-                "behind_object": round(hid, 4), "ground_returns": n, "expected": round(exp, 2),
-                "support": round(n / exp, 4) if measurable else None, "range_m": round(r, 2)}
+        return {
+            "observed": round(1.0 - float(sh.mean()), 4),
+            "first_obstacle_m": None if first is None else round(first, 2),
+            "behind_object": round(hid, 4),
+            "ground_returns": n,
+            "expected": round(exp, 2),
+            "support": round(n / exp, 4) if measurable else None,
+            "range_m": round(r, 2),
+        }
 
     def reason(self, figures: dict) -> str:
         """Why a footprint with these :meth:`evaluate` figures is rejected, or ``""``."""
         cfg = self.cfg
         if figures["observed"] < cfg.min_observed:
-            return (f"behind an obstacle: {1 - figures['observed']:.0%} of the footprint lies beyond the first "
-                    f"return at {figures['first_obstacle_m']:.1f} m")
+            return (
+                f"behind an obstacle: {1 - figures['observed']:.0%} of the footprint lies beyond the first "
+                f"return at {figures['first_obstacle_m']:.1f} m"
+            )
         s = figures["support"]
         if s is None:
             if figures["behind_object"] > 0.75:  # hidden by labelled objects: the exact tests decide
@@ -285,15 +315,21 @@ class SupportMap:
         if s < cfg.min_support:
             p = poisson_cdf(figures["ground_returns"], figures["expected"])
             if p < cfg.min_p_value:
-                return (f"ground support {s:.2f} < {cfg.min_support:g} ({figures['ground_returns']} road returns, "
-                        f"{figures['expected']:.1f} expected at {figures['range_m']:.0f} m; P = {p:.2g})")
+                return (
+                    f"ground support {s:.2f} < {cfg.min_support:g} ({figures['ground_returns']} road returns, "
+                    f"{figures['expected']:.1f} expected at {figures['range_m']:.0f} m; P = {p:.2g})"
+                )
         return ""
 
     def summary(self) -> dict:
         """Frame-level figures for the manifest."""
-        return {"road_returns": self.n_ground,
-                "ring_density_per_m2": [[round(float(c), 2), None if not np.isfinite(d) else round(float(d), 3)]
-                                        for c, d in zip(self.ring_centres, self.ring_density)]}
+        return {
+            "road_returns": self.n_ground,
+            "ring_density_per_m2": [
+                [round(float(c), 2), None if not np.isfinite(d) else round(float(d), 3)]
+                for c, d in zip(self.ring_centres, self.ring_density)
+            ],
+        }
 
 
 def poisson_cdf(n: int, mean: float) -> float:

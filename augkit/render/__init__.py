@@ -17,6 +17,6 @@ try:
 except Exception:  # reported with its install hint when a Renderer is made
     pass
 
-from augkit.render.renderer import RenderItem, RenderLayers, Renderer, T_from_box, get_renderer  # noqa: E402
+from augkit.render.renderer import Renderer, RenderItem, RenderLayers, T_from_box, get_renderer  # noqa: E402
 
 __all__ = ["Renderer", "RenderItem", "RenderLayers", "T_from_box", "get_renderer", "select_backend"]

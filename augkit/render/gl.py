@@ -56,7 +56,9 @@ def _egl_works() -> bool:
             idx = int(os.environ.get("EGL_DEVICE_ID", "0"))
             if idx >= n.value:
                 return False
-            gpd = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p)(get_platform_display)
+            gpd = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p)(
+                get_platform_display
+            )
             display = gpd(0x313F, devices[idx], None)  # EGL_PLATFORM_DEVICE_EXT
         else:
             display = egl.eglGetDisplay(None)
@@ -96,12 +98,14 @@ def select_backend() -> str:
     if chosen:
         if chosen not in _BACKENDS:
             raise MissingDependencyError(
-                f"PYOPENGL_PLATFORM={chosen!r} is not an offscreen backend; use egl or osmesa (or unset it)")
+                f"PYOPENGL_PLATFORM={chosen!r} is not an offscreen backend; use egl or osmesa (or unset it)"
+            )
         return chosen
     if "OpenGL" in sys.modules:
         raise MissingDependencyError(
             "OpenGL was imported before augkit.render chose a platform; import augkit.render first "
-            "or set PYOPENGL_PLATFORM=egl|osmesa")
+            "or set PYOPENGL_PLATFORM=egl|osmesa"
+        )
     for name, works in (("egl", _egl_works), ("osmesa", _osmesa_works)):
         if works():
             os.environ["PYOPENGL_PLATFORM"] = name
@@ -126,5 +130,6 @@ def import_pyrender():
     except ImportError as e:
         raise MissingDependencyError(
             f"pyrender does not import ({e}); install the render extra: pip install 'augkit[render]' "
-            f"(pyrender2 and PyOpenGL 3.1.10; `make setup` does it)") from e
+            f"(pyrender2 and PyOpenGL 3.1.10; `make setup` does it)"
+        ) from e
     return pyrender, backend

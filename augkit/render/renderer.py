@@ -127,7 +127,8 @@ class Renderer:
             other = "osmesa" if self.backend == "egl" else "egl"
             raise MissingDependencyError(
                 f"cannot create an offscreen OpenGL context with PYOPENGL_PLATFORM={self.backend} "
-                f"({type(e).__name__}: {e}); try PYOPENGL_PLATFORM={other}") from e
+                f"({type(e).__name__}: {e}); try PYOPENGL_PLATFORM={other}"
+            ) from e
         self.width, self.height = int(width), int(height)
         self.znear, self.zfar = float(znear), float(zfar)
         _install_fast_read(pr, self._offscreen)
@@ -227,8 +228,10 @@ class Renderer:
                                 prim.material.baseColorFactor = f
                 if not one_pass:
                     c, d = self._offscreen.render(self._scene, pr.RenderFlags.FLAT)
-                    seg = {n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
-                           for k, n in enumerate(nodes)}
+                    seg = {
+                        n: np.array([(k + 1) & 255, ((k + 1) >> 8) & 255, ((k + 1) >> 16) & 255], np.uint8)
+                        for k, n in enumerate(nodes)
+                    }
                     s, _ = self._offscreen.render(self._scene, pr.RenderFlags.SEG, seg)
                     s = s.astype(np.int32)
                     inst = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
@@ -238,9 +241,9 @@ class Renderer:
             for n in nodes:
                 n.mesh.is_visible = False
         c = np.where((inst > 0)[..., None], c, 0)
-        color[y0:y0 + ch, x0:x0 + cw] = c
-        depth[y0:y0 + ch, x0:x0 + cw] = d
-        instance[y0:y0 + ch, x0:x0 + cw] = inst
+        color[y0 : y0 + ch, x0 : x0 + cw] = c
+        depth[y0 : y0 + ch, x0 : x0 + cw] = d
+        instance[y0 : y0 + ch, x0 : x0 + cw] = inst
         self.last_passes = 1 if one_pass else 2
         out = RenderLayers(color, depth, instance, (slice(y0, y0 + ch), slice(x0, x0 + cw)))
         if self._use_cache:
@@ -332,7 +335,7 @@ class Renderer:
                     # the pixels a remaining item can cover (as _crop rounds its window)
                     x0, y0 = int(max(0, np.floor(bd[0][0]) - 1)) - c0, int(max(0, np.floor(bd[0][1]) - 1)) - r0
                     x1, y1 = int(min(W, np.ceil(bd[1][0]) + 2)) - c0, int(min(H, np.ceil(bd[1][1]) + 2)) - r0
-                    if dropped[max(0, y0):max(0, y1), max(0, x0):max(0, x1)].any():
+                    if dropped[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)].any():
                         return None
             color = np.zeros((H, W, 3), np.uint8)
             depth = np.zeros((H, W), np.float32)
@@ -353,9 +356,16 @@ class Renderer:
         # renders: make them read-only (free, where a copy of the window would cost a copy a render).
         for a in (layers.color, layers.depth, layers.instance):
             a.flags.writeable = False
-        self._recent.append(([(mesh, T.copy()) for (mesh, _), T in zip(items, poses)],
-                             np.array(P2, dtype=np.float64), (self.width, self.height), crop, layers))
-        del self._recent[:-self.RECENT]
+        self._recent.append(
+            (
+                [(mesh, T.copy()) for (mesh, _), T in zip(items, poses)],
+                np.array(P2, dtype=np.float64),
+                (self.width, self.height),
+                crop,
+                layers,
+            )
+        )
+        del self._recent[: -self.RECENT]
 
     def close(self) -> None:
         """Free the GL context (also done when the process ends)."""
@@ -381,8 +391,9 @@ class Renderer:
 
     def _set_camera(self, K: np.ndarray, t2: np.ndarray, x0: int = 0, y0: int = 0) -> None:
         pr = self._pyrender
-        cam = pr.IntrinsicsCamera(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5 - x0, cy=K[1, 2] + 0.5 - y0,
-                                  znear=self.znear, zfar=self.zfar)
+        cam = pr.IntrinsicsCamera(
+            fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5 - x0, cy=K[1, 2] + 0.5 - y0, znear=self.znear, zfar=self.zfar
+        )
         pose = np.diag([1.0, -1.0, -1.0, 1.0])
         pose[:3, 3] = -t2  # camera 2's centre in the rectified camera-0 frame
         if self._cam_node is not None:
@@ -411,7 +422,9 @@ class Renderer:
                 mat.baseColorFactor = np.ones(4)
                 src = getattr(mat.baseColorTexture, "source", None)
                 if src is not None and np.asarray(src).ndim == 3 and np.asarray(src).shape[2] == 4:
-                    opaque &= bool((np.asarray(src)[..., 3] == 255).all()) if np.asarray(src).dtype == np.uint8 else False
+                    opaque &= (
+                        bool((np.asarray(src)[..., 3] == 255).all()) if np.asarray(src).dtype == np.uint8 else False
+                    )
             if prim.color_0 is not None and prim.color_0.shape[1] == 4:
                 a = prim.color_0[:, 3]
                 opaque &= bool((a >= (1.0 if a.dtype.kind == "f" else 255)).all())

@@ -56,14 +56,18 @@ class AssetRecord:
 
     def __post_init__(self):
         if self.car_class not in CAR_CLASSES:
-            raise ShapeSpaceError(f"asset {self.name!r}: car_class must be one of {list(CAR_CLASSES)}, got {self.car_class!r}")
+            raise ShapeSpaceError(
+                f"asset {self.name!r}: car_class must be one of {list(CAR_CLASSES)}, got {self.car_class!r}"
+            )
         dims = tuple(float(d) for d in self.dims_lhw)
         if len(dims) != 3 or not all(np.isfinite(dims)) or min(dims) <= 0:
             raise ShapeSpaceError(f"asset {self.name!r}: dims_lhw must be 3 positive metres, got {self.dims_lhw!r}")
         object.__setattr__(self, "dims_lhw", dims)
         wm = dims[2] if self.width_mirrors is None else float(self.width_mirrors)
         if not (np.isfinite(wm) and wm >= dims[2] - 1e-6):
-            raise ShapeSpaceError(f"asset {self.name!r}: width_mirrors must be >= the body width {dims[2]}, got {self.width_mirrors!r}")
+            raise ShapeSpaceError(
+                f"asset {self.name!r}: width_mirrors must be >= the body width {dims[2]}, got {self.width_mirrors!r}"
+            )
         object.__setattr__(self, "width_mirrors", wm)
         parse_frame(self.units, self.up_axis, self.length_axis, self.forward_sign)
 

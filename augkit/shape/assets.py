@@ -88,8 +88,20 @@ QUATERNIUS_DIR = resources.quaternius_dir()
 QUATERNIUS_MANIFEST = QUATERNIUS_DIR / "manifest.csv"
 
 MANIFEST_COLUMNS = (
-    "name", "source", "licence", "car_class", "length_m", "height_m", "width_m", "width_mirrors_m",
-    "path", "units", "up_axis", "length_axis", "forward_sign", "notes",
+    "name",
+    "source",
+    "licence",
+    "car_class",
+    "length_m",
+    "height_m",
+    "width_m",
+    "width_mirrors_m",
+    "path",
+    "units",
+    "up_axis",
+    "length_axis",
+    "forward_sign",
+    "notes",
 )
 
 #: The header before ``width_mirrors_m`` existed; still read (the mirror width is then ``width_m``).
@@ -162,9 +174,18 @@ def read_manifest(path: str | os.PathLike) -> list[AssetRecord]:
             raise ShapeSpaceError(f"{path}:{line}: empty path")
         try:
             rec = AssetRecord(
-                name=v["name"], source=v["source"], licence=v["licence"], car_class=v["car_class"],
-                dims_lhw=tuple(dims), width_mirrors=width_mirrors, path=v["path"], notes=v["notes"], units=v["units"],
-                up_axis=v["up_axis"], length_axis=v["length_axis"], forward_sign=int(v["forward_sign"]),
+                name=v["name"],
+                source=v["source"],
+                licence=v["licence"],
+                car_class=v["car_class"],
+                dims_lhw=tuple(dims),
+                width_mirrors=width_mirrors,
+                path=v["path"],
+                notes=v["notes"],
+                units=v["units"],
+                up_axis=v["up_axis"],
+                length_axis=v["length_axis"],
+                forward_sign=int(v["forward_sign"]),
             )
         except ShapeSpaceError as e:
             raise ShapeSpaceError(f"{path}:{line}: {e}") from None
@@ -184,8 +205,24 @@ def write_manifest(records: list[AssetRecord], path: str | os.PathLike) -> None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(MANIFEST_COLUMNS)
     for r in records:
-        w.writerow([r.name, r.source, r.licence, r.car_class, repr(r.dims_lhw[0]), repr(r.dims_lhw[1]),
-                    repr(r.dims_lhw[2]), repr(r.width_mirrors), r.path, r.units, r.up_axis, r.length_axis, f"{r.forward_sign:+d}", r.notes])
+        w.writerow(
+            [
+                r.name,
+                r.source,
+                r.licence,
+                r.car_class,
+                repr(r.dims_lhw[0]),
+                repr(r.dims_lhw[1]),
+                repr(r.dims_lhw[2]),
+                repr(r.width_mirrors),
+                r.path,
+                r.units,
+                r.up_axis,
+                r.length_axis,
+                f"{r.forward_sign:+d}",
+                r.notes,
+            ]
+        )
     atomic_write_text(path, buf.getvalue())
 
 
@@ -377,16 +414,22 @@ def apolloscape_manifest(folder: str | os.PathLike | None = None) -> list[AssetR
             rel = os.path.relpath(p, REPO_ROOT)
         except ValueError:
             rel = str(p)
-        out.append(AssetRecord(
-            name="apollo_" + re.sub(r"[^A-Za-z0-9_.\-]", "_", p.stem),
-            source="ApolloScape / ApolloCar3D car_models_json (Baidu)",
-            licence="UNCLEAR: non-commercial research only; never redistribute",
-            car_class=_class_from_type(mesh.metadata["car_type"], float(ext[0])),
-            dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(float(ext[2]), 4)),
-            width_mirrors=round(width_mirrors, 4),
-            path=rel, notes=f"car_type={mesh.metadata['car_type']}",
-            units="m", up_axis="-y", length_axis="z", forward_sign=1,
-        ))
+        out.append(
+            AssetRecord(
+                name="apollo_" + re.sub(r"[^A-Za-z0-9_.\-]", "_", p.stem),
+                source="ApolloScape / ApolloCar3D car_models_json (Baidu)",
+                licence="UNCLEAR: non-commercial research only; never redistribute",
+                car_class=_class_from_type(mesh.metadata["car_type"], float(ext[0])),
+                dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(float(ext[2]), 4)),
+                width_mirrors=round(width_mirrors, 4),
+                path=rel,
+                notes=f"car_type={mesh.metadata['car_type']}",
+                units="m",
+                up_axis="-y",
+                length_axis="z",
+                forward_sign=1,
+            )
+        )
     return out
 
 
@@ -430,11 +473,18 @@ def load_asset(record: AssetRecord, root: str | os.PathLike | None = None) -> tr
     if m:
         return parametric_asset(m.group(1), int(m.group(2)), int(m.group(3)))[1]
     if record.path.startswith("parametric:"):
-        raise ShapeSpaceError(f"asset {record.name!r}: bad parametric path {record.path!r}, expected parametric:<class>/<i>?seed=<s>")
+        raise ShapeSpaceError(
+            f"asset {record.name!r}: bad parametric path {record.path!r}, expected parametric:<class>/<i>?seed=<s>"
+        )
     p = resources.resolve_bundled(record.path) if root is None else Path(root) / record.path
     if p.suffix.lower() == ".json":
         mesh = load_apolloscape_json(p)
     else:
-        mesh = load_mesh(p, units=record.units, up_axis=record.up_axis, length_axis=record.length_axis,
-                         forward_sign=record.forward_sign)
+        mesh = load_mesh(
+            p,
+            units=record.units,
+            up_axis=record.up_axis,
+            length_axis=record.length_axis,
+            forward_sign=record.forward_sign,
+        )
     return body_box(mesh)[0]

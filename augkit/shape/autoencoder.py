@@ -89,8 +89,10 @@ class Decoder(nn.Module):
             if kind == "deconv" or n == len(rev) - 2:
                 layers.append(nn.ConvTranspose3d(c_in, c_out, kernel_size=4, stride=2, padding=1))
             else:
-                layers += [nn.Upsample(scale_factor=2, mode="trilinear", align_corners=False),
-                           nn.Conv3d(c_in, c_out, kernel_size=3, padding=1)]
+                layers += [
+                    nn.Upsample(scale_factor=2, mode="trilinear", align_corners=False),
+                    nn.Conv3d(c_in, c_out, kernel_size=3, padding=1),
+                ]
             if n < len(rev) - 2:
                 layers.append(nn.LeakyReLU(0.2))
         self.deconv = nn.Sequential(*layers)
@@ -132,8 +134,13 @@ def total_variation(tsdf: torch.Tensor) -> torch.Tensor:
     )
 
 
-def tsdf_loss(encoder: Encoder, decoder: Decoder, phi: torch.Tensor, cfg: AutoencoderConfig,
-              sample_weight: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+def tsdf_loss(
+    encoder: Encoder,
+    decoder: Decoder,
+    phi: torch.Tensor,
+    cfg: AutoencoderConfig,
+    sample_weight: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, dict]:
     """The loss of the module docstring on a (B, 1, X, Y, Z) batch; returns (loss, its terms as floats).
 
     The L1 term is weighted ``1 + w_band`` inside the truncation band and 1 outside (normalised
@@ -180,8 +187,14 @@ class TrainedAutoencoder:
     """Reconstruction / norm / TV terms of the last step."""
 
 
-def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderConfig(), *, seed: int,
-                      progress: bool = True, weights: np.ndarray | None = None) -> TrainedAutoencoder:
+def train_autoencoder(
+    tsdfs: np.ndarray,
+    cfg: AutoencoderConfig = AutoencoderConfig(),
+    *,
+    seed: int,
+    progress: bool = True,
+    weights: np.ndarray | None = None,
+) -> TrainedAutoencoder:
     """Train E and D on TSDFs; same seed, config and torch build -> identical weights (bytes).
 
     Parameters
@@ -228,7 +241,7 @@ def train_autoencoder(tsdfs: np.ndarray, cfg: AutoencoderConfig = AutoencoderCon
         for step in bar:
             if pos + bs > n:
                 perm, pos = torch.randperm(n, generator=gen), 0
-            idx = perm[pos:pos + bs]
+            idx = perm[pos : pos + bs]
             pos += bs
             loss, terms = tsdf_loss(encoder, decoder, data[idx], cfg, None if sw is None else sw[idx])
             opt.zero_grad(set_to_none=True)
@@ -257,13 +270,14 @@ def decode(decoder: Decoder, latents: np.ndarray, threads: int = 2, batch: int =
     out = []
     with deterministic_torch(threads), torch.no_grad():
         for s in range(0, len(latents), batch):
-            z = project_to_sphere(torch.from_numpy(latents[s:s + batch]))
+            z = project_to_sphere(torch.from_numpy(latents[s : s + batch]))
             out.append(decoder(z)[:, 0].numpy())
     return np.concatenate(out, axis=0)
 
 
-def fit_latents(decoder: Decoder, tsdfs: np.ndarray, init: np.ndarray, steps: int = 100, lr: float = 0.05,
-                threads: int = 2) -> np.ndarray:
+def fit_latents(
+    decoder: Decoder, tsdfs: np.ndarray, init: np.ndarray, steps: int = 100, lr: float = 0.05, threads: int = 2
+) -> np.ndarray:
     """Refine latents by gradient descent on ``mean|D(z / |z|) - phi|`` with the decoder frozen.
 
     The analysis-by-synthesis counterpart of :func:`encode` (ROI-10D labels KITTI cars by a
@@ -303,7 +317,7 @@ def state_to_arrays(module: nn.Module, prefix: str) -> dict[str, np.ndarray]:
 
 def arrays_to_state(module: nn.Module, arrays: dict[str, np.ndarray], prefix: str) -> nn.Module:
     """Load weights written by :func:`state_to_arrays` into ``module``; raise KeyError/ValueError on mismatch."""
-    state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
+    state = {k[len(prefix) :]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
     module.load_state_dict(state, strict=True)
     module.eval()
     return module

@@ -69,8 +69,14 @@ def geodesic_cost(m: np.ndarray, points: np.ndarray, weights=None) -> float:
     return float(w @ np.arccos(np.clip(x @ (m / np.linalg.norm(m)), -1.0, 1.0)))
 
 
-def weiszfeld_sphere(points: np.ndarray, weights=None, *, method: Literal["riemannian", "extrinsic"] = "riemannian",
-                     max_iter: int = 1000, tol: float = 1e-12) -> np.ndarray:
+def weiszfeld_sphere(
+    points: np.ndarray,
+    weights=None,
+    *,
+    method: Literal["riemannian", "extrinsic"] = "riemannian",
+    max_iter: int = 1000,
+    tol: float = 1e-12,
+) -> np.ndarray:
     """Geometric median of unit vectors on the sphere (see the module docstring for ``method``).
 
     Parameters

@@ -184,8 +184,13 @@ def ground_contact(mesh, dims_lhw, *, touch: float = 0.02, wheel_touch: float = 
     wheels = int(sum(q <= wheel_touch for q in quad))
     mid = (np.abs(x) < 0.15 * l) & (np.abs(z) < 0.3 * w)
     clearance = float(height[mid].min()) if mid.any() else float(h)
-    return {"gap_m": gap, "quadrant_low_m": quad, "wheels": wheels, "clearance_m": clearance,
-            "standing": bool(gap <= touch and wheels == 4 and clearance > 2 * wheel_touch)}
+    return {
+        "gap_m": gap,
+        "quadrant_low_m": quad,
+        "wheels": wheels,
+        "clearance_m": clearance,
+        "standing": bool(gap <= touch and wheels == 4 and clearance > 2 * wheel_touch),
+    }
 
 
 def mesh_silhouette(mesh, box: np.ndarray, P2: np.ndarray, image_size) -> np.ndarray:

@@ -125,8 +125,9 @@ class CarParams:
         return cls(**{k: (bool(v) if k == "hatch" else float(v)) for k, v in values.items()})
 
 
-def _ring_half(hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb=0.04, rt=0.06, shoulder=1.0, y_mid=None,
-               ramp=0.03):
+def _ring_half(
+    hw, hw_top, y_bot, y_bot_out, z_in, y_belt, y_top, crown, rb=0.04, rt=0.06, shoulder=1.0, y_mid=None, ramp=0.03
+):
     """(P, 2) (z, y_up) points of the right half of one cross-section, bottom centre to top centre."""
     n = _RING
     pts = [np.stack([np.linspace(0.0, z_in, n["bottom"] + 1), np.full(n["bottom"] + 1, y_bot)], 1)]
@@ -165,10 +166,28 @@ def _profiles(p: CarParams):
     x_roof_r = x_roof_f - roof_frac * L
     x_deck_f = x_roof_r - p.rear_window_frac * L
     deck_h = p.deck_height_frac * H
-    xs = [-L / 2, -L / 2 + 0.5 * p.deck_frac * L, x_deck_f, x_roof_r, 0.5 * (x_roof_r + x_roof_f), x_roof_f,
-          x_cowl, L / 2 - 0.06 * L, L / 2]
-    ys = [p.tail_height_frac * H, deck_h - 0.01, deck_h, H - 0.015, H, H - 0.015,
-          p.cowl_height_frac * H, p.hood_front_height_frac * H, p.nose_height_frac * H]
+    xs = [
+        -L / 2,
+        -L / 2 + 0.5 * p.deck_frac * L,
+        x_deck_f,
+        x_roof_r,
+        0.5 * (x_roof_r + x_roof_f),
+        x_roof_f,
+        x_cowl,
+        L / 2 - 0.06 * L,
+        L / 2,
+    ]
+    ys = [
+        p.tail_height_frac * H,
+        deck_h - 0.01,
+        deck_h,
+        H - 0.015,
+        H,
+        H - 0.015,
+        p.cowl_height_frac * H,
+        p.hood_front_height_frac * H,
+        p.nose_height_frac * H,
+    ]
     # Piecewise linear (straight windscreen, roof, glass lines), corners rounded by a short
     # Gaussian (sigma 6 cm): PCHIP would flatten the glass into S-curves.
     fine = np.linspace(-L / 2, L / 2, int(np.ceil(L / 0.005)) + 1)
@@ -180,8 +199,7 @@ def _profiles(p: CarParams):
     c = p.ground_clearance
     # Rear bumper's lower edge 12 cm above the sills, the front one level with them; the
     # underbody rises 3 cm at the axles (matched to the mean occupancy of real CAD cars).
-    bottom = PchipInterpolator([-L / 2, x_rw, 0.5 * (x_rw + x_fw), x_fw, L / 2],
-                               [c + 0.12, c + 0.03, c, c + 0.03, c])
+    bottom = PchipInterpolator([-L / 2, x_rw, 0.5 * (x_rw + x_fw), x_fw, L / 2], [c + 0.12, c + 0.03, c, c + 0.03, c])
     return top, bottom, x_fw, x_rw
 
 
@@ -216,8 +234,7 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     flare_sigma = R + 0.135
 
     def plan(x):
-        xi = 2.0 * x / L
-        end = 1.0 - (1.0 - p.plan_front_frac) * xi ** 3 if xi > 0 else 1.0 - (1.0 - p.plan_end_frac) * abs(xi) ** 5
+        end = 1.0 - (1.0 - p.plan_front_frac) * xi**3 if xi > 0 else 1.0 - (1.0 - p.plan_end_frac) * abs(xi) ** 5
         flare = max(np.exp(-0.5 * ((x - xw) / flare_sigma) ** 2) for xw in (x_rw, x_fw))
         return end * (p.door_width_frac + (1.0 - p.door_width_frac) * flare)
 
@@ -261,7 +278,8 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
                 if limit < 2 * R + 0.01:
                     raise ShapeSpaceError(
                         f"wheel arch at x={x:.3f} m does not fit under the beltline ({y_belt:.3f} m) "
-                        f"for wheel radius {R:.3f} m: {p}")
+                        f"for wheel radius {R:.3f} m: {p}"
+                    )
                 y_bot_out = max(y_bot, min(arch, limit))
         z_in = hw - inset - p.tire_width - 0.036  # tyre inner face 6 mm past the arch ramp
         if y_belt - (y_bot_out + rb) < 0.02 or z_in <= 0.05 or hw_top - rt <= 0.05:
@@ -315,9 +333,10 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     mesh = trimesh.util.concatenate(parts)
     lo, hi = mesh.bounds
     mesh.apply_translation([-0.5 * (lo[0] + hi[0]), -hi[1], -0.5 * (lo[2] + hi[2])])
-    mesh.metadata["body_width"] = float(np.ptp(np.concatenate([q.vertices[:, 2] for q in parts if all(q is not m for m in mirrors)])))
+    mesh.metadata["body_width"] = float(
+        np.ptp(np.concatenate([q.vertices[:, 2] for q in parts if all(q is not m for m in mirrors)]))
+    )
     return mesh
-
 
 
 def load_family_spec(path: str | Path = SPEC_PATH) -> dict[str, dict[str, Any]]:
@@ -351,17 +370,25 @@ def load_family_spec(path: str | Path = SPEC_PATH) -> dict[str, dict[str, Any]]:
             raise ShapeSpaceError(f"{path}: unknown class {cls!r}; valid: {list(CAR_CLASSES)}")
         bad = sorted(set(block) - {"hatch_probability", "ranges", "trunk", "hatch"})
         if bad:
-            raise ShapeSpaceError(f"{path}: class {cls}: unknown key(s) {bad}; valid: ['hatch', 'hatch_probability', 'ranges', 'trunk']")
+            raise ShapeSpaceError(
+                f"{path}: class {cls}: unknown key(s) {bad}; valid: ['hatch', 'hatch_probability', 'ranges', 'trunk']"
+            )
         parsed = {"hatch_probability": float(block.get("hatch_probability", 0.0))}
         for key in ("ranges", "trunk", "hatch"):
             rng_block = block.get(key, {})
             bad = sorted(set(rng_block) - valid_params)
             if bad:
-                raise ShapeSpaceError(f"{path}: class {cls}.{key}: unknown parameter(s) {bad}; valid: {sorted(valid_params)}")
+                raise ShapeSpaceError(
+                    f"{path}: class {cls}.{key}: unknown parameter(s) {bad}; valid: {sorted(valid_params)}"
+                )
             parsed[key] = {}
             for name, r in rng_block.items():
-                if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) for v in r) and r[0] <= r[1]):
-                    raise ShapeSpaceError(f"{path}: class {cls}.{key}.{name}: expected [low, high] with low <= high, got {r!r}")
+                if not (
+                    isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) for v in r) and r[0] <= r[1]
+                ):
+                    raise ShapeSpaceError(
+                        f"{path}: class {cls}.{key}.{name}: expected [low, high] with low <= high, got {r!r}"
+                    )
                 parsed[key][name] = (float(r[0]), float(r[1]))
         missing = sorted(valid_params - set(parsed["ranges"]))
         if missing:
@@ -435,6 +462,7 @@ def parametric_asset(car_class: str, index: int, seed: int = 0, *, spec=None, ci
         dims_lhw=(round(float(ext[0]), 4), round(float(ext[1]), 4), round(w_body, 4)),
         width_mirrors=round(float(ext[2]), 4),
         path=f"parametric:{car_class}/{index}?seed={seed}",
-        notes=("hatchback" if params.hatch else "sedan/trunk") + f"; wheelbase {params.wheelbase_frac * params.length:.2f} m",
+        notes=("hatchback" if params.hatch else "sedan/trunk")
+        + f"; wheelbase {params.wheelbase_frac * params.length:.2f} m",
     )
     return rec, mesh

@@ -27,10 +27,20 @@ the bottom centre of its body box: :func:`augkit.shape.assets.body_box`), metres
 from __future__ import annotations
 
 import numpy as np
+
 from augkit.shape.mesh import sample_surface
 
-PROFILE_PARAMS = ("hood_frac", "windshield_frac", "rear_window_frac", "deck_frac", "nose_height_frac",
-                  "hood_front_height_frac", "cowl_height_frac", "deck_height_frac", "tail_height_frac")
+PROFILE_PARAMS = (
+    "hood_frac",
+    "windshield_frac",
+    "rear_window_frac",
+    "deck_frac",
+    "nose_height_frac",
+    "hood_front_height_frac",
+    "cowl_height_frac",
+    "deck_height_frac",
+    "tail_height_frac",
+)
 _LO = (0.12, 0.08, 0.04, 0.02, 0.25, 0.35, 0.5, 0.45, 0.3)
 _HI = (0.35, 0.25, 0.30, 0.25, 0.7, 0.8, 0.85, 0.95, 0.85)
 
@@ -65,15 +75,23 @@ def measure_car(mesh, dims_lhw, width_mirrors: float | None = None) -> dict[str,
         c = 0.5 * np.ptp(x[s])
         radii.append((c * c + h0 * h0) / (2 * h0))
     sill = (np.abs(x - 0.5 * (xfc + xrc)) < 0.15 * L) & (np.abs(z) > 0.4 * W)
-    out = {"wheelbase_frac": wb / L, "front_overhang_share": (L / 2 - xfc) / (L - wb),
-           "wheel_radius": float(np.mean(radii)), "ground_clearance": float(hgt[sill].min()) if sill.any() else np.nan}
+    out = {
+        "wheelbase_frac": wb / L,
+        "front_overhang_share": (L / 2 - xfc) / (L - wb),
+        "wheel_radius": float(np.mean(radii)),
+        "ground_clearance": float(hgt[sill].min()) if sill.any() else np.nan,
+    }
 
     pts = sample_surface(mesh, 40000, np.random.default_rng(0))
     sx, sh = pts[:, 0], -pts[:, 1]
     edges = np.linspace(-L / 2, L / 2, 61)
     xc = 0.5 * (edges[1:] + edges[:-1])
-    top = np.array([sh[(sx >= a) & (sx < b)].max() if ((sx >= a) & (sx < b)).any() else np.nan
-                    for a, b in zip(edges[:-1], edges[1:])])
+    top = np.array(
+        [
+            sh[(sx >= a) & (sx < b)].max() if ((sx >= a) & (sx < b)).any() else np.nan
+            for a, b in zip(edges[:-1], edges[1:])
+        ]
+    )
     ok = np.isfinite(top)
 
     def residual(p):
@@ -90,7 +108,7 @@ def measure_car(mesh, dims_lhw, width_mirrors: float | None = None) -> dict[str,
         if f.cost < best.cost:
             best = f
     out.update(zip(PROFILE_PARAMS, map(float, best.x)))
-    out["prof_rms"] = float(np.sqrt(np.mean(best.fun ** 2)))
+    out["prof_rms"] = float(np.sqrt(np.mean(best.fun**2)))
 
     roof = hgt > 0.93 * H
     out["tumblehome"] = float(np.ptp(z[roof]) / W)

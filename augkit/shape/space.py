@@ -158,10 +158,13 @@ class ShapeSpace:
 
         try:
             enc = ae.arrays_to_state(ae.Encoder(self.grid.shape, self.latent_dim), self.weights, "encoder/")
-            dec = ae.arrays_to_state(ae.Decoder(self.grid.shape, self.latent_dim, self.config.decoder), self.weights,
-                                     "decoder/")
+            dec = ae.arrays_to_state(
+                ae.Decoder(self.grid.shape, self.latent_dim, self.config.decoder), self.weights, "decoder/"
+            )
         except (KeyError, RuntimeError, ValueError) as e:
-            raise ShapeSpaceError(f"shape space weights do not fit its grid {self.grid.shape} / latent size: {e}") from e
+            raise ShapeSpaceError(
+                f"shape space weights do not fit its grid {self.grid.shape} / latent size: {e}"
+            ) from e
         return enc, dec
 
     def encode(self, tsdfs: np.ndarray) -> np.ndarray:
@@ -238,8 +241,11 @@ class ShapeSpace:
             "classes": np.array(self.classes, dtype=str),
             "dims_lhw": np.asarray(self.dims_lhw, dtype=np.float64),
             "latents": np.asarray(self.latents, dtype=np.float64),
-            "asset_weights": (np.ones(len(self.latents)) if self.asset_weights is None
-                              else np.asarray(self.asset_weights, dtype=np.float64)),
+            "asset_weights": (
+                np.ones(len(self.latents))
+                if self.asset_weights is None
+                else np.asarray(self.asset_weights, dtype=np.float64)
+            ),
             "median_names": np.array(list(self.medians), dtype=str),
             "median_latents": np.stack(list(self.medians.values())),
             **self.weights,
@@ -260,17 +266,36 @@ class ShapeSpace:
                 a = {k: z[k] for k in z.files}
         except Exception as e:  # zipfile / numpy raise many types for a corrupt file
             raise ShapeSpaceError(f"{path}: not a shape space .npz file ({type(e).__name__}: {e})") from e
-        required = ["format_version", "grid_shape", "grid_pad", "grid_truncation", "config_json", "names",
-                    "classes", "dims_lhw", "latents", "median_names", "median_latents"]
+        required = [
+            "format_version",
+            "grid_shape",
+            "grid_pad",
+            "grid_truncation",
+            "config_json",
+            "names",
+            "classes",
+            "dims_lhw",
+            "latents",
+            "median_names",
+            "median_latents",
+        ]
         missing = [k for k in required if k not in a]
         if missing:
             raise ShapeSpaceError(f"{path}: not a shape space file, missing {', '.join(missing)}")
         if int(a["format_version"]) != FORMAT_VERSION:
-            why = (" (version 1 spaces were trained on boxes that include the side mirrors, with a "
-                   "transposed-convolution decoder)") if int(a["format_version"]) == 1 else ""
-            raise ShapeSpaceError(f"{path}: shape space format version {int(a['format_version'])}, this augkit reads "
-                                  f"only version {FORMAT_VERSION}{why}; rebuild it with `augkit shape-space build` "
-                                  f"(the bundled one: `make shape-space`)")
+            why = (
+                (
+                    " (version 1 spaces were trained on boxes that include the side mirrors, with a "
+                    "transposed-convolution decoder)"
+                )
+                if int(a["format_version"]) == 1
+                else ""
+            )
+            raise ShapeSpaceError(
+                f"{path}: shape space format version {int(a['format_version'])}, this augkit reads "
+                f"only version {FORMAT_VERSION}{why}; rebuild it with `augkit shape-space build` "
+                f"(the bundled one: `make shape-space`)"
+            )
         try:
             grid = GridSpec(tuple(int(s) for s in a["grid_shape"]), float(a["grid_pad"]), float(a["grid_truncation"]))
             config = AutoencoderConfig(**json.loads(str(a["config_json"])))
@@ -288,12 +313,32 @@ class ShapeSpace:
         aw = a["asset_weights"].astype(np.float64) if "asset_weights" in a else np.ones(n)
         if aw.shape != (n,):
             raise ShapeSpaceError(f"{path}: asset_weights do not match {n} latents")
-        return cls(grid, config, tuple(map(str, a["names"])), tuple(map(str, a["classes"])),
-                   a["dims_lhw"].astype(np.float64), latents, medians, weights, meta, aw)
+        return cls(
+            grid,
+            config,
+            tuple(map(str, a["names"])),
+            tuple(map(str, a["classes"])),
+            a["dims_lhw"].astype(np.float64),
+            latents,
+            medians,
+            weights,
+            meta,
+            aw,
+        )
 
 
-def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg=None, *, seed: int = 0,
-                progress: bool = True, weights=None) -> ShapeSpace:
+def build_space(
+    tsdfs: np.ndarray,
+    names,
+    classes,
+    dims_lhw,
+    grid: GridSpec,
+    cfg=None,
+    *,
+    seed: int = 0,
+    progress: bool = True,
+    weights=None,
+) -> ShapeSpace:
     """Train the autoencoder on TSDFs and compute the latents and medians of the training assets.
 
     Parameters
@@ -328,8 +373,22 @@ def build_space(tsdfs: np.ndarray, names, classes, dims_lhw, grid: GridSpec, cfg
     trained = ae.train_autoencoder(tsdfs, cfg, seed=seed, progress=progress, weights=w)
     latents = ae.encode(trained.encoder, tsdfs, cfg.threads)
     weights_nn = {**ae.state_to_arrays(trained.encoder, "encoder/"), **ae.state_to_arrays(trained.decoder, "decoder/")}
-    meta = {"seed": seed, "n_assets": n, "final_loss": float(trained.losses[-1]),
-            "final_terms": trained.final_terms, "torch": torch.__version__}
-    return ShapeSpace(grid, cfg, tuple(map(str, names)), tuple(map(str, classes)),
-                      np.asarray(dims_lhw, dtype=np.float64), latents, class_medians(latents, classes, w), weights_nn,
-                      meta, w)
+    meta = {
+        "seed": seed,
+        "n_assets": n,
+        "final_loss": float(trained.losses[-1]),
+        "final_terms": trained.final_terms,
+        "torch": torch.__version__,
+    }
+    return ShapeSpace(
+        grid,
+        cfg,
+        tuple(map(str, names)),
+        tuple(map(str, classes)),
+        np.asarray(dims_lhw, dtype=np.float64),
+        latents,
+        class_medians(latents, classes, w),
+        weights_nn,
+        meta,
+        w,
+    )

@@ -420,7 +420,7 @@ def _refine_near_surface(inside, pts, dist, closest, maps):
     near, p, q, n = near[ok], p[ok], q[ok], n[ok] / ln[ok, None]
     D = 1.25 * maps.pixel
     both = ray_vote_occupancy(np.concatenate([q + D * n, q - D * n]), None, maps.pixel, maps=maps)
-    plus, minus = both[: len(near)], both[len(near):]
+    plus, minus = both[: len(near)], both[len(near) :]
     decided = plus != minus
     out = inside.copy()
     out[near[decided]] = plus[decided]
@@ -547,8 +547,9 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 256) 
         b = [t[1][k][None, :] - p[:, k, None] for k in range(3)]
         c = [t[2][k][None, :] - p[:, k, None] for k in range(3)]
         la, lb, lc = (np.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) for x in (a, b, c))
-        det = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
-               + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        det = (
+            a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2]) + a[2] * (b[0] * c[1] - b[1] * c[0])
+        )
         ab = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
         bc = b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
         ca = c[0] * a[0] + c[1] * a[1] + c[2] * a[2]
@@ -581,10 +582,12 @@ def parity_occupancy(mesh_canonical: trimesh.Trimesh, grid: GridSpec = GridSpec(
     count = np.zeros((X, Y, Z), dtype=np.int64)
     lo = tri[:, :, :2].min(axis=1)
     hi = tri[:, :, :2].max(axis=1)
-    i0 = np.searchsorted(xs, lo[:, 0]); i1 = np.searchsorted(xs, hi[:, 0], side="right")
-    j0 = np.searchsorted(ys, lo[:, 1]); j1 = np.searchsorted(ys, hi[:, 1], side="right")
+    i0 = np.searchsorted(xs, lo[:, 0])
+    i1 = np.searchsorted(xs, hi[:, 0], side="right")
+    j0 = np.searchsorted(ys, lo[:, 1])
+    j1 = np.searchsorted(ys, hi[:, 1], side="right")
     for t in np.nonzero((i1 > i0) & (j1 > j0))[0]:
-        gx, gy = np.meshgrid(xs[i0[t]:i1[t]], ys[j0[t]:j1[t]], indexing="ij")
+        gx, gy = np.meshgrid(xs[i0[t] : i1[t]], ys[j0[t] : j1[t]], indexing="ij")
         a, b, c = tri[t]
         d = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
         if d == 0:

@@ -17,6 +17,20 @@ def contact_sheet(*args, **kwargs):
     return _cs(*args, **kwargs)
 
 
-__all__ = ["FORMAT_VERSION", "LibraryResult", "extract_library", "index_entry", "read_index", "RecordError",
-           "ShapeRecord", "read_shapes", "FILLED", "MIRRORED", "SEEN", "TextureConfig", "TexturedMesh",
-           "texture_mesh", "contact_sheet"]
+__all__ = [
+    "FORMAT_VERSION",
+    "LibraryResult",
+    "extract_library",
+    "index_entry",
+    "read_index",
+    "RecordError",
+    "ShapeRecord",
+    "read_shapes",
+    "FILLED",
+    "MIRRORED",
+    "SEEN",
+    "TextureConfig",
+    "TexturedMesh",
+    "texture_mesh",
+    "contact_sheet",
+]

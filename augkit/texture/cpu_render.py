@@ -13,8 +13,16 @@ from augkit.texture.raster import Raster, rasterize, sample_bilinear, window_of
 from augkit.texture.texturing import object_to_camera
 
 
-def render_textured(vertices_obj: np.ndarray, faces: np.ndarray, uv: np.ndarray, texture: np.ndarray,
-                    box: np.ndarray, P2: np.ndarray, image_size, window=None) -> tuple[np.ndarray, Raster]:
+def render_textured(
+    vertices_obj: np.ndarray,
+    faces: np.ndarray,
+    uv: np.ndarray,
+    texture: np.ndarray,
+    box: np.ndarray,
+    P2: np.ndarray,
+    image_size,
+    window=None,
+) -> tuple[np.ndarray, Raster]:
     """Render a textured mesh placed by a label box.
 
     Parameters

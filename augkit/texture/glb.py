@@ -42,10 +42,11 @@ def _amend_material(glb: bytes) -> bytes:
     n_json, kind = struct.unpack_from("<I4s", glb, 12)
     if magic != b"glTF" or version != 2 or kind != b"JSON":
         raise ValueError("not a glTF 2.0 binary")
-    doc = json.loads(glb[20:20 + n_json])
-    rest = glb[20 + n_json:]
-    doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR,
-                        "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
+    doc = json.loads(glb[20 : 20 + n_json])
+    rest = glb[20 + n_json :]
+    doc["samplers"] = [
+        {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR, "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}
+    ]
     for t in doc.get("textures", []):
         t["sampler"] = 0
     for m in doc.get("materials", []):

@@ -31,13 +31,13 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from augkit.kitti.reflectance import reflectance_fields
 from augkit.errors import AugkitError, EmptyIsosurfaceError, KittiFormatError, MeshLibraryError
 from augkit.formats import meshlib as meshlib_format
 from augkit.formats.meshlib import write_index
-from augkit.geometry import box_dims_lhw
+from augkit.formats.quality import grade
 from augkit.geometry import (
     box_center,
+    box_dims_lhw,
     box_to_corners,
     ego_to_allo,
     matrix_to_quat,
@@ -47,14 +47,14 @@ from augkit.geometry import (
 )
 from augkit.io import atomic_write_bytes, sha256_file
 from augkit.kitti import load_frame, read_mask, resolve_root
+from augkit.kitti.reflectance import reflectance_fields
 from augkit.pipeline.executors import LocalExecutor
-from augkit.pipeline.runner import clean_temporaries, Done, FileJournal, run_items
+from augkit.pipeline.runner import Done, FileJournal, clean_temporaries, run_items
 from augkit.resources import bundled_space_path
-from augkit.shape.space import decoding_space, ShapeSpace
+from augkit.shape.space import ShapeSpace, decoding_space
 from augkit.texture.glb import glb_bytes
-from augkit.formats.quality import grade
 from augkit.texture.records import RecordError, ShapeRecord, file_sha256_16, read_shapes
-from augkit.texture.texturing import texture_mesh, TextureConfig
+from augkit.texture.texturing import TextureConfig, texture_mesh
 from augkit.texture.visibility import object_rasters, occluder_map
 
 #: Version of the texturing; part of every resume key (bump it when the output changes).
@@ -95,8 +95,16 @@ def _frame_files(kitti_dir: Path, frame: str, masks_dir: Path | None) -> dict:
 
 
 def _input_key(rec: ShapeRecord, frame_recs: list[ShapeRecord], files: dict, space_sha: str, cfg: TextureConfig) -> str:
-    blob = _json_line({"version": FORMAT_VERSION, "cfg": asdict(cfg), "space": space_sha, "files": files,
-                       "target": rec.reproducible, "frame": [r.reproducible for r in frame_recs]})
+    blob = _json_line(
+        {
+            "version": FORMAT_VERSION,
+            "cfg": asdict(cfg),
+            "space": space_sha,
+            "files": files,
+            "target": rec.reproducible,
+            "frame": [r.reproducible for r in frame_recs],
+        }
+    )
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -122,13 +130,17 @@ def source_figures(rec: ShapeRecord, labels, P2: np.ndarray, stats: dict, crop) 
         "occluded": float(stats["occluded"]),
         "contamination": float(stats["contamination"]),
         "texture_crop": [int(v) for v in crop],
-        "fit": {"mask_iou": num(raw.get("mask_iou")), "points_to_surface_m": num(raw.get("points_to_surface_m")),
-                "ok": bool(rec.quality_ok)},
+        "fit": {
+            "mask_iou": num(raw.get("mask_iou")),
+            "points_to_surface_m": num(raw.get("points_to_surface_m")),
+            "ok": bool(rec.quality_ok),
+        },
     }
 
 
-def index_entry(rec: ShapeRecord, coverage: dict, n_faces: int, occluders: str, texture_size,
-                figures: dict | None = None) -> dict:
+def index_entry(
+    rec: ShapeRecord, coverage: dict, n_faces: int, occluders: str, texture_size, figures: dict | None = None
+) -> dict:
     """The index record of a mesh (``docs/pipeline_formats.md``; extra keys ``occluders``, ``texture_wh``).
 
     ``figures`` (:func:`source_figures`) adds the quality fields and the ``quality`` verdict
@@ -187,16 +199,20 @@ def _check_record(rec: ShapeRecord, labels, label_path: Path, space, space_sha: 
         raise ValueError(f"{label_path}:{k + 1} is a DontCare region, not an object")
     lbox = labels.boxes[k]
     if not np.allclose(rec.box, lbox, rtol=0, atol=1e-4):
-        raise ValueError(f"box {rec.box.tolist()} is not the box of {label_path}:{k + 1} {lbox.tolist()} "
-                         "(labels changed since annotate-shapes?)")
+        raise ValueError(
+            f"box {rec.box.tolist()} is not the box of {label_path}:{k + 1} {lbox.tolist()} "
+            "(labels changed since annotate-shapes?)"
+        )
     lhw = box_dims_lhw(lbox)
     if not np.allclose(rec.dims_lhw, lhw, rtol=0, atol=1e-4):
         raise ValueError(f"dims_lhw {rec.dims_lhw.tolist()} is not the label's (l, h, w) {lhw.tolist()}")
     if len(rec.latent) != space.latent_dim:
         raise ValueError(f"latent has {len(rec.latent)} values, the shape space {space_path} has {space.latent_dim}")
     if rec.space_sha256 != space_sha:
-        raise ValueError(f"the latent lives in shape space {rec.space_sha256!r}, not in {space_path} ({space_sha}); "
-                         "pass the space annotate-shapes used with --shape-space")
+        raise ValueError(
+            f"the latent lives in shape space {rec.space_sha256!r}, not in {space_path} ({space_sha}); "
+            "pass the space annotate-shapes used with --shape-space"
+        )
 
 
 def _mesh_frame(job: dict) -> list:
@@ -215,8 +231,11 @@ def _mesh_frame(job: dict) -> list:
     def fail(pos, rec, reason):
         results.append(Done(rec.stem, None, (pos, RecordError(rec.where, reason, rec.frame, rec.label_index))))
 
-    files = [kitti_dir / "image_2" / f"{fid}.png", kitti_dir / "calib" / f"{fid}.txt",
-             kitti_dir / "label_2" / f"{fid}.txt"]
+    files = [
+        kitti_dir / "image_2" / f"{fid}.png",
+        kitti_dir / "calib" / f"{fid}.txt",
+        kitti_dir / "label_2" / f"{fid}.txt",
+    ]
     if not any(p.exists() for p in files):
         for pos, rec, _ in targets:
             fail(pos, rec, f"frame {fid} is not in {kitti_dir} (no image_2, calib or label_2 file)")
@@ -264,12 +283,20 @@ def _mesh_frame(job: dict) -> list:
             fail(pos, rec, bad[k])
             continue
         occ = occluder_map(k, rasters, boxes[k], points, P2, frame.image_size, cfg.lidar_spread_px)
-        tm = texture_mesh(*meshes[k], boxes[k], frame.image, P2, occluder_depth=occ,
-                          visible_mask=None if inst is None else inst == k + 1, cfg=cfg)
+        tm = texture_mesh(
+            *meshes[k],
+            boxes[k],
+            frame.image,
+            P2,
+            occluder_depth=occ,
+            visible_mask=None if inst is None else inst == k + 1,
+            cfg=cfg,
+        )
         data = glb_bytes(tm)
         figures = source_figures(rec, frame.labels, P2, tm.stats, tm.crop)
-        entry = index_entry(rec, tm.coverage, len(tm.faces), occluders, (tm.texture.shape[1], tm.texture.shape[0]),
-                            figures)
+        entry = index_entry(
+            rec, tm.coverage, len(tm.faces), occluders, (tm.texture.shape[1], tm.texture.shape[0]), figures
+        )
         # The source car's LIDAR returns' reflectance (issue 22: render --lidar resim draws from it).
         entry.update(reflectance_fields(frame.points_velo, frame.calib, boxes[k]))
         glb_path = out_dir / entry["file"]
@@ -294,11 +321,20 @@ def _reusable(out_dir: Path, journal, rec: ShapeRecord, key: str) -> dict | None
         return None
 
 
-def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLike, out_dir: str | os.PathLike, *,
-                    space_path: str | os.PathLike | None = None, min_quality: Literal["ok", "all"] = "ok",
-                    workers: int = 1, cfg: TextureConfig = TextureConfig(), masks_dir: str | os.PathLike | None = None,
-                    progress: bool = True, on_error: Callable[[RecordError], None] | None = None,
-                    executor=None) -> LibraryResult:
+def extract_library(
+    kitti_root: str | os.PathLike,
+    shapes_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    space_path: str | os.PathLike | None = None,
+    min_quality: Literal["ok", "all"] = "ok",
+    workers: int = 1,
+    cfg: TextureConfig = TextureConfig(),
+    masks_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+    on_error: Callable[[RecordError], None] | None = None,
+    executor=None,
+) -> LibraryResult:
     """Build (or complete) a mesh library from SHAPES.jsonl.
 
     Parameters
@@ -352,7 +388,11 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         report(e)
     selected = [r for r in records if min_quality == "all" or r.quality_ok]
     if not selected:
-        why = "no usable record" if not records else f"no record with quality ok among {len(records)} (use --min-quality all)"
+        why = (
+            "no usable record"
+            if not records
+            else f"no record with quality ok among {len(records)} (use --min-quality all)"
+        )
         err = MeshLibraryError(f"{shapes_path}: nothing to mesh: {why}")
         err.errors = errors
         raise err
@@ -383,9 +423,19 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
             else:
                 todo.append((pos, r, key))
         if todo:
-            jobs.append({"frame": fid, "targets": todo, "frame_records": by_frame[fid], "kitti_dir": str(kitti_dir),
-                         "out_dir": str(out_dir), "space_path": str(space_path), "space_sha": space_sha, "cfg": cfg,
-                         "masks_dir": None if masks_dir is None else str(masks_dir)})
+            jobs.append(
+                {
+                    "frame": fid,
+                    "targets": todo,
+                    "frame_records": by_frame[fid],
+                    "kitti_dir": str(kitti_dir),
+                    "out_dir": str(out_dir),
+                    "space_path": str(space_path),
+                    "space_sha": space_sha,
+                    "cfg": cfg,
+                    "masks_dir": None if masks_dir is None else str(masks_dir),
+                }
+            )
 
     def collect(d) -> None:
         pos, out = d.value
@@ -398,15 +448,27 @@ def extract_library(kitti_root: str | os.PathLike, shapes_path: str | os.PathLik
         else:
             entries[pos] = out
 
-    run_items(_mesh_frame, jobs, journal=journal, executor=executor or LocalExecutor(workers), on_done=collect,
-              desc="extract-meshes", unit="mesh", total=len(selected), initial=n_reused, progress=progress,
-              shared=out_dir)
+    run_items(
+        _mesh_frame,
+        jobs,
+        journal=journal,
+        executor=executor or LocalExecutor(workers),
+        on_done=collect,
+        desc="extract-meshes",
+        unit="mesh",
+        total=len(selected),
+        initial=n_reused,
+        progress=progress,
+        shared=out_dir,
+    )
 
     ordered = [entries[p] for p in sorted(entries)]
     all_errors = errors + [fails[p] for p in sorted(fails)]
     if not ordered:
         first = all_errors[0] if all_errors else "unknown reason"
-        err = MeshLibraryError(f"{out_dir}: no mesh could be written: {len(all_errors)} record(s) failed; first: {first}")
+        err = MeshLibraryError(
+            f"{out_dir}: no mesh could be written: {len(all_errors)} record(s) failed; first: {first}"
+        )
         err.errors = all_errors
         raise err
     write_index(index_path, ordered)

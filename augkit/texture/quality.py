@@ -26,7 +26,8 @@ from augkit.texture.visibility import object_rasters, occluder_map
 
 
 def cpu_render_fn(mesh: tuple, box: np.ndarray, P2: np.ndarray, image_size) -> tuple[np.ndarray, np.ndarray]:
-    """Full-frame CPU render of ``mesh = (vertices, faces, uv, texture)`` -> (rgb (H, W, 3) uint8, depth (H, W), 0 = none)."""
+    """Full-frame CPU render of ``mesh = (vertices, faces, uv, texture)`` -> (rgb (H, W, 3) uint8, depth (H, W), 0 =
+    none)."""
     W, H = image_size
     rgb, ras = render_textured(*mesh, box, P2, image_size)
     x0, y0, x1, y1 = ras.window
@@ -42,12 +43,19 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     if len(a) == 0:
         return float("nan")
     mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    return float("inf") if mse == 0 else float(10.0 * np.log10(255.0 ** 2 / mse))
+    return float("inf") if mse == 0 else float(10.0 * np.log10(255.0**2 / mse))
 
 
-def reproduce_frame(entries: list[dict], lib_dir: str | Path, frame, *, ref_masks: dict | None = None,
-                    render_fn: Callable | None = None, occluder_margin_m: float = 0.2,
-                    lidar_spread_px: tuple[int, int] = (3, 5)) -> list[dict]:
+def reproduce_frame(
+    entries: list[dict],
+    lib_dir: str | Path,
+    frame,
+    *,
+    ref_masks: dict | None = None,
+    render_fn: Callable | None = None,
+    occluder_margin_m: float = 0.2,
+    lidar_spread_px: tuple[int, int] = (3, 5),
+) -> list[dict]:
     """Re-render every library mesh of one frame at its source pose and score it.
 
     Parameters
@@ -69,8 +77,9 @@ def reproduce_frame(entries: list[dict], lib_dir: str | Path, frame, *, ref_mask
     render_fn = render_fn or cpu_render_fn
     lib_dir = Path(lib_dir)
     meshes = {e["label_index"]: read_glb(lib_dir / e["file"]) for e in entries}
-    rasters = object_rasters(frame.labels, {k: (m[0], m[1]) for k, m in meshes.items()}, frame.calib.P2,
-                             frame.image_size)
+    rasters = object_rasters(
+        frame.labels, {k: (m[0], m[1]) for k, m in meshes.items()}, frame.calib.P2, frame.image_size
+    )
     points = None
     if frame.points_velo is not None and len(frame.points_velo):
         points = frame.calib.velo_to_rect(frame.points_velo[:, :3])
@@ -86,9 +95,17 @@ def reproduce_frame(entries: list[dict], lib_dir: str | Path, frame, *, ref_mask
         mask = ref_masks[k] if given else visible
         cmp = mask & drawn
         union = int((visible | mask).sum())
-        out.append({
-            "frame": frame.frame_id, "label_index": k, "psnr_db": psnr(rgb[cmp], frame.image[cmp]),
-            "iou": float((visible & mask).sum() / union) if union else float("nan"), "n_px": int(cmp.sum()),
-            "reference": "given" if given else "self", "rgb": rgb, "visible": visible, "mask": mask,
-        })
+        out.append(
+            {
+                "frame": frame.frame_id,
+                "label_index": k,
+                "psnr_db": psnr(rgb[cmp], frame.image[cmp]),
+                "iou": float((visible & mask).sum() / union) if union else float("nan"),
+                "n_px": int(cmp.sum()),
+                "reference": "given" if given else "self",
+                "rgb": rgb,
+                "visible": visible,
+                "mask": mask,
+            }
+        )
     return out

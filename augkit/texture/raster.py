@@ -85,8 +85,9 @@ def window_of(uv: np.ndarray, image_size: tuple[int, int], margin: int = 0) -> t
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
-def rasterize(uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, window: tuple[int, int, int, int], *,
-              near: float = 0.05) -> Raster:
+def rasterize(
+    uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, window: tuple[int, int, int, int], *, near: float = 0.05
+) -> Raster:
     """Z-buffer a triangle mesh already projected into the image.
 
     Parameters

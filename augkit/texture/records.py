@@ -14,7 +14,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from augkit.formats.shapes import ShapeRecord, read_shapes as read_shape_records
+from augkit.formats.shapes import ShapeRecord
+from augkit.formats.shapes import read_shapes as read_shape_records
 from augkit.io import sha256_16 as file_sha256_16  # (re-exported: tests and the library use it)
 
 __all__ = ["RecordError", "ShapeRecord", "file_sha256_16", "read_shapes"]
@@ -30,8 +31,11 @@ class RecordError:
     label_index: int | None = None
 
     def __str__(self) -> str:
-        who = "" if self.frame is None else f" (frame {self.frame}" + (
-            "" if self.label_index is None else f", label {self.label_index}") + ")"
+        who = (
+            ""
+            if self.frame is None
+            else f" (frame {self.frame}" + ("" if self.label_index is None else f", label {self.label_index}") + ")"
+        )
         return f"{self.where}{who}: {self.reason}"
 
 
@@ -52,8 +56,17 @@ def read_shapes(path: str | os.PathLike) -> tuple[list[ShapeRecord], list[Record
     kept, seen = [], {}
     for rec in records:
         if rec.key in seen:
-            errors.append((rec.line, RecordError(rec.where, f"a second record of this instance (the first is line "
-                                                            f"{seen[rec.key]})", rec.frame, rec.label_index)))
+            errors.append(
+                (
+                    rec.line,
+                    RecordError(
+                        rec.where,
+                        f"a second record of this instance (the first is line {seen[rec.key]})",
+                        rec.frame,
+                        rec.label_index,
+                    ),
+                )
+            )
             continue
         seen[rec.key] = rec.line
         kept.append(rec)

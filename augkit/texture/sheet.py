@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from augkit.formats.quality import DEFAULT_GATE, reasons
 from augkit.io import atomic_path
 from augkit.kitti import load_frame, read_mask
 from augkit.texture.cpu_render import render_textured
 from augkit.texture.glb import read_glb
-from augkit.formats.quality import DEFAULT_GATE, reasons
 from augkit.texture.library import read_index
 from augkit.texture.quality import reproduce_frame
 
@@ -36,14 +36,22 @@ def _fit(img: np.ndarray, h: int, max_w: int) -> np.ndarray:
     out = cv2.resize(img, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
     canvas = np.full((h, max(size[0], 1), 3), 255, np.uint8)
     y = (h - out.shape[0]) // 2
-    canvas[y:y + out.shape[0]] = out
+    canvas[y : y + out.shape[0]] = out
     return canvas
 
 
-def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out_png: str | os.PathLike, *,
-                  tile_h: int = 80, columns: int = 2, max_meshes: int | None = None,
-                  ref_masks: dict | None = None, masks_dir: str | os.PathLike | None = None,
-                  gate: float | None = None) -> list[dict]:
+def contact_sheet(
+    lib_dir: str | os.PathLike,
+    kitti_root: str | os.PathLike,
+    out_png: str | os.PathLike,
+    *,
+    tile_h: int = 80,
+    columns: int = 2,
+    max_meshes: int | None = None,
+    ref_masks: dict | None = None,
+    masks_dir: str | os.PathLike | None = None,
+    gate: float | None = None,
+) -> list[dict]:
     """Draw the library's contact sheet to ``out_png`` (atomically); returns the per-mesh scores.
 
     Parameters
@@ -99,8 +107,10 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
             row = np.concatenate([tiles[0], gap, tiles[1], gap, tiles[2]], 1)
             cov = e["coverage"]
             iou = f"IoU {r['iou']:.2f}  " if r["reference"] == "given" else ""
-            text = (f"{fid}/{e['label_index']} {e['distance_m']:.0f} m  {r['psnr_db']:.1f} dB  {iou}"
-                    f"seen/mirr/fill {100 * cov['seen']:.0f}/{100 * cov['mirrored']:.0f}/{100 * cov['filled']:.0f}%")
+            text = (
+                f"{fid}/{e['label_index']} {e['distance_m']:.0f} m  {r['psnr_db']:.1f} dB  {iou}"
+                f"seen/mirr/fill {100 * cov['seen']:.0f}/{100 * cov['mirrored']:.0f}/{100 * cov['filled']:.0f}%"
+            )
             q = e.get("quality")
             score = q.get("score") if isinstance(q, dict) else None
             excluded = score is not None and score < gate
@@ -109,18 +119,33 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
             elif excluded:
                 text2 = f"EXCLUDED q {score:.2f}: {reasons(e, gate)}"
             else:
-                text2 = f"q {score:.2f}  {e.get('texels_per_m', 0):.0f} px/m  contamination {e.get('contamination', 0):.2f}"
+                text2 = (
+                    f"q {score:.2f}  {e.get('texels_per_m', 0):.0f} px/m  contamination {e.get('contamination', 0):.2f}"
+                )
             cap = np.full((28, row.shape[1], 3), 255, np.uint8)
             cv2.putText(cap, text, (2, 11), cv2.FONT_HERSHEY_SIMPLEX, 0.34, (0, 0, 0), 1, cv2.LINE_AA)
-            cv2.putText(cap, text2, (2, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.34, (200, 0, 0) if excluded else (0, 0, 0), 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                cap,
+                text2,
+                (2, 24),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.34,
+                (200, 0, 0) if excluded else (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
             cell = np.concatenate([cap, row], 0)
             if excluded:
                 cell = cell.copy()
                 cell[:2], cell[-2:], cell[:, :2], cell[:, -2:] = (220, 0, 0), (220, 0, 0), (220, 0, 0), (220, 0, 0)
             cells.append(cell)
-            scores.append({**{k: v for k, v in r.items() if k not in ("rgb", "visible", "mask")},
-                           "quality": score, "excluded": bool(excluded)})
+            scores.append(
+                {
+                    **{k: v for k, v in r.items() if k not in ("rgb", "visible", "mask")},
+                    "quality": score,
+                    "excluded": bool(excluded),
+                }
+            )
     if not cells:
         raise ValueError(f"{lib_dir}: the library has no mesh to draw")
     cw = max(c.shape[1] for c in cells)
@@ -128,7 +153,7 @@ def contact_sheet(lib_dir: str | os.PathLike, kitti_root: str | os.PathLike, out
     pad = lambda c: np.concatenate([c, np.full((ch, cw - c.shape[1], 3), 255, np.uint8)], 1)  # noqa: E731
     rows = []
     for i in range(0, len(cells), columns):
-        part = [pad(c) for c in cells[i:i + columns]]
+        part = [pad(c) for c in cells[i : i + columns]]
         part += [np.full((ch, cw, 3), 255, np.uint8)] * (columns - len(part))
         rows.append(np.concatenate(sum(([p, np.full((ch, 8, 3), 255, np.uint8)] for p in part), [])[:-1], 1))
     sheet = np.concatenate(sum(([r, np.full((6, rows[0].shape[1], 3), 255, np.uint8)] for r in rows), [])[:-1], 0)

@@ -58,7 +58,6 @@ from augkit.texture.raster import Raster, rasterize, sample_bilinear, window_of
 SEEN, MIRRORED, FILLED = 0, 1, 2
 
 
-
 @dataclass(frozen=True)
 class TextureConfig:
     """Thresholds of the visibility tests (defaults in code; all lengths metres)."""
@@ -77,7 +76,8 @@ class TextureConfig:
     neutral_rgb: tuple[int, int, int] = (110, 110, 115)
     """Colour of triangles that no seen or mirrored triangle can reach (a mid-grey car paint)."""
     rim_px: int = 0
-    """Legacy selection only (the clean one leaves the outline out, ``silhouette_rim_px``). If > 0, pixels this close to the car's visible outline (background, occluders) — which blend
+    """Legacy selection only (the clean one leaves the outline out, ``silhouette_rim_px``). If > 0, pixels this close
+    to the car's visible outline (background, occluders) — which blend
     the car with its surroundings — are used only for triangles nothing else can texture. Off by
     default: on the bundled frames ``rim_px=1`` lowers the re-render PSNR at the source pose from
     37.9 to 31.6 dB (all pixels pooled; ``bench_meshes.py --rim-px 1``), the mirrored colour being
@@ -123,8 +123,18 @@ class TextureConfig:
             raise ValueError(f"min_cos must be in [-1, 1), got {self.min_cos}")
         if self.selection not in ("clean", "legacy"):
             raise ValueError(f"selection must be 'clean' or 'legacy', got {self.selection!r}")
-        for k in ("self_tol_m", "self_tol_rel", "mirror_tol_m", "occluder_margin_m", "rim_px", "foreign_margin_px",
-                  "foreign_margin_m", "foreign_margin_max_px", "silhouette_rim_px", "exposure_px"):
+        for k in (
+            "self_tol_m",
+            "self_tol_rel",
+            "mirror_tol_m",
+            "occluder_margin_m",
+            "rim_px",
+            "foreign_margin_px",
+            "foreign_margin_m",
+            "foreign_margin_max_px",
+            "silhouette_rim_px",
+            "exposure_px",
+        ):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
         if len(self.neutral_rgb) != 3 or not all(0 <= c <= 255 for c in self.neutral_rgb):
@@ -159,8 +169,8 @@ class TexturedMesh:
         from PIL import Image
 
         mat = trimesh.visual.material.PBRMaterial(
-            name="car", baseColorTexture=Image.fromarray(self.texture, "RGB"), metallicFactor=0.0,
-            roughnessFactor=1.0)
+            name="car", baseColorTexture=Image.fromarray(self.texture, "RGB"), metallicFactor=0.0, roughnessFactor=1.0
+        )
         vis = trimesh.visual.TextureVisuals(uv=self.uv, material=mat)
         return trimesh.Trimesh(self.vertices, self.faces, visual=vis, process=False)
 
@@ -189,9 +199,19 @@ def camera_centre(P: np.ndarray) -> np.ndarray:
     return -split_P(P)[1]
 
 
-def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster, occ: np.ndarray | None,
-             cfg: TextureConfig, extra_tol: float, min_cos: float,
-             vis_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _visible(
+    points_cam,
+    normals_cam,
+    cam_c,
+    P2,
+    image_size,
+    self_raster: Raster,
+    occ: np.ndarray | None,
+    cfg: TextureConfig,
+    extra_tol: float,
+    min_cos: float,
+    vis_mask: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Which surface points a camera pixel shows (see the module docstring); also their pixels (N, 2)."""
     W, H = image_size
     ray = cam_c - points_cam
@@ -214,8 +234,9 @@ def _visible(points_cam, normals_cam, cam_c, P2, image_size, self_raster: Raster
     return ok, uv
 
 
-def _unhidden(uv: np.ndarray, d: np.ndarray, occ: np.ndarray | None, vis_mask: np.ndarray | None, image_size,
-              cfg: TextureConfig) -> np.ndarray:
+def _unhidden(
+    uv: np.ndarray, d: np.ndarray, occ: np.ndarray | None, vis_mask: np.ndarray | None, image_size, cfg: TextureConfig
+) -> np.ndarray:
     """(N,) bool: points at pixels ``uv`` and depths ``d`` lie in the image, in ``vis_mask`` and
     not behind an occluder (nearest-pixel tests, as :func:`_visible`)."""
     W, H = image_size
@@ -230,8 +251,9 @@ def _unhidden(uv: np.ndarray, d: np.ndarray, occ: np.ndarray | None, vis_mask: n
     return ok
 
 
-def _inner_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, image_size,
-                  cfg: TextureConfig) -> np.ndarray:
+def _inner_pixels(
+    self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, image_size, cfg: TextureConfig
+) -> np.ndarray:
     """(H, W) bool: the car's visible pixels eroded by ``cfg.rim_px`` (its outline and the edges
     of what hides it left out)."""
     import cv2
@@ -251,7 +273,7 @@ def _inner_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.
 
 
 def _disk(r: int) -> np.ndarray:
-    y, x = np.mgrid[-r:r + 1, -r:r + 1]
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
     return (x * x + y * y <= r * r + r).astype(np.uint8)
 
 
@@ -274,8 +296,9 @@ def nearer_region(self_raster: Raster, occ: np.ndarray | None, cfg: TextureConfi
     return o < ref - cfg.occluder_margin_m
 
 
-def clean_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, fy: float,
-                 cfg: TextureConfig) -> tuple[np.ndarray, np.ndarray]:
+def clean_pixels(
+    self_raster: Raster, occ: np.ndarray | None, visible_mask: np.ndarray | None, fy: float, cfg: TextureConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """The car's own clean pixels over the self raster's window, and the raw foreign ones.
 
     A pixel is *clean* when it lies inside the car's silhouette eroded by ``silhouette_rim_px``,
@@ -307,8 +330,11 @@ def clean_pixels(self_raster: Raster, occ: np.ndarray | None, visible_mask: np.n
     if near.any():
         # Grow each nearer pixel by its own radius: a few dilations, one per radius in use.
         d = occ[y0:y1, x0:x1][near]
-        rad = np.clip(np.ceil(fy * cfg.foreign_margin_m / np.maximum(d, 1e-3)), cfg.foreign_margin_px,
-                      max(cfg.foreign_margin_max_px, cfg.foreign_margin_px)).astype(np.int64)
+        rad = np.clip(
+            np.ceil(fy * cfg.foreign_margin_m / np.maximum(d, 1e-3)),
+            cfg.foreign_margin_px,
+            max(cfg.foreign_margin_max_px, cfg.foreign_margin_px),
+        ).astype(np.int64)
         grown = np.zeros(sil.shape, np.uint8)
         rr, cc = np.nonzero(near)
         for rv in np.unique(rad):
@@ -395,8 +421,14 @@ def pull_push_fill(image: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(known, bool)[..., None], img, col)
 
 
-def source_stats(self_raster: Raster, foreign: np.ndarray, seen_front: np.ndarray, uv_front: np.ndarray,
-                 image_size, cfg: TextureConfig) -> dict:
+def source_stats(
+    self_raster: Raster,
+    foreign: np.ndarray,
+    seen_front: np.ndarray,
+    uv_front: np.ndarray,
+    image_size,
+    cfg: TextureConfig,
+) -> dict:
     """What the source view says about a texture (the ``stats`` of :class:`TexturedMesh`).
 
     ``silhouette_px``: pixels of the car's silhouette in the image; ``occluded``: the fraction
@@ -426,8 +458,13 @@ def source_stats(self_raster: Raster, foreign: np.ndarray, seen_front: np.ndarra
         src = np.pad((~foreign).astype(np.uint8), 1, constant_values=0)
         dist = cv2.distanceTransform(src, cv2.DIST_L2, 5)[1:-1, 1:-1]
         cont = float((dist[seen_front] <= cfg.exposure_px).sum() / n_seen)
-    return {"silhouette_px": n_sil, "occluded": round(occl, 6), "truncation": round(trunc, 6), "seen_px": n_seen,
-            "contamination": round(cont, 6)}
+    return {
+        "silhouette_px": n_sil,
+        "occluded": round(occl, 6),
+        "truncation": round(trunc, 6),
+        "seen_px": n_seen,
+        "contamination": round(cont, 6),
+    }
 
 
 def face_adjacency(faces: np.ndarray) -> "scipy.sparse.csr_matrix":  # noqa: F821
@@ -447,8 +484,14 @@ def face_adjacency(faces: np.ndarray) -> "scipy.sparse.csr_matrix":  # noqa: F82
     return m
 
 
-def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, centre_px: np.ndarray,
-                   neutral_rgb, blurred: np.ndarray | None = None) -> np.ndarray:
+def _harmonic_fill(
+    faces: np.ndarray,
+    known: np.ndarray,
+    image: np.ndarray,
+    centre_px: np.ndarray,
+    neutral_rgb,
+    blurred: np.ndarray | None = None,
+) -> np.ndarray:
     """(F, 3) float colours: textured faces keep their (3 x 3 blurred) centre colour, the others solve
     the graph Laplace equation over shared edges with those as boundary values."""
     import cv2
@@ -479,9 +522,17 @@ def _harmonic_fill(faces: np.ndarray, known: np.ndarray, image: np.ndarray, cent
     return np.clip(col, 0, 255)
 
 
-def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, image: np.ndarray, P2: np.ndarray, *,
-                 occluder_depth: np.ndarray | None = None, visible_mask: np.ndarray | None = None,
-                 cfg: TextureConfig = TextureConfig()) -> TexturedMesh:
+def texture_mesh(
+    verts_obj: np.ndarray,
+    faces: np.ndarray,
+    box: np.ndarray,
+    image: np.ndarray,
+    P2: np.ndarray,
+    *,
+    occluder_depth: np.ndarray | None = None,
+    visible_mask: np.ndarray | None = None,
+    cfg: TextureConfig = TextureConfig(),
+) -> TexturedMesh:
     """Texture a car mesh from the image it was seen in.
 
     Parameters
@@ -509,8 +560,7 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     -> the filled triangles' colours (:func:`_fill_colours`) -> the texture atlas
     (:func:`_atlas`) -> the UVs and the output mesh (:func:`_uv_mesh`).
     """
-    verts_obj, faces, image, occ, visible_mask = _checked_inputs(verts_obj, faces, image, occluder_depth,
-                                                                 visible_mask)
+    verts_obj, faces, image, occ, visible_mask = _checked_inputs(verts_obj, faces, image, occluder_depth, visible_mask)
     H, W = image.shape[:2]
     image_size = (W, H)
     views = _views(verts_obj, faces, box, P2, image_size, cfg)
@@ -519,11 +569,13 @@ def texture_mesh(verts_obj: np.ndarray, faces: np.ndarray, box: np.ndarray, imag
     atlas = _atlas(image, views, faces, source, fill_rgb, cfg)
     new_verts, new_faces, uv = _uv_mesh(verts_obj, faces, views, source, atlas, image_size)
     raster = views.self_raster
-    seen_front = raster.mask & (np.where(raster.mask, source[views.towards_idx[np.maximum(raster.face, 0)]],
-                                         FILLED) == SEEN)
+    seen_front = raster.mask & (
+        np.where(raster.mask, source[views.towards_idx[np.maximum(raster.face, 0)]], FILLED) == SEEN
+    )
     stats = source_stats(raster, foreign, seen_front, views.uv_v[views.front], image_size, cfg)
-    return TexturedMesh(new_verts, new_faces, uv, atlas.texture, source, _coverage(verts_obj, faces, source),
-                        atlas.window, stats)
+    return TexturedMesh(
+        new_verts, new_faces, uv, atlas.texture, source, _coverage(verts_obj, faces, source), atlas.window, stats
+    )
 
 
 def _checked_inputs(verts_obj, faces, image, occluder_depth, visible_mask) -> tuple:
@@ -591,8 +643,10 @@ def _views(verts_obj, faces, box, P2, image_size, cfg: TextureConfig) -> _Views:
     # needs only the triangles facing the camera (half the work).
     towards = ((n_obj @ R.T) * (cam_c - object_to_camera(c_obj, box))).sum(1) > 0
     self_raster = rasterize(uv_v, d_v, faces[towards], win)
-    tests = ((object_to_camera(c_obj, box), n_obj @ R.T, 0.0, SEEN),
-             (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED))
+    tests = (
+        (object_to_camera(c_obj, box), n_obj @ R.T, 0.0, SEEN),
+        (object_to_camera(c_obj * mirror, box), (n_obj * mirror) @ R.T, cfg.mirror_tol_m, MIRRORED),
+    )
     uv_own, d_own = project(tests[0][0], P2)
     return _Views(uv_v, d_v, uv_vm, front, cam_c, self_raster, np.flatnonzero(towards), tests, uv_own, d_own)
 
@@ -634,8 +688,7 @@ def _face_sources(views: _Views, faces, occ, visible_mask, P2, image_size, cfg: 
         centre_px[owner] = views.uv_own[owner]
         for min_cos in dict.fromkeys((cfg.min_cos, min(cfg.min_cos, 0.0))):
             for points, normals, tol, label in views.tests:
-                ok, uv_c = _visible(points, normals, views.cam_c, P2, image_size, raster, occ, cfg, tol, min_cos,
-                                    vmask)
+                ok, uv_c = _visible(points, normals, views.cam_c, P2, image_size, raster, occ, cfg, tol, min_cos, vmask)
                 ok &= source == FILLED
                 source[ok] = label
                 centre_px[ok] = uv_c[ok]
@@ -706,8 +759,9 @@ def _atlas(image, views: _Views, faces, source, fill_rgb, cfg: TextureConfig) ->
     crop = image[y0:y1, x0:x1]
     Hc, Wc = crop.shape[:2]
     q = np.clip(np.rint(fill_rgb[filled]), 0, 255).astype(np.uint8)
-    palette, pal_idx = np.unique(q, axis=0, return_inverse=True) if len(q) else (np.zeros((0, 3), np.uint8),
-                                                                                 np.zeros(0, np.int64))
+    palette, pal_idx = (
+        np.unique(q, axis=0, return_inverse=True) if len(q) else (np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
+    )
     pal_idx = pal_idx.reshape(-1)
     Wt = max(Wc + Wc % 2, 64)
     per_row = Wt // 2
@@ -740,13 +794,13 @@ def _uv_mesh(verts_obj, faces, views: _Views, source, atlas: _Atlas, image_size)
     Ht, Wt = atlas.texture.shape[:2]
     per_row, pal_idx = atlas.per_row, atlas.pal_idx
     lim = np.array([W - 0.5, H - 0.5])
-    corner_px = np.where(seen[:, None, None], views.uv_v[faces],
-                         np.where(mir[:, None, None], views.uv_vm[faces], 0.0))
+    corner_px = np.where(seen[:, None, None], views.uv_v[faces], np.where(mir[:, None, None], views.uv_vm[faces], 0.0))
     corner_px = np.clip(np.nan_to_num(corner_px), -0.5, lim)
     if filled.any():
         fi = np.flatnonzero(filled)
-        corner_px[fi] = np.stack([x0 + 2 * (pal_idx % per_row) + 0.5,
-                                  y0 + atlas.Hc + 2 * (pal_idx // per_row) + 0.5], 1)[:, None, :]
+        corner_px[fi] = np.stack(
+            [x0 + 2 * (pal_idx % per_row) + 0.5, y0 + atlas.Hc + 2 * (pal_idx // per_row) + 0.5], 1
+        )[:, None, :]
     corner_px = corner_px.reshape(-1, 2)
     code = np.repeat(source.astype(np.int64), 3)
     if filled.any():
@@ -762,8 +816,12 @@ def _uv_mesh(verts_obj, faces, views: _Views, source, atlas: _Atlas, image_size)
 
 def _coverage(verts_obj, faces, source) -> dict:
     """Fractions of the surface area that are seen, mirrored and filled."""
-    area = 0.5 * np.linalg.norm(np.cross(verts_obj[faces[:, 1]] - verts_obj[faces[:, 0]],
-                                         verts_obj[faces[:, 2]] - verts_obj[faces[:, 0]]), axis=1)
+    area = 0.5 * np.linalg.norm(
+        np.cross(verts_obj[faces[:, 1]] - verts_obj[faces[:, 0]], verts_obj[faces[:, 2]] - verts_obj[faces[:, 0]]),
+        axis=1,
+    )
     tot = area.sum()
-    return {name: float(area[source == s].sum() / tot) if tot > 0 else 0.0
-            for name, s in (("seen", SEEN), ("mirrored", MIRRORED), ("filled", FILLED))}
+    return {
+        name: float(area[source == s].sum() / tot) if tot > 0 else 0.0
+        for name, s in (("seen", SEEN), ("mirrored", MIRRORED), ("filled", FILLED))
+    }

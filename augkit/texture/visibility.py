@@ -27,8 +27,9 @@ from augkit.texture.texturing import camera_centre, face_normals, object_to_came
 BOX_TRIANGLES = np.concatenate([BOX_FACES[:, [0, 1, 2]], BOX_FACES[:, [0, 2, 3]]])
 
 
-def mesh_depth(verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_size, *,
-               closed_outward: bool = False) -> Raster:
+def mesh_depth(
+    verts_cam: np.ndarray, faces: np.ndarray, P2: np.ndarray, image_size, *, closed_outward: bool = False
+) -> Raster:
     """Z-buffer of one mesh given in the rectified camera frame, over the window it covers.
 
     Parameters
@@ -61,9 +62,16 @@ def paste_min(target: np.ndarray, raster: Raster) -> None:
         np.minimum(target[y0:y1, x0:x1], raster.depth, out=target[y0:y1, x0:x1])
 
 
-def lidar_occluder_depth(points_rect: np.ndarray, box: np.ndarray, P2: np.ndarray, image_size, *,
-                         own_margin_m: float = 0.3, ground_clearance_m: float = 0.2,
-                         spread_px: tuple[int, int] = (3, 5)) -> np.ndarray:
+def lidar_occluder_depth(
+    points_rect: np.ndarray,
+    box: np.ndarray,
+    P2: np.ndarray,
+    image_size,
+    *,
+    own_margin_m: float = 0.3,
+    ground_clearance_m: float = 0.2,
+    spread_px: tuple[int, int] = (3, 5),
+) -> np.ndarray:
     """Nearest-LIDAR-point depth (H, W) float64, ``inf`` where none, for the car in ``box``.
 
     Parameters
@@ -119,8 +127,15 @@ def object_rasters(labels, meshes_obj: dict, P2: np.ndarray, image_size) -> dict
     return out
 
 
-def occluder_map(k: int, rasters: dict, box: np.ndarray, points_rect: np.ndarray | None, P2: np.ndarray, image_size,
-                 spread_px: tuple[int, int] = (3, 5)) -> np.ndarray:
+def occluder_map(
+    k: int,
+    rasters: dict,
+    box: np.ndarray,
+    points_rect: np.ndarray | None,
+    P2: np.ndarray,
+    image_size,
+    spread_px: tuple[int, int] = (3, 5),
+) -> np.ndarray:
     """(H, W) float64 nearest depth of everything but object ``k``: the other objects' rasters and
     the LIDAR (:func:`lidar_occluder_depth` around ``box``; skipped when ``points_rect`` is None)."""
     W, H = (int(s) for s in image_size)

@@ -23,8 +23,21 @@ __all__ = ["PRESETS", "TrainConfig", "TrainConfigError", "cpu_smoke", "load_conf
 
 
 #: The fields that decide the shapes of the weights (:meth:`TrainConfig.model_signature`).
-MODEL_KEYS = ("widths", "blocks", "fpn_channels", "head_convs", "anchor_sizes", "anchor_scales", "anchor_ratios",
-              "depth_widths", "fusion_channels", "roi_size", "lift_hidden", "shape_dim", "classes")
+MODEL_KEYS = (
+    "widths",
+    "blocks",
+    "fpn_channels",
+    "head_convs",
+    "anchor_sizes",
+    "anchor_scales",
+    "anchor_ratios",
+    "depth_widths",
+    "fusion_channels",
+    "roi_size",
+    "lift_hidden",
+    "shape_dim",
+    "classes",
+)
 
 
 @dataclass(frozen=True)
@@ -108,9 +121,19 @@ class TrainConfig:
     """RoIs sampled around the ground-truth boxes for the lifting heads per image."""
     roi_jitter: float = 0.1
     """RoI jitter: corners moved by up to this fraction of the box size."""
-    loss_weights: dict = field(default_factory=lambda: {"cls": 1.0, "box": 1.0, "depth_map": 1.0, "lift": 1.0,
-                                                        "quat": 1.0, "centroid": 1.0, "depth": 1.0, "extents": 1.0,
-                                                        "shape": 0.1})
+    loss_weights: dict = field(
+        default_factory=lambda: {
+            "cls": 1.0,
+            "box": 1.0,
+            "depth_map": 1.0,
+            "lift": 1.0,
+            "quat": 1.0,
+            "centroid": 1.0,
+            "depth": 1.0,
+            "extents": 1.0,
+            "shape": 0.1,
+        }
+    )
     """Weights of the loss terms (separate terms during the lift warm-up, ``lift`` afterwards)."""
     checkpoint_every: int = 100
     """Iterations between checkpoints (and at the end)."""
@@ -147,12 +170,32 @@ def cpu_smoke() -> TrainConfig:
 def paper_gpu() -> TrainConfig:
     """The paper's recipe (ResNet-34-FPN, SGD + momentum, batch 8, 200k iterations)."""
     return TrainConfig(
-        preset="paper_gpu", widths=(64, 128, 256, 512), blocks=(3, 4, 6, 3), fpn_channels=256, head_convs=4,
-        anchor_sizes=(32.0, 64.0, 128.0), anchor_scales=(1.0, 1.26, 1.59), anchor_ratios=(0.5, 1.0, 2.0),
-        depth_widths=(32, 64, 128), fusion_channels=128, roi_size=7, lift_hidden=1024,
-        train_short_side=600, test_short_side=600, scale_jitter=(0.8, 1.2), optimizer="sgd", lr=1e-3,
-        momentum=0.9, batch_size=8, max_iters=200_000, warmup_iters=1000, lr_steps=(120_000, 180_000),
-        lift_warmup_iters=20_000, rois_per_image=64, checkpoint_every=5000, log_every=50,
+        preset="paper_gpu",
+        widths=(64, 128, 256, 512),
+        blocks=(3, 4, 6, 3),
+        fpn_channels=256,
+        head_convs=4,
+        anchor_sizes=(32.0, 64.0, 128.0),
+        anchor_scales=(1.0, 1.26, 1.59),
+        anchor_ratios=(0.5, 1.0, 2.0),
+        depth_widths=(32, 64, 128),
+        fusion_channels=128,
+        roi_size=7,
+        lift_hidden=1024,
+        train_short_side=600,
+        test_short_side=600,
+        scale_jitter=(0.8, 1.2),
+        optimizer="sgd",
+        lr=1e-3,
+        momentum=0.9,
+        batch_size=8,
+        max_iters=200_000,
+        warmup_iters=1000,
+        lr_steps=(120_000, 180_000),
+        lift_warmup_iters=20_000,
+        rois_per_image=64,
+        checkpoint_every=5000,
+        log_every=50,
     )
 
 
@@ -189,13 +232,18 @@ def override(cfg: TrainConfig, values: dict, source: str = "<overrides>") -> Tra
         raise TrainConfigError(f"{source}: unknown config key(s) {', '.join(unknown)}; valid: {', '.join(names)}")
     out = dataclasses.replace(cfg, **{k: _coerce(k, v, getattr(cfg, k), source) for k, v in values.items()})
     if len(out.classes) != 1:
-        raise TrainConfigError(f"{source}: classes must name one class (the 3D heads and class mean are per class), got {list(out.classes)}")
+        raise TrainConfigError(
+            f"{source}: classes must name one class (the 3D heads and class mean are per class), got "
+            f"{list(out.classes)}"
+        )
     if out.depth_source == "folder" and not out.depth_folder:
         raise TrainConfigError(f"{source}: depth_source 'folder' needs depth_folder")
     if out.optimizer not in ("sgd", "adam"):
         raise TrainConfigError(f"{source}: optimizer must be sgd or adam (AdamW), got {out.optimizer!r}")
     if out.depth_source not in ("auto", "lidar", "depth_2", "folder"):
-        raise TrainConfigError(f"{source}: depth_source must be auto, lidar, depth_2 or folder, got {out.depth_source!r}")
+        raise TrainConfigError(
+            f"{source}: depth_source must be auto, lidar, depth_2 or folder, got {out.depth_source!r}"
+        )
     return out
 
 

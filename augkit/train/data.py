@@ -28,8 +28,9 @@ from augkit import formats
 from augkit.depth import complete_depth
 from augkit.errors import KittiFormatError
 from augkit.geometry import split_P, wrap_angle, yaw_ego_to_allo
-from augkit.kitti import Calib, Labels
 from augkit.kitti import (
+    Calib,
+    Labels,
     check_frame_consistency,
     read_calib,
     read_depth,
@@ -62,7 +63,10 @@ def resolve_image_root(root: str | os.PathLike, *, need_labels: bool) -> Path:
     for cand in (root / "training", root):
         if (cand / "image_2").is_dir():
             missing = [s for s in subs if not (cand / s).is_dir()]
-            raise KittiFormatError(cand, f"no {', '.join(s + '/' for s in missing)} folder: a training root needs image_2/, calib/, label_2/")
+            raise KittiFormatError(
+                cand,
+                f"no {', '.join(s + '/' for s in missing)} folder: a training root needs image_2/, calib/, label_2/",
+            )
     raise KittiFormatError(root, f"not a KITTI root: expected training/ or {', '.join(s + '/' for s in subs)} in it")
 
 
@@ -78,10 +82,16 @@ def list_frame_refs(roots, *, need_labels: bool = True, frames=None) -> list[Fra
             want = [f"{int(f):06d}" if str(f).isdigit() else str(f) for f in frames]
             missing = [f for f in want if f not in ids]
             if missing:
-                raise KittiFormatError(r, f"frame(s) {', '.join(missing[:5])} not found (need image_2/ and calib/ files)")
+                raise KittiFormatError(
+                    r, f"frame(s) {', '.join(missing[:5])} not found (need image_2/ and calib/ files)"
+                )
             ids = want
         if not ids:
-            raise KittiFormatError(r, "no frames (image_2/NNNNNN.png with calib/NNNNNN.txt" + (" and label_2/NNNNNN.txt)" if need_labels else ")"))
+            raise KittiFormatError(
+                r,
+                "no frames (image_2/NNNNNN.png with calib/NNNNNN.txt"
+                + (" and label_2/NNNNNN.txt)" if need_labels else ")"),
+            )
         refs += [FrameRef(r, f) for f in sorted(ids)]
     return refs
 
@@ -145,8 +155,10 @@ def check_one_space(spaces: dict) -> None:
         from augkit.errors import TrainingDataError
 
         (a, pa), (b, pb) = list(spaces.items())[:2]
-        raise TrainingDataError(f"shape latents from different shape spaces: {pa} has space_sha256 {a}, {pb} has {b}; "
-                                f"annotate every root with the same --shape-space")
+        raise TrainingDataError(
+            f"shape latents from different shape spaces: {pa} has space_sha256 {a}, {pb} has {b}; "
+            f"annotate every root with the same --shape-space"
+        )
 
 
 def read_render_shapes(root: str | os.PathLike, spaces: dict | None = None) -> dict[tuple[str, int], np.ndarray]:
@@ -165,8 +177,9 @@ def read_render_shapes(root: str | os.PathLike, spaces: dict | None = None) -> d
     lat = {}
     for rec in formats.meshlib.read_index(idx):
         if rec.latent is None:
-            raise formats.MeshlibFormatError(idx, "missing latent (the trainer reads the inserted cars' shapes)",
-                                             rec.line)
+            raise formats.MeshlibFormatError(
+                idx, "missing latent (the trainer reads the inserted cars' shapes)", rec.line
+            )
         lat[rec.file] = rec.latent.astype(np.float32)
         if spaces is not None and rec.space_sha256 is not None:
             spaces.setdefault(rec.space_sha256, rec.where)
@@ -216,7 +229,18 @@ def flip_labels(labels: Labels, P2: np.ndarray, width: int) -> Labels:
     alpha = np.where(dc, labels.alpha, alpha)
     b = labels.bbox
     bbox = np.stack([width - 1 - b[:, 2], b[:, 1], width - 1 - b[:, 0], b[:, 3]], 1)
-    return Labels(labels.type, labels.truncated, labels.occluded, alpha, bbox, labels.dims_hwl, loc, ry, labels.score, labels.source)
+    return Labels(
+        labels.type,
+        labels.truncated,
+        labels.occluded,
+        alpha,
+        bbox,
+        labels.dims_hwl,
+        loc,
+        ry,
+        labels.score,
+        labels.source,
+    )
 
 
 def scale_P2(P2: np.ndarray, sx: float, sy: float) -> np.ndarray:
@@ -248,7 +272,9 @@ class Sample:
     original_size: tuple[int, int]
 
 
-def read_depth_target(ref: FrameRef, calib: Calib, image_size, points_velo, source: str, folder: str) -> np.ndarray | None:
+def read_depth_target(
+    ref: FrameRef, calib: Calib, image_size, points_velo, source: str, folder: str
+) -> np.ndarray | None:
     """Depth supervision of a frame ((H, W) float32 metres, 0 = unknown), or None."""
     W, H = image_size
     path = None
@@ -279,18 +305,31 @@ def _read_frame(ref: FrameRef, cfg, *, train: bool, need_labels: bool):
     H0, W0 = image.shape[:2]
     lp = ref.root / "label_2" / f"{ref.frame_id}.txt"
     labels = read_label(lp, with_score=False) if (need_labels or lp.is_file()) else None
-    check_frame_consistency((W0, H0), calib, labels if labels is not None else Labels.empty(with_score=False), image_path)
+    check_frame_consistency(
+        (W0, H0), calib, labels if labels is not None else Labels.empty(with_score=False), image_path
+    )
     depth = None
     if train:
         vpath = ref.root / "velodyne" / f"{ref.frame_id}.bin"
-        need_velo = not (ref.root / "depth_2" / f"{ref.frame_id}.png").is_file() and cfg.depth_source in ("auto", "lidar")
+        need_velo = not (ref.root / "depth_2" / f"{ref.frame_id}.png").is_file() and cfg.depth_source in (
+            "auto",
+            "lidar",
+        )
         points = read_velodyne(vpath) if need_velo and vpath.is_file() else None
         depth = read_depth_target(ref, calib, (W0, H0), points, cfg.depth_source, cfg.depth_folder)
     return image, calib, labels, depth
 
 
-def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: bool,
-                shapes: dict | None = None, need_labels: bool = True, cache: dict | None = None) -> Sample:
+def load_sample(
+    ref: FrameRef,
+    cfg,
+    rng: np.random.Generator | None,
+    *,
+    train: bool,
+    shapes: dict | None = None,
+    need_labels: bool = True,
+    cache: dict | None = None,
+) -> Sample:
     """Load, augment (when ``rng`` is given), resize and pad one frame; see the module docstring.
 
     ``cache`` (a dict the caller owns) keeps the decoded frames (image, labels, completed
@@ -333,7 +372,15 @@ def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: b
     ignore2d = np.zeros((0, 4))
     targets = {}
     if labels is not None:
-        to_px = lambda b: np.stack([(b[:, 0] + 0.5) * sx - 0.5, (b[:, 1] + 0.5) * sy - 0.5, (b[:, 2] + 0.5) * sx - 0.5, (b[:, 3] + 0.5) * sy - 0.5], 1)
+        to_px = lambda b: np.stack(
+            [
+                (b[:, 0] + 0.5) * sx - 0.5,
+                (b[:, 1] + 0.5) * sy - 0.5,
+                (b[:, 2] + 0.5) * sx - 0.5,
+                (b[:, 3] + 0.5) * sy - 0.5,
+            ],
+            1,
+        )
         is_cls = np.isin(labels.type, cfg.classes)
         b = to_px(labels.bbox)
         tall = (b[:, 3] - b[:, 1]) >= cfg.min_box_height
@@ -359,7 +406,8 @@ def load_sample(ref: FrameRef, cfg, rng: np.random.Generator | None, *, train: b
 
 
 def collate(samples: list[Sample]):
-    """Batch tensors: images (B, 3, H, W) in [0, 1] (zero padding to the largest), P2 (B, 3, 4), depth (B, 1, H, W) or None."""
+    """Batch tensors: images (B, 3, H, W) in [0, 1] (zero padding to the largest), P2 (B, 3, 4), depth (B, 1, H, W)
+    or None."""
     import torch
 
     H = max(s.image.shape[0] for s in samples)

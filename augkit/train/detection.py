@@ -86,8 +86,12 @@ def match_anchors(anchors, gt, ignore, pos_iou=0.5, neg_iou=0.4):
             lab[hit] = j
     if len(ignore):
         c = (anchors[:, :2] + anchors[:, 2:]) / 2
-        inside = ((c[:, None, 0] >= ignore[None, :, 0]) & (c[:, None, 0] <= ignore[None, :, 2])
-                  & (c[:, None, 1] >= ignore[None, :, 1]) & (c[:, None, 1] <= ignore[None, :, 3])).any(1)
+        inside = (
+            (c[:, None, 0] >= ignore[None, :, 0])
+            & (c[:, None, 0] <= ignore[None, :, 2])
+            & (c[:, None, 1] >= ignore[None, :, 1])
+            & (c[:, None, 1] <= ignore[None, :, 3])
+        ).any(1)
         lab[inside & (lab == -1)] = -2
     return lab
 

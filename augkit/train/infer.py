@@ -16,7 +16,7 @@ from augkit.depth import complete_depth
 from augkit.errors import KittiFormatError
 from augkit.geometry import bev_iou, wrap_angle, yaw_ego_to_allo
 from augkit.io import atomic_write_text
-from augkit.kitti import format_labels, Labels, read_calib, read_velodyne
+from augkit.kitti import Labels, format_labels, read_calib, read_velodyne
 from augkit.train.trainer import config_from_dict, load_checkpoint
 
 
@@ -82,7 +82,13 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
         boxes, sc = boxes[ok], sc[ok]
         k = nms(boxes, sc, cfg.nms_2d)[: cfg.max_detections]
         boxes, sc = boxes[k], sc[k]
-        empty = {"bbox": np.zeros((0, 4)), "boxes": np.zeros((0, 7)), "score": np.zeros(0), "score2d": np.zeros(0), "conf3d": np.zeros(0)}
+        empty = {
+            "bbox": np.zeros((0, 4)),
+            "boxes": np.zeros((0, 7)),
+            "score": np.zeros(0),
+            "score2d": np.zeros(0),
+            "conf3d": np.zeros(0),
+        }
         if len(sc) == 0:
             return empty
         rois = torch.cat([torch.zeros(len(boxes), 1, device=device), boxes], 1)
@@ -99,7 +105,15 @@ def detect(model, sample, *, oracle_depth: np.ndarray | None = None, device: str
     sx, sy = sample.scale
     W0, H0 = sample.original_size
     bx = bx[keep]
-    bb = np.stack([(bx[:, 0] + 0.5) / sx - 0.5, (bx[:, 1] + 0.5) / sy - 0.5, (bx[:, 2] + 0.5) / sx - 0.5, (bx[:, 3] + 0.5) / sy - 0.5], 1)
+    bb = np.stack(
+        [
+            (bx[:, 0] + 0.5) / sx - 0.5,
+            (bx[:, 1] + 0.5) / sy - 0.5,
+            (bx[:, 2] + 0.5) / sx - 0.5,
+            (bx[:, 3] + 0.5) / sy - 0.5,
+        ],
+        1,
+    )
     bb[:, 0::2] = bb[:, 0::2].clip(0, W0 - 1)
     bb[:, 1::2] = bb[:, 1::2].clip(0, H0 - 1)
     b7 = b7[keep]
@@ -112,8 +126,15 @@ def detections_to_labels(det: dict, cls: str):
     n = len(det["score"])
     b = det["boxes"]
     return Labels(
-        np.array([cls] * n, dtype="<U8"), np.zeros(n), np.zeros(n, dtype=np.int64),
-        yaw_ego_to_allo(b[:, 6], b[:, 0], b[:, 2]) if n else np.zeros(0), det["bbox"], b[:, 3:6], b[:, :3], b[:, 6], det["score"],
+        np.array([cls] * n, dtype="<U8"),
+        np.zeros(n),
+        np.zeros(n, dtype=np.int64),
+        yaw_ego_to_allo(b[:, 6], b[:, 0], b[:, 2]) if n else np.zeros(0),
+        det["bbox"],
+        b[:, 3:6],
+        b[:, :3],
+        b[:, 6],
+        det["score"],
     )
 
 
@@ -135,10 +156,17 @@ def oracle_log_depth(ref, sample) -> np.ndarray:
         return np.where(s > 0.5, np.log(np.maximum(s, 1e-6)), np.nan)[None, None]
 
 
-def predict(checkpoint, data_root, out_dir, *, frames=None, device: str = "cpu", oracle_lidar_depth: bool = False,
-            progress: bool = True) -> PredictSummary:
+def predict(
+    checkpoint,
+    data_root,
+    out_dir,
+    *,
+    frames=None,
+    device: str = "cpu",
+    oracle_lidar_depth: bool = False,
+    progress: bool = True,
+) -> PredictSummary:
     """Write ``out_dir/NNNNNN.txt`` (16 columns; empty when nothing is detected) for each frame."""
-    import torch
     from tqdm import tqdm
 
     from augkit.train.data import check_frames, list_frame_refs, load_sample
@@ -152,7 +180,9 @@ def predict(checkpoint, data_root, out_dir, *, frames=None, device: str = "cpu",
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
-        raise KittiFormatError(checkpoint, f"weights do not fit the model of its config: {str(e).splitlines()[0]}") from None
+        raise KittiFormatError(
+            checkpoint, f"weights do not fit the model of its config: {str(e).splitlines()[0]}"
+        ) from None
     model.eval()
     refs = list_frame_refs([data_root], need_labels=False, frames=frames)
     check_frames(refs, need_labels=False)

@@ -86,8 +86,9 @@ def lift_centre(uv: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> torch
     return (K_inv @ ray[..., None]).squeeze(-1) - t
 
 
-def lift_box_corners(q_ego: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, dims_whl: torch.Tensor,
-                     P: torch.Tensor) -> torch.Tensor:
+def lift_box_corners(
+    q_ego: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, dims_whl: torch.Tensor, P: torch.Tensor
+) -> torch.Tensor:
     """Eq. 1 with an egocentric rotation; twin of :func:`augkit.geometry.lift_box_corners`.
 
     Parameters
@@ -106,8 +107,9 @@ def lift_box_corners(q_ego: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor,
     return quat_rotate(q_ego[..., None, :], offsets) + centre[..., None, :]
 
 
-def lift_allocentric(q_allo: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, dims_whl: torch.Tensor,
-                     P: torch.Tensor) -> torch.Tensor:
+def lift_allocentric(
+    q_allo: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, dims_whl: torch.Tensor, P: torch.Tensor
+) -> torch.Tensor:
     """ROI-10D lifting from an allocentric quaternion: turned egocentric with the inferred centre.
 
     Same shapes as :func:`lift_box_corners`; ``q_allo`` need not be normalised (it is here).

@@ -20,7 +20,9 @@ STRIDES = (8, 16, 32)
 
 def anchors_for(model, out) -> torch.Tensor:
     c = model.cfg
-    return make_anchors(out["feat_shapes"], STRIDES, c.anchor_sizes, c.anchor_scales, c.anchor_ratios, device=out["logits"].device)
+    return make_anchors(
+        out["feat_shapes"], STRIDES, c.anchor_sizes, c.anchor_scales, c.anchor_ratios, device=out["logits"].device
+    )
 
 
 def lift_rois(cfg, res: dict, rois: torch.Tensor, P: torch.Tensor) -> dict:
@@ -101,7 +103,9 @@ def compute_losses(model, samples, batch, it: int, rng: np.random.Generator) -> 
     # Depth stream: L1 in log-depth on the pixels with supervision, sampled at the stride-4 cell centres.
     tgt_d = depth[:, :, 2::4, 2::4][..., : out["log_depth"].shape[-2], : out["log_depth"].shape[-1]]
     ok = tgt_d > 0.5
-    terms["depth_map"] = (out["log_depth"][ok] - tgt_d[ok].log()).abs().mean() if ok.any() else torch.zeros((), device=dev)
+    terms["depth_map"] = (
+        (out["log_depth"][ok] - tgt_d[ok].log()).abs().mean() if ok.any() else torch.zeros((), device=dev)
+    )
     rois, owner = sample_rois(samples, cfg, rng)
     if len(owner):
         rois = rois.to(dev)

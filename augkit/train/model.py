@@ -161,7 +161,9 @@ class Fusion(nn.Module):
 
     def __init__(self, in_channels, out_channels: int):
         super().__init__()
-        self.branches = nn.ModuleList([nn.Sequential(conv_gn(c, out_channels), conv_gn(out_channels, out_channels)) for c in in_channels])
+        self.branches = nn.ModuleList(
+            [nn.Sequential(conv_gn(c, out_channels), conv_gn(out_channels, out_channels)) for c in in_channels]
+        )
 
     def forward(self, inputs):
         return torch.cat([b(x) for b, x in zip(self.branches, inputs)], 1)
@@ -174,10 +176,16 @@ class LiftHeads(nn.Module):
 
     def __init__(self, in_features: int, hidden: int, shape_dim: int):
         super().__init__()
-        self.trunk = nn.Sequential(nn.Linear(in_features, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
+        self.trunk = nn.Sequential(
+            nn.Linear(in_features, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True)
+        )
         sizes = {**self.SIZES, "shape": shape_dim}
-        self.heads = nn.ModuleDict({k: nn.Sequential(nn.Linear(hidden, hidden // 2), nn.ReLU(inplace=True), nn.Linear(hidden // 2, n))
-                                    for k, n in sizes.items()})
+        self.heads = nn.ModuleDict(
+            {
+                k: nn.Sequential(nn.Linear(hidden, hidden // 2), nn.ReLU(inplace=True), nn.Linear(hidden // 2, n))
+                for k, n in sizes.items()
+            }
+        )
         for k, h in self.heads.items():
             nn.init.normal_(h[-1].weight, std=0.01)
             nn.init.zeros_(h[-1].bias)
@@ -228,8 +236,13 @@ class ROI10D(nn.Module):
             d8 = F.interpolate(d8, size=p3.shape[-2:], mode="bilinear", align_corners=False)
         coords = coordinate_map(P2.to(p3.dtype), p3.shape[-2:], self.FUSION_STRIDE)
         fused = self.fusion([p3, d8, coords])
-        return {"logits": logits, "deltas": deltas, "log_depth": log_depth, "fused": fused,
-                "feat_shapes": [tuple(f.shape[-2:]) for f in feats]}
+        return {
+            "logits": logits,
+            "deltas": deltas,
+            "log_depth": log_depth,
+            "fused": fused,
+            "feat_shapes": [tuple(f.shape[-2:]) for f in feats],
+        }
 
     def lift(self, out: dict, rois: torch.Tensor) -> dict:
         """Lifting-head outputs for RoIs (R, 5) ``batch, x1, y1, x2, y2`` (resized-image pixels).

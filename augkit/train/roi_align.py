@@ -28,8 +28,13 @@ def _axis_weights(start: torch.Tensor, bin_size: torch.Tensor, n_bins: int, s: i
     return lo, hi, frac, valid
 
 
-def roi_align(features: torch.Tensor, rois: torch.Tensor, output_size: tuple[int, int], spatial_scale: float,
-              sampling_ratio: int = 2) -> torch.Tensor:
+def roi_align(
+    features: torch.Tensor,
+    rois: torch.Tensor,
+    output_size: tuple[int, int],
+    spatial_scale: float,
+    sampling_ratio: int = 2,
+) -> torch.Tensor:
     """Pool features of regions.
 
     Parameters

@@ -27,7 +27,7 @@ import numpy as np
 
 from augkit.errors import TrainConfigError, TrainingDataError
 from augkit.io import atomic_path, atomic_write_text, sha256_16
-from augkit.train.config import MODEL_KEYS, override, TrainConfig
+from augkit.train.config import MODEL_KEYS, TrainConfig, override
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,8 @@ def load_checkpoint(path: str | os.PathLike, cfg: TrainConfig | None = None, dev
         diff = [k for k in MODEL_KEYS if getattr(theirs, k) != getattr(cfg, k)]
         raise TrainConfigError(
             f"{path}: checkpoint is from another model config (differs in {', '.join(diff) or 'signature'}: "
-            + "; ".join(f"{k} {getattr(theirs, k)} vs {getattr(cfg, k)}" for k in diff[:3]) + ")"
+            + "; ".join(f"{k} {getattr(theirs, k)} vs {getattr(cfg, k)}" for k in diff[:3])
+            + ")"
         )
     return ck
 
@@ -96,15 +97,24 @@ def config_from_dict(d: dict) -> TrainConfig:
 def run_inputs(data_roots, shapes_files) -> dict:
     """What a run trained on, as ``--resume`` compares it: the ``--data`` roots (resolved
     paths, in order) and the ``--shapes`` files (resolved paths and content digests)."""
-    return {"data": [str(Path(r).resolve()) for r in data_roots],
-            "shapes": [[str(Path(p).resolve()), sha256_16(p) if Path(p).is_file() else None] for p in shapes_files]}
+    return {
+        "data": [str(Path(r).resolve()) for r in data_roots],
+        "shapes": [[str(Path(p).resolve()), sha256_16(p) if Path(p).is_file() else None] for p in shapes_files],
+    }
 
 
 def _save_checkpoint(path: Path, model, opt, it: int, cfg: TrainConfig, inputs: dict | None = None) -> None:
     import torch
 
-    state = {"iter": it, "model": model.state_dict(), "optim": opt.state_dict(), "config": cfg.to_dict(),
-             "signature": cfg.model_signature(), "torch": torch.__version__, "inputs": inputs}
+    state = {
+        "iter": it,
+        "model": model.state_dict(),
+        "optim": opt.state_dict(),
+        "config": cfg.to_dict(),
+        "signature": cfg.model_signature(),
+        "torch": torch.__version__,
+        "inputs": inputs,
+    }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
@@ -122,7 +132,9 @@ def plot_loss_curve(records: list[dict], path, title: str = "") -> None:
     for k in keys:
         v = [r.get(k, np.nan) for r in records]
         ax.plot(its, v, label=k, lw=1.2 if k in ("loss", "lift_m") else 0.8, ls="--" if k == "lift_m" else "-")
-    ax.set(yscale="log", xlabel="iteration", ylabel="loss (lift_m: mean corner error, m)", title=title or "training losses")
+    ax.set(
+        yscale="log", xlabel="iteration", ylabel="loss (lift_m: mean corner error, m)", title=title or "training losses"
+    )
     ax.legend(fontsize=7, ncol=3)
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -130,8 +142,17 @@ def plot_loss_curve(records: list[dict], path, title: str = "") -> None:
     plt.close(fig)
 
 
-def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume: bool = False,
-          shapes_files=(), progress: bool = True, threads: int | None = None) -> TrainSummary:
+def train(
+    data_roots,
+    out_dir,
+    cfg: TrainConfig,
+    *,
+    device: str = "cpu",
+    resume: bool = False,
+    shapes_files=(),
+    progress: bool = True,
+    threads: int | None = None,
+) -> TrainSummary:
     """Train ``cfg.max_iters`` iterations on the frames of ``data_roots`` into ``out_dir``.
 
     ``shapes_files`` are SHAPES.jsonl paths (frame ids are matched within every root);
@@ -143,8 +164,16 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     import torch
     from tqdm import tqdm
 
-    from augkit.train.data import (check_frames, check_one_space, collate, list_frame_refs, load_sample,
-                                   read_render_shapes, read_shapes, resolve_image_root)
+    from augkit.train.data import (
+        check_frames,
+        check_one_space,
+        collate,
+        list_frame_refs,
+        load_sample,
+        read_render_shapes,
+        read_shapes,
+        resolve_image_root,
+    )
     from augkit.train.losses import compute_losses
 
     if threads:
@@ -156,7 +185,10 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     refs = list_frame_refs(data_roots, need_labels=True)
     n_cars = sum(int(np.isin(labels.type, cfg.classes).sum()) for labels in check_frames(refs, need_labels=True))
     if n_cars == 0:
-        raise TrainingDataError(f"no {'/'.join(cfg.classes)} label in the {len(refs)} frames of {', '.join(map(str, data_roots))}: nothing to train")
+        raise TrainingDataError(
+            f"no {'/'.join(cfg.classes)} label in the {len(refs)} frames of {', '.join(map(str, data_roots))}: "
+            "nothing to train"
+        )
     # Shape latents per root: --shapes files (every root, by frame id and label line),
     # ROOT/SHAPES.jsonl (that root: build-dataset's annotation of the originals, whose label
     # lines an augmented copy keeps) and, for build-dataset output, the inserted cars' mesh
@@ -172,7 +204,9 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     ck_path = out / "checkpoint.pt"
     inputs = run_inputs(data_roots, shapes_files)
     if ck_path.exists() and not resume:
-        raise TrainConfigError(f"{out}: holds a checkpoint already; pass --resume to continue it or choose another --out")
+        raise TrainConfigError(
+            f"{out}: holds a checkpoint already; pass --resume to continue it or choose another --out"
+        )
     model = build_model(cfg, device)
     opt = make_optimizer(model, cfg)
     start, records = 0, []
@@ -182,12 +216,16 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
         mine = cfg.to_dict()
         diff = [k for k in mine if k != "max_iters" and mine[k] != theirs[k]]
         if diff:
-            raise TrainConfigError(f"{ck_path}: checkpoint was trained with another config ({', '.join(diff[:5])} differ); resume with the same --config")
+            raise TrainConfigError(
+                f"{ck_path}: checkpoint was trained with another config ({', '.join(diff[:5])} differ); resume with "
+                "the same --config"
+            )
         theirs_in = ck.get("inputs")  # None: a checkpoint written before inputs were recorded
         if theirs_in is not None:
             flags = {"data": "--data", "shapes": "--shapes"}
             differ = [k for k in flags if theirs_in.get(k) != inputs[k]]
             if differ:
+
                 def paths(v):  # shapes entries are [path, digest]
                     return ", ".join(x if isinstance(x, str) else x[0] for x in v) or "none"
 
@@ -196,8 +234,10 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
                     return f"{flags[k]} {now} changed since" if was == now else f"{flags[k]} was {was}, now {now}"
 
                 what = "; ".join(change(k) for k in differ)
-                raise TrainConfigError(f"{ck_path}: checkpoint was trained on other inputs ({what}); "
-                                       "resume with the same ones or choose another --out")
+                raise TrainConfigError(
+                    f"{ck_path}: checkpoint was trained on other inputs ({what}); "
+                    "resume with the same ones or choose another --out"
+                )
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
         start = int(ck["iter"])
@@ -225,11 +265,15 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
     window = time.perf_counter()
     acc: dict[str, float] = {}
     cnt: dict[str, int] = {}
-    bar = tqdm(range(start, cfg.max_iters), initial=start, total=cfg.max_iters, disable=not progress, unit="it", desc="train")
+    bar = tqdm(
+        range(start, cfg.max_iters), initial=start, total=cfg.max_iters, disable=not progress, unit="it", desc="train"
+    )
     for it in bar:
         rng = np.random.default_rng([cfg.seed, it])
         batch_refs = [ref_at(it * cfg.batch_size + b) for b in range(cfg.batch_size)]
-        samples = [load_sample(r, cfg, rng, train=True, shapes=shapes_by_root.get(r.root), cache=cache) for r in batch_refs]
+        samples = [
+            load_sample(r, cfg, rng, train=True, shapes=shapes_by_root.get(r.root), cache=cache) for r in batch_refs
+        ]
         batch = [t.to(device) for t in collate(samples)]
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)
@@ -250,8 +294,14 @@ def train(data_roots, out_dir, cfg: TrainConfig, *, device: str = "cpu", resume:
             now = time.perf_counter()
             span = done - (records[-1]["iter"] if records else start)
             # Means over the iterations since the last record (single batches are noisy).
-            records.append({"iter": done, "lr": lr_at(cfg, it), **{k: round(acc[k] / cnt[k], 6) for k in sorted(acc)},
-                            "sec_per_iter": round((now - window) / max(1, span), 4)})
+            records.append(
+                {
+                    "iter": done,
+                    "lr": lr_at(cfg, it),
+                    **{k: round(acc[k] / cnt[k], 6) for k in sorted(acc)},
+                    "sec_per_iter": round((now - window) / max(1, span), 4),
+                }
+            )
             window = now
             acc, cnt = {}, {}
             atomic_write_text(out / "metrics.jsonl", "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))

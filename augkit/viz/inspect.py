@@ -12,8 +12,14 @@ from augkit.kitti.dataset import Frame
 
 #: BGR colours per class for drawing.
 CLASS_COLORS = {
-    "Car": (0, 200, 255), "Van": (0, 140, 255), "Truck": (0, 80, 255), "Pedestrian": (255, 80, 80),
-    "Person_sitting": (255, 140, 80), "Cyclist": (80, 255, 80), "Tram": (200, 0, 200), "Misc": (160, 160, 160),
+    "Car": (0, 200, 255),
+    "Van": (0, 140, 255),
+    "Truck": (0, 80, 255),
+    "Pedestrian": (255, 80, 80),
+    "Person_sitting": (255, 140, 80),
+    "Cyclist": (80, 255, 80),
+    "Tram": (200, 0, 200),
+    "Misc": (160, 160, 160),
 }
 
 
@@ -25,7 +31,9 @@ def _depth_colors(depth: np.ndarray, near: float = 2.0, far: float = 60.0) -> np
     return lut[(255 * (1 - t)).astype(np.uint8)]  # near = red, far = blue
 
 
-def render_inspect(frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_per_m: float | None = None) -> np.ndarray:
+def render_inspect(
+    frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_per_m: float | None = None
+) -> np.ndarray:
     """Compose the inspection picture of a frame.
 
     Returns
@@ -56,7 +64,9 @@ def render_inspect(frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_
     for i in range(len(objs)):
         col = CLASS_COLORS.get(str(objs.type[i]), (255, 255, 255))
         x1, y1, x2, y2 = objs.bbox[i]
-        cv2.rectangle(img, (int(round(x1)), int(round(y1))), (int(round(x2)), int(round(y2))), (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.rectangle(
+            img, (int(round(x1)), int(round(y1))), (int(round(x2)), int(round(y2))), (255, 255, 255), 1, cv2.LINE_AA
+        )
         c = corners[i]
         dep = c @ P2[2, :3] + P2[2, 3]
         if (dep <= 0.1).any():
@@ -82,7 +92,12 @@ def render_inspect(frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_
         cv2.putText(bev, f"{zz} m", (u + 3, bh - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (150, 150, 150), 1, cv2.LINE_AA)
     cv2.line(bev, (0, bh // 2), (W - 1, bh // 2), (60, 60, 60), 1)
     if pts_rect is not None:
-        m = (pts_rect[:, 2] > z0) & (pts_rect[:, 2] < z1) & (np.abs(pts_rect[:, 0]) < bev_lateral) & (pts_rect[:, 1] > -3.0)
+        m = (
+            (pts_rect[:, 2] > z0)
+            & (pts_rect[:, 2] < z1)
+            & (np.abs(pts_rect[:, 0]) < bev_lateral)
+            & (pts_rect[:, 1] > -3.0)
+        )
         p = pts_rect[m]
         uvb = np.round(to_bev(p[:, 0], p[:, 2])).astype(int)
         cols = _depth_colors(p[:, 2])
@@ -99,8 +114,16 @@ def render_inspect(frame: Frame, *, bev_range=(0.0, 80.0), bev_lateral=20.0, px_
         cv2.polylines(bev, [q], True, col, 2, cv2.LINE_AA)
         cv2.line(bev, tuple(q[0]), tuple(q[1]), (255, 255, 255), 2, cv2.LINE_AA)  # front edge
         cv2.putText(bev, f"{objs.type[i]} {i}", tuple(q.max(0) + 3), cv2.FONT_HERSHEY_SIMPLEX, 0.4, col, 1, cv2.LINE_AA)
-    cv2.putText(bev, "bird's-eye view (camera frame; forward ->, left ^); white edge = front; bright points lie in a box",
-                (8, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (220, 220, 220), 1, cv2.LINE_AA)
+    cv2.putText(
+        bev,
+        "bird's-eye view (camera frame; forward ->, left ^); white edge = front; bright points lie in a box",
+        (8, 16),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (220, 220, 220),
+        1,
+        cv2.LINE_AA,
+    )
     # colour bar
     bar = _depth_colors(np.linspace(2, 60, 200))
     bev[24:34, W - 210 : W - 10] = bar[None]

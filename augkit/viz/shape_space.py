@@ -8,14 +8,18 @@ car faces front-left.
 from __future__ import annotations
 
 import numpy as np
+
 from augkit.errors import EmptyIsosurfaceError
 from augkit.io import atomic_path
 from augkit.shape.mesh import ground_contact
 
 #: Body colour per class (RGB in [0, 1]); "all" is grey.
 CLASS_RGB = {
-    "small_car": (0.30, 0.62, 0.86), "car": (0.90, 0.45, 0.20), "large_car": (0.40, 0.72, 0.35),
-    "suv": (0.70, 0.40, 0.75), "all": (0.60, 0.60, 0.60),
+    "small_car": (0.30, 0.62, 0.86),
+    "car": (0.90, 0.45, 0.20),
+    "large_car": (0.40, 0.72, 0.35),
+    "suv": (0.70, 0.40, 0.75),
+    "all": (0.60, 0.60, 0.60),
 }
 _LIGHT = np.array([0.35, -0.55, 0.75])
 
@@ -84,7 +88,10 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
         da, db = space.class_dims(a), space.class_dims(b)
         for i, (t, z) in enumerate(zip(ts, space.slerp(a, b, ts))):
             label = a if i == 0 else b if i == steps - 1 else f"t = {t:.2f}"
-            rgb = np.asarray(CLASS_RGB.get(a, CLASS_RGB["all"])) * (1 - t) + np.asarray(CLASS_RGB.get(b, CLASS_RGB["all"])) * t
+            rgb = (
+                np.asarray(CLASS_RGB.get(a, CLASS_RGB["all"])) * (1 - t)
+                + np.asarray(CLASS_RGB.get(b, CLASS_RGB["all"])) * t
+            )
             cells.append((r, i, z, (1 - t) * da + t * db, label, tuple(rgb)))
     tsdfs = space.decode_tsdf(np.stack([c[2] for c in cells]))
     n_empty = 0
@@ -101,16 +108,33 @@ def render_shape_space_figure(space, out_png, *, steps: int = 7, pairs=None, dpi
             label += " (empty)"
         ax.set_title(label.replace("_", " "), fontsize=9, pad=-4)
     for r, (a, b) in enumerate(pairs, start=1):
-        fig.text(0.005, 1 - (r + 0.5) / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5),
-                 f"{a} -> {b}".replace("_", " "), rotation=90, va="center", fontsize=9, color="0.3")
-    fig.text(0.005, 1 - 0.5 / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5), "medians",
-             rotation=90, va="center", fontsize=9, color="0.3")
+        fig.text(
+            0.005,
+            1 - (r + 0.5) / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5),
+            f"{a} -> {b}".replace("_", " "),
+            rotation=90,
+            va="center",
+            fontsize=9,
+            color="0.3",
+        )
+    fig.text(
+        0.005,
+        1 - 0.5 / rows * (1.75 * rows) / (1.75 * rows + 0.5) - 0.5 / (1.75 * rows + 0.5),
+        "medians",
+        rotation=90,
+        va="center",
+        fontsize=9,
+        color="0.3",
+    )
     n_assets = len(space.names)
-    fig.suptitle(f"Shape space: {n_assets} training cars, {space.latent_dim}-D latent, grid "
-                 f"{'x'.join(map(str, space.grid.shape))}. Top: Weiszfeld medians; below: slerp between medians",
-                 fontsize=11)
-    fig.subplots_adjust(left=0.02, right=0.995, bottom=0.0, top=1 - 0.5 / (1.75 * rows + 0.5) - 0.01,
-                        wspace=0.0, hspace=0.05)
+    fig.suptitle(
+        f"Shape space: {n_assets} training cars, {space.latent_dim}-D latent, grid "
+        f"{'x'.join(map(str, space.grid.shape))}. Top: Weiszfeld medians; below: slerp between medians",
+        fontsize=11,
+    )
+    fig.subplots_adjust(
+        left=0.02, right=0.995, bottom=0.0, top=1 - 0.5 / (1.75 * rows + 0.5) - 0.01, wspace=0.0, hspace=0.05
+    )
     try:
         with atomic_path(out_png) as tmp:
             fig.savefig(tmp, dpi=dpi, format="png")
@@ -165,8 +189,11 @@ def render_medians_side(space, out_png, *, dpi: int = 90) -> dict:
         gc = ground_contact(mesh, dims)
         out[name] = gc
         _draw_side(ax, mesh, CLASS_RGB.get(name, CLASS_RGB["all"]), dims)
-        ax.set_title(f"{name.replace('_', ' ')}: gap {100 * gc['gap_m']:.1f} cm, {gc['wheels']} wheels,\n"
-                     f"clearance {100 * gc['clearance_m']:.0f} cm", fontsize=8)
+        ax.set_title(
+            f"{name.replace('_', ' ')}: gap {100 * gc['gap_m']:.1f} cm, {gc['wheels']} wheels,\n"
+            f"clearance {100 * gc['clearance_m']:.0f} cm",
+            fontsize=8,
+        )
     fig.subplots_adjust(left=0.005, right=0.995, bottom=0.02, top=0.72, wspace=0.04)
     try:
         with atomic_path(out_png) as tmp:
@@ -192,9 +219,13 @@ def render_reconstructions(rows, out_png, *, dpi: int = 80) -> None:
     fig = plt.figure(figsize=(3 * 2.6, 1.9 * len(rows) + 0.3))
     extent = max(float(r[1].extents[0]) for r in rows) * 1.05
     for i, (title, raw, tsdf_mesh, dec, caption) in enumerate(rows):
-        for j, (m, label, rgb) in enumerate([(raw, f"{title}: raw CAD", (0.55, 0.55, 0.6)),
-                                             (tsdf_mesh, "its TSDF (input)", (0.35, 0.6, 0.85)),
-                                             (dec, f"decode: {caption}", (0.9, 0.5, 0.25))]):
+        for j, (m, label, rgb) in enumerate(
+            [
+                (raw, f"{title}: raw CAD", (0.55, 0.55, 0.6)),
+                (tsdf_mesh, "its TSDF (input)", (0.35, 0.6, 0.85)),
+                (dec, f"decode: {caption}", (0.9, 0.5, 0.25)),
+            ]
+        ):
             ax = fig.add_subplot(len(rows), 3, 3 * i + j + 1, projection="3d")
             _draw_mesh(ax, m, rgb, extent)
             ax.set_title(label.replace("_", " "), fontsize=8, pad=-4)

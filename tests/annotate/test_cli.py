@@ -32,8 +32,9 @@ def run(*args):
 
 
 def run_subprocess(*args):
-    return subprocess.run([sys.executable, "-m", "cli.main", "annotate-shapes", *args], capture_output=True,
-                          text=True, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", "annotate-shapes", *args], capture_output=True, text=True, cwd=REPO
+    )
 
 
 def records(path):
@@ -44,8 +45,20 @@ def records(path):
 def first(tmp_path_factory, space_path):
     d = tmp_path_factory.mktemp("ann")
     out = d / "S.jsonl"
-    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", FRAMES, "--shape-space", str(space_path),
-            "--export-meshes", str(d / "meshes"), "--preview", str(d / "prev"))
+    r = run(
+        "--kitti",
+        str(KITTI_ROOT),
+        "--out",
+        str(out),
+        "--frames",
+        FRAMES,
+        "--shape-space",
+        str(space_path),
+        "--export-meshes",
+        str(d / "meshes"),
+        "--preview",
+        str(d / "prev"),
+    )
     assert r.returncode == 0, r.stderr
     return d, out, r
 
@@ -103,8 +116,18 @@ def test_meshes_in_the_object_frame_and_previews(first):
 def test_same_bytes_for_any_number_of_workers(first, tmp_path, space_path):
     _, out, _ = first
     out2 = tmp_path / "S2.jsonl"
-    r = run("--kitti", str(KITTI_ROOT), "--out", str(out2), "--frames", FRAMES, "--shape-space", str(space_path),
-            "--workers", "2")
+    r = run(
+        "--kitti",
+        str(KITTI_ROOT),
+        "--out",
+        str(out2),
+        "--frames",
+        FRAMES,
+        "--shape-space",
+        str(space_path),
+        "--workers",
+        "2",
+    )
     assert r.returncode == 0, r.stderr
     assert [without_seconds(x) for x in records(out2)] == [without_seconds(x) for x in records(out)]
 
@@ -147,9 +170,12 @@ def test_resume_with_other_settings_is_refused_naming_them(first, tmp_path, spac
     masks = tmp_path / "masks"
     masks.mkdir()
     base = ("--kitti", str(KITTI_ROOT), "--out", str(out2), "--frames", FRAMES, "--shape-space", str(space_path))
-    for extra, needle in ((("--seed", "1"), "seed was 0, now 1"), (("--refine",), "refine was False, now True"),
-                          (("--classes", "Car,Van"), "classes was ['Car'], now ['Car', 'Van']"),
-                          (("--masks", str(masks)), "masks was None, now")):
+    for extra, needle in (
+        (("--seed", "1"), "seed was 0, now 1"),
+        (("--refine",), "refine was False, now True"),
+        (("--classes", "Car,Van"), "classes was ['Car'], now ['Car', 'Van']"),
+        (("--masks", str(masks)), "masks was None, now"),
+    ):
         r = run(*base, *extra)
         _bad(r, "S.jsonl.settings.json", "other settings", needle, "use another --out")
         assert out2.read_bytes() == out.read_bytes() and not (tmp_path / "S.jsonl.partial").exists()
@@ -177,15 +203,35 @@ def test_bad_masks_fail_with_one_line(tmp_path, space_path):
     masks.mkdir()
     cv2.imwrite(str(masks / "000004.png"), np.zeros((100, 100), np.uint8))
     out = tmp_path / "S.jsonl"
-    r = run_subprocess("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000004", "--masks", str(masks),
-            "--shape-space", str(space_path))
+    r = run_subprocess(
+        "--kitti",
+        str(KITTI_ROOT),
+        "--out",
+        str(out),
+        "--frames",
+        "000004",
+        "--masks",
+        str(masks),
+        "--shape-space",
+        str(space_path),
+    )
     _bad(r, "000004.png", "100 x 100")
     assert not out.exists() and not list(tmp_path.glob("*.partial"))
     m = np.zeros((375, 1242), np.uint8)
     m[200:210, 300:310] = 9  # 000004 has 7 label lines
     cv2.imwrite(str(masks / "000004.png"), m)
-    r = run("--kitti", str(KITTI_ROOT), "--out", str(out), "--frames", "000004", "--masks", str(masks),
-            "--shape-space", str(space_path))
+    r = run(
+        "--kitti",
+        str(KITTI_ROOT),
+        "--out",
+        str(out),
+        "--frames",
+        "000004",
+        "--masks",
+        str(masks),
+        "--shape-space",
+        str(space_path),
+    )
     _bad(r, "000004.png", "mask value 9", "7 lines")
     assert not out.exists()
 
@@ -252,8 +298,18 @@ def test_frame_without_velodyne_is_fitted_from_the_mask_or_flagged(tmp_path, spa
     m[y1:y2, x1:x2] = 1
     write_mask(tmp_path / "masks" / "000007.png", m)
     out2 = tmp_path / "S2.jsonl"
-    r = run("--kitti", str(KITTI_PARTIAL), "--out", str(out2), "--frames", "000007", "--masks", str(tmp_path / "masks"),
-            "--shape-space", str(space_path))
+    r = run(
+        "--kitti",
+        str(KITTI_PARTIAL),
+        "--out",
+        str(out2),
+        "--frames",
+        "000007",
+        "--masks",
+        str(tmp_path / "masks"),
+        "--shape-space",
+        str(space_path),
+    )
     assert r.returncode == 0, r.stderr
     x = records(out2)[0]
     assert x["mask_source"] == "given" and x["mask_iou"] > 0.3

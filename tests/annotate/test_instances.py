@@ -45,13 +45,20 @@ def test_points_behind_a_nearer_object_are_hidden(frames):
     f = frames["000008"]
     near = [0.0, 1.6, 8.0, 1.5, 1.6, 4.0, 0.0]
     far = [0.0, 1.6, 16.0, 1.5, 1.6, 4.0, 0.0]
-    labels = Labels(np.array(["Car", "Car"]), np.zeros(2), np.zeros(2, np.int64), np.zeros(2),
-                    np.array([[500.0, 150, 700, 250], [550, 160, 650, 220]]), np.array([near[3:6], far[3:6]]),
-                    np.array([near[:3], far[:3]]), np.zeros(2))
+    labels = Labels(
+        np.array(["Car", "Car"]),
+        np.zeros(2),
+        np.zeros(2, np.int64),
+        np.zeros(2),
+        np.array([[500.0, 150, 700, 250], [550, 160, 650, 220]]),
+        np.array([near[3:6], far[3:6]]),
+        np.array([near[:3], far[:3]]),
+        np.zeros(2),
+    )
     g = np.mgrid[-1.5:1.5:0.05, 0.3:1.3:0.05]
     xs, ys = g[0].ravel(), g[1].ravel()
     wall_near = np.c_[xs * 0.5, ys, np.full(len(xs), 8.0 - 0.7)]  # front face of the near box, |x| < 0.75
-    wall_far = np.c_[xs, ys, np.full(len(xs), 16.0 - 0.7)]          # |x| < 1.5
+    wall_far = np.c_[xs, ys, np.full(len(xs), 16.0 - 0.7)]  # |x| < 1.5
     pts_rect = np.concatenate([wall_near, wall_far])
     velo = np.c_[rect_to_velo(pts_rect, f.calib.Tr_velo_to_cam, f.calib.R0_rect), np.zeros(len(pts_rect))]
     ev = extract_instances(velo.astype(np.float32), f.calib, labels, f.image_size, [0, 1])

@@ -77,8 +77,18 @@ def test_free_space_penalises_a_shape_in_front_of_the_hits(space, frames):
     # Hits on the far side plane (z = +w/2, away from the sensor): the samples in front lie inside any car.
     g = np.mgrid[-1.5:1.5:0.1, -1.2:-0.4:0.1]
     pts = np.c_[g[0].ravel(), g[1].ravel(), np.full(g[0].size, dims[2] / 2)]
-    prob = build_problem(box, pts, o_obj, np.zeros((0, 3)), None, None, f.calib.P2, np.array([0, 0, 10, 10.0]),
-                         space.grid, FitConfig(free_offsets_m=(0.5, 0.9)))
+    prob = build_problem(
+        box,
+        pts,
+        o_obj,
+        np.zeros((0, 3)),
+        None,
+        None,
+        f.calib.P2,
+        np.array([0, 0, 10, 10.0]),
+        space.grid,
+        FitConfig(free_offsets_m=(0.5, 0.9)),
+    )
     _, terms = prob.evaluate(T, Z, Z[0])
     assert (terms["free_space"] > 0.2).all()
     assert prob.mask_vox is None and (terms["mask"] == 0).all()

@@ -19,7 +19,11 @@ def _problem(space, target, cfg):
     box = np.array([0.0, 1.6, 10.0, dims[1], dims[2], dims[0], 0.4])
     origin = np.array([0.0, -0.08, -0.27])
     o_obj = origin - box[:3]
-    return build_problem(box, pts, o_obj, np.zeros((0, 3)), None, None, np.eye(3, 4), np.zeros(4), space.grid, cfg), mesh, dims
+    return (
+        build_problem(box, pts, o_obj, np.zeros((0, 3)), None, None, np.eye(3, 4), np.zeros(4), space.grid, cfg),
+        mesh,
+        dims,
+    )
 
 
 @pytest.mark.parametrize("mode", ["linearised", "plain"])

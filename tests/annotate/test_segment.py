@@ -26,7 +26,12 @@ def test_masks_disjoint_inside_boxes_and_deterministic(frames):
         total += m
         x1, y1, x2, y2 = f.labels.bbox[k]
         ys, xs = np.nonzero(m)
-        assert xs.min() >= np.floor(x1) and xs.max() <= np.ceil(x2) and ys.min() >= np.floor(y1) and ys.max() <= np.ceil(y2)
+        assert (
+            xs.min() >= np.floor(x1)
+            and xs.max() <= np.ceil(x2)
+            and ys.min() >= np.floor(y1)
+            and ys.max() <= np.ceil(y2)
+        )
         # Every seen point of the object lands in its mask or in a nearer object's: >= 99.5 %
         # (measured 99.87-100 %; GrabCut may drop a point on the outline). Planted bug this
         # catches: masks derived farthest first (the order reversed: car 0 keeps 99.08 %).
@@ -58,7 +63,7 @@ def test_nearer_objects_pixels_are_never_the_cars(frames):
         assert not (m & occ).any()
     # Car 3 (14 m) sits behind the 2D boxes of nearer cars only partly; its occluders are the nearer masks.
     occ3 = occluder_pixels(masks, order, 3, f.image.shape[:2])
-    assert occ3.sum() == sum(masks[j][0].sum() for j in order[:order.index(3)] if masks[j][0] is not None)
+    assert occ3.sum() == sum(masks[j][0].sum() for j in order[: order.index(3)] if masks[j][0] is not None)
 
 
 def test_lidar_mask_covers_the_points_and_fills_windows(frames):

@@ -43,8 +43,8 @@ def test_scan_hits_a_box_face_and_the_ground_exactly(frames):
 def test_render_depth_and_instances(frames):
     f = frames["000008"]
     P2 = f.calib.P2
-    near = _box([0.0, 0.0, 10.0], [2.0, 2.0, 2.0])   # front face at z = 9
-    far = _box([0.5, 0.0, 20.0], [6.0, 3.0, 2.0])    # partly behind the near one
+    near = _box([0.0, 0.0, 10.0], [2.0, 2.0, 2.0])  # front face at z = 9
+    far = _box([0.5, 0.0, 20.0], [6.0, 3.0, 2.0])  # partly behind the near one
     depth, obj, shade = render([near, far], P2, f.image_size)
     t2z = np.linalg.solve(P2[:, :3], P2[:, 3])[2]
     assert np.allclose(depth[obj == 0], 9.0 + t2z, atol=1e-6)

@@ -96,8 +96,9 @@ def clean_data(cls, gt, det, k):
     return ignored_gt, dc, ignored_det, n_gt
 
 
-def compute_statistics(gt, det, dc, ignored_gt, ignored_det, overlaps, dc_overlaps, min_ov, sim,
-                       compute_fp, thresh=0.0):
+def compute_statistics(
+    gt, det, dc, ignored_gt, ignored_det, overlaps, dc_overlaps, min_ov, sim, compute_fp, thresh=0.0
+):
     """``overlaps[j][i]`` det j vs gt i; ``dc_overlaps[j][i]`` det j vs DontCare i (criterion 0)
     or None; ``sim[j][i]`` orientation similarity of det j and gt i."""
     tp = fp = fn = 0
@@ -121,7 +122,12 @@ def compute_statistics(gt, det, dc, ignored_gt, ignored_det, overlaps, dc_overla
             if not compute_fp and overlap > min_ov and det.score[j] > valid_detection:
                 det_idx = j
                 valid_detection = det.score[j]
-            elif compute_fp and overlap > min_ov and (overlap > max_overlap or assigned_ignored_det) and ignored_det[j] == 0:
+            elif (
+                compute_fp
+                and overlap > min_ov
+                and (overlap > max_overlap or assigned_ignored_det)
+                and ignored_det[j] == 0
+            ):
                 max_overlap = overlap
                 det_idx = j
                 valid_detection = 1
@@ -173,9 +179,16 @@ def eval_class(gts, dets, cls, k, metric, min_ov):
             sim = [[(1 + math.cos(gt.alpha[i] - det.alpha[j])) / 2 for i in range(len(gt))] for j in range(len(det))]
         else:
             fn = bev_iou if metric == "bev" else box3d_iou
-            ov = fn(gt.boxes, det.boxes).T.tolist() if len(gt) and len(det) else [[0.0] * len(gt) for _ in range(len(det))]
+            ov = (
+                fn(gt.boxes, det.boxes).T.tolist()
+                if len(gt) and len(det)
+                else [[0.0] * len(gt) for _ in range(len(det))]
+            )
             dco = None
-            sim = [[(1 + math.cos(gt.rotation_y[i] - det.rotation_y[j])) / 2 for i in range(len(gt))] for j in range(len(det))]
+            sim = [
+                [(1 + math.cos(gt.rotation_y[i] - det.rotation_y[j])) / 2 for i in range(len(gt))]
+                for j in range(len(det))
+            ]
         frames.append((gt, det, dc, ig, idet, ov, dco, sim))
         v_all += compute_statistics(gt, det, dc, ig, idet, ov, dco, min_ov, sim, False)[4]
     thresholds = get_thresholds(v_all, n_gt)

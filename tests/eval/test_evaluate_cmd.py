@@ -16,8 +16,19 @@ def run(*args):
 
 def test_evaluate_prints_table_writes_json_and_plot(tmp_path):
     out, png = tmp_path / "res" / "ap.json", tmp_path / "recall.png"
-    r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", GOLDEN / "pred", "--split", GOLDEN / "ids.txt",
-            "--json", out, "--plot", png)
+    r = run(
+        "evaluate",
+        "--gt",
+        GOLDEN / "gt",
+        "--pred",
+        GOLDEN / "pred",
+        "--split",
+        GOLDEN / "ids.txt",
+        "--json",
+        out,
+        "--plot",
+        png,
+    )
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split()[:3] == ["class", "iou", "metric"]
@@ -51,7 +62,9 @@ def test_existing_json_is_untouched_on_error(tmp_path):
     assert r.returncode == 2 and "prediction directory not found" in r.stderr
     assert out.read_text() == "old\n"
     r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", GOLDEN / "pred", "--classes", "Car,Bus")
-    assert r.returncode == 2 and r.stderr.strip() == "augkit: error: unknown class 'Bus'; valid: Car, Pedestrian, Cyclist"
+    assert (
+        r.returncode == 2 and r.stderr.strip() == "augkit: error: unknown class 'Bus'; valid: Car, Pedestrian, Cyclist"
+    )
     r = run("evaluate", "--gt", GOLDEN / "gt", "--pred", GOLDEN / "pred", "--classes", ",")
     assert r.returncode == 2 and "--classes names no class" in r.stderr
 

@@ -73,8 +73,10 @@ def test_loop_reference_matches_devkit_with_its_own_limits(rich, expected):
     [
         # the two errors the Car-only golden set could not see
         (("MAX_TRUNCATION", (0.15, 0.3, 0.4)), "hard"),
-        (("MIN_OVERLAP", {**ke.MIN_OVERLAP, "Pedestrian": {"strict": (0.5, 0.5, 0.5), "loose": (0.5, 0.3, 0.3)}}),
-         "Pedestrian loose"),
+        (
+            ("MIN_OVERLAP", {**ke.MIN_OVERLAP, "Pedestrian": {"strict": (0.5, 0.5, 0.5), "loose": (0.5, 0.3, 0.3)}}),
+            "Pedestrian loose",
+        ),
         (("MAX_OCCLUSION", (0, 1, 3)), "hard"),
         (("MIN_HEIGHT", (40, 20, 20)), "moderate"),
         (("NEIGHBOUR", {"Car": "Van"}), "Pedestrian"),
@@ -99,9 +101,17 @@ def test_planted_protocol_errors_are_caught(rich, expected, monkeypatch, plant, 
 
 
 def _car(y1, y2, z=20.0, x=1.0, w=1.6, l=3.9, score=None, typ="Car"):
-    return Labels(np.array([typ]), np.array([0.0 if score is None else -1.0]), np.array([0 if score is None else -1]),
-                  np.array([0.3]), np.array([[100.0, y1, 200.0, y2]]), np.array([[1.5, w, l]]),
-                  np.array([[x, 1.6, z]]), np.array([0.0]), None if score is None else np.array([score]))
+    return Labels(
+        np.array([typ]),
+        np.array([0.0 if score is None else -1.0]),
+        np.array([0 if score is None else -1]),
+        np.array([0.3]),
+        np.array([[100.0, y1, 200.0, y2]]),
+        np.array([[1.5, w, l]]),
+        np.array([[x, 1.6, z]]),
+        np.array([0.0]),
+        None if score is None else np.array([score]),
+    )
 
 
 @pytest.mark.parametrize(
@@ -136,14 +146,30 @@ def test_detection_height_limit_stays_exclusive():
 
 def _bbox_pair_iou(x2_det):
     # a 17 px wide, 40.01 px high detection whose right edge is at x2_det (the gt spans x 100..117)
-    return Labels(np.array(["Car"]), np.array([-1.0]), np.array([-1]), np.array([0.3]),
-                  np.array([[x2_det - 17.0, 100.0, x2_det, 140.01]]), np.array([[1.5, 1.6, 3.9]]),
-                  np.array([[1.0, 1.6, 20.0]]), np.array([0.0]), np.array([0.9]))
+    return Labels(
+        np.array(["Car"]),
+        np.array([-1.0]),
+        np.array([-1]),
+        np.array([0.3]),
+        np.array([[x2_det - 17.0, 100.0, x2_det, 140.01]]),
+        np.array([[1.5, 1.6, 3.9]]),
+        np.array([[1.0, 1.6, 20.0]]),
+        np.array([0.0]),
+        np.array([0.9]),
+    )
 
 
 def test_bbox_overlap_of_exactly_min_overlap_is_not_a_match():
-    gt = Labels(np.array(["Car"]), np.array([0.0]), np.array([0]), np.array([0.3]), np.array([[100.0, 100.0, 117.0, 140.01]]),
-                np.array([[1.5, 1.6, 3.9]]), np.array([[1.0, 1.6, 20.0]]), np.array([0.0]))
+    gt = Labels(
+        np.array(["Car"]),
+        np.array([0.0]),
+        np.array([0]),
+        np.array([0.3]),
+        np.array([[100.0, 100.0, 117.0, 140.01]]),
+        np.array([[1.5, 1.6, 3.9]]),
+        np.array([[1.0, 1.6, 20.0]]),
+        np.array([0.0]),
+    )
     # shift 3 px: intersection 14 x h, union 20 x h -> IoU exactly 0.7 (560 / 800 in binary too)
     exact = _bbox_pair_iou(120.0)
     assert ke._box_overlap_pairs(exact.bbox, gt.bbox, -1)[0] == 0.7

@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from augkit.errors import AugkitError, KittiFormatError
 from augkit.eval import EvaluationError, evaluate, evaluate_labels, read_eval_labels, thresholds_from_scores
 from augkit.eval.kitti_eval import AHS_METRICS, METRICS
-from augkit.lab.synthetic_eval import make_detections, make_ground_truth, write_dirs
 from augkit.kitti import Labels, format_labels, read_split
+from augkit.lab.synthetic_eval import make_detections, make_ground_truth, write_dirs
 from tests.eval.devkit_reference import evaluate_reference, get_thresholds
 from tests.eval.stress import stress_frames
 
@@ -27,13 +27,7 @@ SETS = {"strict": "iou_0.70_0.70_0.70", "loose": "iou_0.70_0.50_0.50"}
 
 
 def _max_diff(a: dict, b: dict) -> float:
-    return max(
-        abs(x - y)
-        for s in a
-        for r in a[s]
-        for m in a[s][r]
-        for x, y in zip(a[s][r][m], b[s][r][m])
-    )
+    return max(abs(x - y) for s in a for r in a[s] for m in a[s][r] for x, y in zip(a[s][r][m], b[s][r][m]))
 
 
 @pytest.fixture(scope="module")
@@ -97,16 +91,37 @@ def test_matches_devkit_loops_property(seed, cls):
 def test_ground_truth_as_prediction_scores_100(tmp_path):
     gt = make_ground_truth(60, np.random.default_rng(7))
     pred = [lab.select(lab.type != "DontCare") for lab in gt]
-    pred = [Labels(p.type, p.truncated, p.occluded, p.alpha, p.bbox, p.dims_hwl, p.location, p.rotation_y,
-                   np.linspace(0.9, 0.1, len(p))) for p in pred]
+    pred = [
+        Labels(
+            p.type,
+            p.truncated,
+            p.occluded,
+            p.alpha,
+            p.bbox,
+            p.dims_hwl,
+            p.location,
+            p.rotation_y,
+            np.linspace(0.9, 0.1, len(p)),
+        )
+        for p in pred
+    ]
     write_dirs(tmp_path, gt, pred)
     gl, _, _ = read_eval_labels(tmp_path / "gt", tmp_path / "pred")
     # every difficulty has at least 40 valid cars, so the R40 cap does not bite
     from augkit.eval.kitti_eval import MAX_OCCLUSION, MAX_TRUNCATION, MIN_HEIGHT
 
     for k in range(3):
-        n = sum(int(((g.type == "Car") & (g.occluded <= MAX_OCCLUSION[k]) & (g.truncated <= MAX_TRUNCATION[k])
-                     & (g.bbox[:, 3] - g.bbox[:, 1] >= MIN_HEIGHT[k])).sum()) for g in gl)
+        n = sum(
+            int(
+                (
+                    (g.type == "Car")
+                    & (g.occluded <= MAX_OCCLUSION[k])
+                    & (g.truncated <= MAX_TRUNCATION[k])
+                    & (g.bbox[:, 3] - g.bbox[:, 1] >= MIN_HEIGHT[k])
+                ).sum()
+            )
+            for g in gl
+        )
         assert n > 40, (k, n)
     res = evaluate(tmp_path / "gt", tmp_path / "pred")["Car"]
     for s in ("strict", "loose"):
@@ -116,10 +131,19 @@ def test_ground_truth_as_prediction_scores_100(tmp_path):
 
 
 def _one_car_frames(n):
-    gt = Labels(np.array(["Car"]), np.array([0.0]), np.array([0]), np.array([0.3]), np.array([[100.0, 100, 200, 180]]),
-                np.array([[1.5, 1.6, 3.9]]), np.array([[1.0, 1.6, 20.0]]), np.array([0.35]))
-    pred = Labels(gt.type, gt.truncated, gt.occluded, gt.alpha, gt.bbox, gt.dims_hwl, gt.location, gt.rotation_y,
-                  np.array([0.5]))
+    gt = Labels(
+        np.array(["Car"]),
+        np.array([0.0]),
+        np.array([0]),
+        np.array([0.3]),
+        np.array([[100.0, 100, 200, 180]]),
+        np.array([[1.5, 1.6, 3.9]]),
+        np.array([[1.0, 1.6, 20.0]]),
+        np.array([0.35]),
+    )
+    pred = Labels(
+        gt.type, gt.truncated, gt.occluded, gt.alpha, gt.bbox, gt.dims_hwl, gt.location, gt.rotation_y, np.array([0.5])
+    )
     return [gt] * n, [pred] * n
 
 
@@ -147,10 +171,27 @@ def test_thresholds_match_devkit_loop():
 def test_dontcare_removes_false_positives_in_the_image_plane_only():
     gt, pred = _one_car_frames(41)
     # One extra detection per frame, far from the car, inside a DontCare region in 2D.
-    dc = Labels(np.array(["DontCare"]), np.array([-1.0]), np.array([-1]), np.array([-10.0]),
-                np.array([[500.0, 100, 600, 200]]), -np.ones((1, 3)), np.full((1, 3), -1000.0), np.array([-10.0]))
-    fp = Labels(np.array(["Car"]), np.array([-1.0]), np.array([-1]), np.array([0.0]), np.array([[510.0, 110, 590, 190]]),
-                np.array([[1.5, 1.6, 3.9]]), np.array([[8.0, 1.6, 30.0]]), np.array([0.0]), np.array([0.9]))
+    dc = Labels(
+        np.array(["DontCare"]),
+        np.array([-1.0]),
+        np.array([-1]),
+        np.array([-10.0]),
+        np.array([[500.0, 100, 600, 200]]),
+        -np.ones((1, 3)),
+        np.full((1, 3), -1000.0),
+        np.array([-10.0]),
+    )
+    fp = Labels(
+        np.array(["Car"]),
+        np.array([-1.0]),
+        np.array([-1]),
+        np.array([0.0]),
+        np.array([[510.0, 110, 590, 190]]),
+        np.array([[1.5, 1.6, 3.9]]),
+        np.array([[8.0, 1.6, 30.0]]),
+        np.array([0.0]),
+        np.array([0.9]),
+    )
     gt2 = [Labels.concatenate([g, dc]) for g in gt]
     pred2 = [Labels.concatenate([p, fp]) for p in pred]
     with_dc = evaluate_labels(gt2, pred2)["Car"]["strict"]["R40"]
@@ -162,21 +203,52 @@ def test_dontcare_removes_false_positives_in_the_image_plane_only():
 
 def test_neighbour_class_and_small_detections_are_ignored_not_false():
     gt, pred = _one_car_frames(41)
-    van = Labels(np.array(["Van"]), np.array([0.0]), np.array([0]), np.array([0.0]), np.array([[700.0, 100, 800, 200]]),
-                 np.array([[2.0, 1.9, 5.0]]), np.array([[-6.0, 1.6, 25.0]]), np.array([0.0]))
-    as_car = Labels(np.array(["Car"]), np.array([-1.0]), np.array([-1]), van.alpha, van.bbox, van.dims_hwl, van.location,
-                    van.rotation_y, np.array([0.9]))
-    tiny = Labels(np.array(["Car"]), np.array([-1.0]), np.array([-1]), np.array([0.0]), np.array([[900.0, 100, 920, 120]]),
-                  np.array([[1.5, 1.6, 3.9]]), np.array([[12.0, 1.6, 60.0]]), np.array([0.0]), np.array([0.95]))
-    res = evaluate_labels([Labels.concatenate([g, van]) for g in gt],
-                          [Labels.concatenate([p, as_car, tiny]) for p in pred])["Car"]["strict"]["R40"]
+    van = Labels(
+        np.array(["Van"]),
+        np.array([0.0]),
+        np.array([0]),
+        np.array([0.0]),
+        np.array([[700.0, 100, 800, 200]]),
+        np.array([[2.0, 1.9, 5.0]]),
+        np.array([[-6.0, 1.6, 25.0]]),
+        np.array([0.0]),
+    )
+    as_car = Labels(
+        np.array(["Car"]),
+        np.array([-1.0]),
+        np.array([-1]),
+        van.alpha,
+        van.bbox,
+        van.dims_hwl,
+        van.location,
+        van.rotation_y,
+        np.array([0.9]),
+    )
+    tiny = Labels(
+        np.array(["Car"]),
+        np.array([-1.0]),
+        np.array([-1]),
+        np.array([0.0]),
+        np.array([[900.0, 100, 920, 120]]),
+        np.array([[1.5, 1.6, 3.9]]),
+        np.array([[12.0, 1.6, 60.0]]),
+        np.array([0.0]),
+        np.array([0.95]),
+    )
+    res = evaluate_labels(
+        [Labels.concatenate([g, van]) for g in gt], [Labels.concatenate([p, as_car, tiny]) for p in pred]
+    )["Car"]["strict"]["R40"]
     assert res["3d"] == [100.0] * 3
 
 
 def test_aos_is_none_without_orientations():
     gt, pred = _one_car_frames(41)
-    pred = [Labels(p.type, p.truncated, p.occluded, np.array([-10.0]), p.bbox, p.dims_hwl, p.location, p.rotation_y,
-                   p.score) for p in pred]
+    pred = [
+        Labels(
+            p.type, p.truncated, p.occluded, np.array([-10.0]), p.bbox, p.dims_hwl, p.location, p.rotation_y, p.score
+        )
+        for p in pred
+    ]
     res = evaluate_labels(gt, pred)["Car"]["strict"]["R40"]
     assert res["aos"] == [None] * 3 and res["bbox"] == [100.0] * 3
 
@@ -246,8 +318,11 @@ def test_ground_truth_with_scores_is_an_error(golden_copy):
 def test_no_prediction_file_for_any_frame_is_refused_unless_allowed(golden_copy, tmp_path):
     empty = tmp_path / "empty_pred"
     empty.mkdir()
-    with pytest.raises(EvaluationError, match=r"empty_pred: no prediction file for any of the 60 frames "
-                                              r"\(expected e\.g\. .*empty_pred/000000\.txt\)"):
+    with pytest.raises(
+        EvaluationError,
+        match=r"empty_pred: no prediction file for any of the 60 frames "
+        r"\(expected e\.g\. .*empty_pred/000000\.txt\)",
+    ):
         evaluate(golden_copy / "gt", empty)
     res = evaluate(golden_copy / "gt", empty, allow_no_predictions=True)["Car"]
     assert res["strict"]["R40"]["3d"] == [0.0, 0.0, 0.0]
@@ -261,8 +336,11 @@ def test_unknown_object_type_in_a_prediction_is_a_line_error(golden_copy):
     lines = p.read_text().splitlines()
     lines[2] = "Cars " + lines[2].split(" ", 1)[1]
     p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(KittiFormatError, match=r"pred/000004\.txt:3: column 'type': expected an object type "
-                                               r"\(Car, Van, .*DontCare\), got 'Cars'"):
+    with pytest.raises(
+        KittiFormatError,
+        match=r"pred/000004\.txt:3: column 'type': expected an object type "
+        r"\(Car, Van, .*DontCare\), got 'Cars'",
+    ):
         evaluate(golden_copy / "gt", golden_copy / "pred")
 
 

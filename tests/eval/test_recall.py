@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from augkit.eval import EvaluationError, plot_recall, recall_by_bins
-from augkit.lab.synthetic_eval import make_detections, make_ground_truth
 from augkit.kitti import Labels
+from augkit.lab.synthetic_eval import make_detections, make_ground_truth
 
 
 @pytest.fixture(scope="module")
@@ -12,8 +12,10 @@ def gt():
 
 
 def _as_pred(labs):
-    return [Labels(g.type, g.truncated, g.occluded, g.alpha, g.bbox, g.dims_hwl, g.location, g.rotation_y,
-                   np.ones(len(g))) for g in labs]
+    return [
+        Labels(g.type, g.truncated, g.occluded, g.alpha, g.bbox, g.dims_hwl, g.location, g.rotation_y, np.ones(len(g)))
+        for g in labs
+    ]
 
 
 def test_ground_truth_as_prediction_recalls_everything(gt):
@@ -34,8 +36,20 @@ def test_recall_per_bin_counts_the_matched_ground_truth(gt):
     assert np.array_equal(d.n_recalled[:3], d.n_gt[:3]) and d.n_gt[:3].sum() > 0
     assert np.all(d.n_recalled[3:] == 0)
     # detections far from every car recall nothing
-    shifted = [Labels(p.type, p.truncated, p.occluded, p.alpha, p.bbox, p.dims_hwl, p.location + [500.0, 0, 0],
-                      p.rotation_y, p.score) for p in _as_pred(gt)]
+    shifted = [
+        Labels(
+            p.type,
+            p.truncated,
+            p.occluded,
+            p.alpha,
+            p.bbox,
+            p.dims_hwl,
+            p.location + [500.0, 0, 0],
+            p.rotation_y,
+            p.score,
+        )
+        for p in _as_pred(gt)
+    ]
     assert recall_by_bins(gt, shifted)["orientation"].n_recalled.sum() == 0
 
 
@@ -53,8 +67,16 @@ def test_orientation_bins_follow_kitti_rotation_y():
     # One car per orientation, ry = -170 .. 170 deg: each 30 deg bin gets what falls in it.
     ry = np.radians(np.arange(-170, 180, 20))
     n = len(ry)
-    lab = Labels(np.full(n, "Car"), np.zeros(n), np.zeros(n, np.int64), np.zeros(n), np.tile([100.0, 100, 200, 200], (n, 1)),
-                 np.tile([1.5, 1.6, 3.9], (n, 1)), np.c_[np.arange(n) * 10.0, np.full(n, 1.6), np.full(n, 20.0)], ry)
+    lab = Labels(
+        np.full(n, "Car"),
+        np.zeros(n),
+        np.zeros(n, np.int64),
+        np.zeros(n),
+        np.tile([100.0, 100, 200, 200], (n, 1)),
+        np.tile([1.5, 1.6, 3.9], (n, 1)),
+        np.c_[np.arange(n) * 10.0, np.full(n, 1.6), np.full(n, 20.0)],
+        ry,
+    )
     o = recall_by_bins([lab], _as_pred([lab]), difficulty=None)["orientation"]
     want = np.histogram(np.degrees(ry), bins=np.arange(-180, 181, 30))[0]
     assert np.array_equal(o.n_gt, want) and np.array_equal(o.n_recalled, want)
@@ -81,10 +103,27 @@ def test_plot_writes_a_png(gt, tmp_path):
 def test_bev_iou_threshold_is_strict_at_half():
     # Shift a 4 m long car along its length: IoU = (4 - s) / (4 + s); s = 4/3 gives exactly 0.5.
     def one(s):
-        base = Labels(np.array(["Car"]), np.zeros(1), np.zeros(1, np.int64), np.zeros(1), np.array([[100.0, 100, 200, 200]]),
-                      np.array([[1.5, 2.0, 4.0]]), np.array([[0.0, 1.6, 20.0]]), np.zeros(1))
-        det = Labels(base.type, base.truncated, base.occluded, base.alpha, base.bbox, base.dims_hwl,
-                     base.location + [s, 0, 0], base.rotation_y, np.ones(1))
+        base = Labels(
+            np.array(["Car"]),
+            np.zeros(1),
+            np.zeros(1, np.int64),
+            np.zeros(1),
+            np.array([[100.0, 100, 200, 200]]),
+            np.array([[1.5, 2.0, 4.0]]),
+            np.array([[0.0, 1.6, 20.0]]),
+            np.zeros(1),
+        )
+        det = Labels(
+            base.type,
+            base.truncated,
+            base.occluded,
+            base.alpha,
+            base.bbox,
+            base.dims_hwl,
+            base.location + [s, 0, 0],
+            base.rotation_y,
+            np.ones(1),
+        )
         return int(recall_by_bins([base], [det], difficulty=None)["depth"].n_recalled.sum())
 
     assert one(1.0) == 1 and one(1.5) == 0

@@ -41,8 +41,18 @@ from tests.conftest import KITTI_ROOT, REPO
 pytestmark = [pytest.mark.render, pytest.mark.slow]
 
 TRAIN, VAL = ("000002", "000004", "000008"), ("000000", "000001")
-ARGS = ("--preset", "cpu_smoke", "--device", "cpu", "--arms", "baseline,lifting+synthetic", "--seeds", "0",
-        "--max-iters", "3")
+ARGS = (
+    "--preset",
+    "cpu_smoke",
+    "--device",
+    "cpu",
+    "--arms",
+    "baseline,lifting+synthetic",
+    "--seeds",
+    "0",
+    "--max-iters",
+    "3",
+)
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 
@@ -55,8 +65,21 @@ def split(tmp_path_factory):
 
 
 def _cmd(exp, split, *extra):
-    return [sys.executable, "-m", "cli.main", "experiment", "ablation", "--kitti", str(KITTI_ROOT), "--out", str(exp),
-            "--split", split, *ARGS, *extra]
+    return [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "experiment",
+        "ablation",
+        "--kitti",
+        str(KITTI_ROOT),
+        "--out",
+        str(exp),
+        "--split",
+        split,
+        *ARGS,
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +93,13 @@ def reference(split, tmp_path_factory):
 
 def test_whole_command_writes_table_figure_and_runs(reference, split, tmp_path):
     exp, err, _ = reference
-    for stage in ("ablation: hash:", "ablation: build:", "ablation: [1/2] baseline seed 0: train",
-                  "ablation: [2/2] lifting+synthetic seed 0: train", "ablation: table: wrote"):
+    for stage in (
+        "ablation: hash:",
+        "ablation: build:",
+        "ablation: [1/2] baseline seed 0: train",
+        "ablation: [2/2] lifting+synthetic seed 0: train",
+        "ablation: table: wrote",
+    ):
         assert stage in err, stage
     assert "ETA" in err.split("[2/2] lifting+synthetic seed 0: train", 1)[1].splitlines()[0]
     table = json.loads((exp / "table.json").read_text())
@@ -92,8 +120,20 @@ def test_whole_command_writes_table_figure_and_runs(reference, split, tmp_path):
     val_file = split.split(",")[1]
     for arm in table["arms"]:
         j = tmp_path / f"{arm}.json"
-        r = CliRunner().invoke(augkit, ["evaluate", "--gt", str(KITTI_ROOT / "training" / "label_2"), "--pred",
-                                        str(exp / "runs" / arm / "seed_0" / "pred"), "--split", val_file, "--json", str(j)])
+        r = CliRunner().invoke(
+            augkit,
+            [
+                "evaluate",
+                "--gt",
+                str(KITTI_ROOT / "training" / "label_2"),
+                "--pred",
+                str(exp / "runs" / arm / "seed_0" / "pred"),
+                "--split",
+                val_file,
+                "--json",
+                str(j),
+            ],
+        )
         assert r.exit_code == 0, r.output
         want = json.loads(j.read_text())["Car"]
         for iou in ("strict", "loose"):
@@ -123,8 +163,9 @@ def test_kill_and_resume_gives_the_same_table(reference, split, tmp_path):
         shutil.copy(ref / name, exp / name)
     for name in ("aug", "data"):
         shutil.copytree(ref / name, exp / name, symlinks=True)
-    p = subprocess.Popen(_cmd(exp, split, "--resume"), cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        _cmd(exp, split, "--resume"), cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     runs = exp / "runs.jsonl"
     try:
         t0 = time.perf_counter()
@@ -138,7 +179,9 @@ def test_kill_and_resume_gives_the_same_table(reference, split, tmp_path):
     assert p.returncode == -signal.SIGKILL
     assert not (exp / "table.json").exists() and runs.read_text().count("\n") == 1
     first = runs.read_text()
-    r = subprocess.run(_cmd(exp, split, "--resume"), check=False, capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600)
+    r = subprocess.run(
+        _cmd(exp, split, "--resume"), check=False, capture_output=True, text=True, cwd=REPO, env=ENV, timeout=600
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "[1/2] baseline seed 0: done before" in r.stderr and "build: done before" in r.stderr
     assert runs.read_text().startswith(first)  # the finished run was not redone
@@ -174,8 +217,19 @@ def test_split_frames_missing_from_root_are_one_error(tmp_path):
     (tmp_path / "t.txt").write_text("000002\n000003\n000005\n")
     (tmp_path / "v.txt").write_text("000001\n")
     exp = tmp_path / "EXP"
-    line = _one_line_refusal(["experiment", "ablation", "--kitti", str(KITTI_ROOT), "--out", str(exp),
-                              "--split", f"{tmp_path / 't.txt'},{tmp_path / 'v.txt'}", *ARGS])
+    line = _one_line_refusal(
+        [
+            "experiment",
+            "ablation",
+            "--kitti",
+            str(KITTI_ROOT),
+            "--out",
+            str(exp),
+            "--split",
+            f"{tmp_path / 't.txt'},{tmp_path / 'v.txt'}",
+            *ARGS,
+        ]
+    )
     assert "2 of the split's 4 frames are missing (2 train, 0 val" in line and "first: 000003, 000005" in line
     assert not exp.exists()
 
@@ -185,6 +239,20 @@ def test_cuda_without_a_gpu_is_one_line(tmp_path, split):
 
     if torch.cuda.is_available():
         pytest.skip("a CUDA device is present")
-    line = _one_line_refusal(["experiment", "ablation", "--kitti", str(KITTI_ROOT), "--out", str(tmp_path / "E"),
-                              "--split", split, "--preset", "cpu_smoke", "--device", "cuda"])
+    line = _one_line_refusal(
+        [
+            "experiment",
+            "ablation",
+            "--kitti",
+            str(KITTI_ROOT),
+            "--out",
+            str(tmp_path / "E"),
+            "--split",
+            split,
+            "--preset",
+            "cpu_smoke",
+            "--device",
+            "cuda",
+        ]
+    )
     assert "--device cuda" in line and "no CUDA device" in line and not (tmp_path / "E").exists()

@@ -50,18 +50,32 @@ def test_split_lists_are_in_the_wheel_layout(tmp_path):
     for name in ("setup.py", "pyproject.toml", "MANIFEST.in", "README.md"):
         shutil.copy(REPO / name, src / name)
     lib = tmp_path / "lib"
-    r = subprocess.run([sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)], check=False, cwd=src,
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)],
+        check=False,
+        cwd=src,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     for f in ("train.txt", "val.txt", "PROVENANCE.md"):
-        assert (lib / "augkit" / "_bundled" / "data" / "kitti_splits" / f).read_bytes() == \
-            (REPO / "data" / "kitti_splits" / f).read_bytes()
-    code = ("from augkit.experiment.splits import resolve_split\n"
-            "s = resolve_split('chen')\n"
-            "print(len(s.train), len(s.val), s.train_file)\n")
+        assert (lib / "augkit" / "_bundled" / "data" / "kitti_splits" / f).read_bytes() == (
+            REPO / "data" / "kitti_splits" / f
+        ).read_bytes()
+    code = (
+        "from augkit.experiment.splits import resolve_split\n"
+        "s = resolve_split('chen')\n"
+        "print(len(s.train), len(s.val), s.train_file)\n"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AUGKIT_DATA")}
-    r = subprocess.run([sys.executable, "-c", code], check=False, cwd=tmp_path, capture_output=True, text=True,
-                       env={**env, "PYTHONPATH": str(lib)})
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        check=False,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**env, "PYTHONPATH": str(lib)},
+    )
     assert r.returncode == 0, r.stderr
     n_train, n_val, path = r.stdout.split()
     assert (n_train, n_val) == ("3712", "3769") and path.startswith(str(lib / "augkit" / "_bundled"))
@@ -93,8 +107,10 @@ def test_missing_frames_are_one_error_with_count_and_first_ids(tmp_path):
     root = resolve_root(KITTI_ROOT)
     ok = resolve_split(f"{_write(tmp_path / 'a.txt', ['000002', '000004'])},{_write(tmp_path / 'b.txt', ['000000'])}")
     check_frames_present(root, ok)  # all present: no error
-    s = resolve_split(f"{_write(tmp_path / 't.txt', ['000002', '000003', '000005'])},"
-                      f"{_write(tmp_path / 'v.txt', ['000000', '000007'])}")
+    s = resolve_split(
+        f"{_write(tmp_path / 't.txt', ['000002', '000003', '000005'])},"
+        f"{_write(tmp_path / 'v.txt', ['000000', '000007'])}"
+    )
     with pytest.raises(ExperimentError) as e:
         check_frames_present(root, s)
     msg = str(e.value)

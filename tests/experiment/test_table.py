@@ -34,9 +34,17 @@ GOLDEN = REPO / "tests" / "eval" / "golden"
 
 
 def _recall_dict(bins):
-    return {k: {"edges": [None if np.isinf(e) else float(e) for e in b.edges], "labels": b.labels, "quantity": b.quantity,
-                "n_gt": [int(x) for x in b.n_gt], "n_recalled": [int(x) for x in b.n_recalled],
-                "recall": [None if np.isnan(x) else float(x) for x in b.recall]} for k, b in bins.items()}
+    return {
+        k: {
+            "edges": [None if np.isinf(e) else float(e) for e in b.edges],
+            "labels": b.labels,
+            "quantity": b.quantity,
+            "n_gt": [int(x) for x in b.n_gt],
+            "n_recalled": [int(x) for x in b.n_recalled],
+            "recall": [None if np.isnan(x) else float(x) for x in b.recall],
+        }
+        for k, b in bins.items()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +53,10 @@ def runs():
     fewer = pred[:40] + [Labels.empty(with_score=True)] * (len(pred) - 40)
     out = {}
     for s, p in ((0, pred), (1, fewer)):
-        out[s] = {"ap": evaluate_labels(gt, p, ["Car"])["Car"], "recall": _recall_dict(recall_by_bins(gt, p, difficulty=None))}
+        out[s] = {
+            "ap": evaluate_labels(gt, p, ["Car"])["Car"],
+            "recall": _recall_dict(recall_by_bins(gt, p, difficulty=None)),
+        }
     return out
 
 
@@ -54,9 +65,20 @@ def table(runs):
     # two arms: "lifting" = both seeds, "baseline" = seed 0 twice (zero spread)
     evals = {"baseline": {0: runs[0], 1: runs[0]}, "lifting": {0: runs[0], 1: runs[1]}}
     ap, rec = aggregate(evals)
-    return {"class": "Car", "settings": {"split": {"name": "golden", "n_train": 0, "n_val": 60}, "preset": "cpu_smoke",
-                                         "max_iters": 1, "device": "cpu", "num_cars": 3},
-            "arms": ["baseline", "lifting"], "seeds": [0, 1], "ap": ap, "recall": rec}
+    return {
+        "class": "Car",
+        "settings": {
+            "split": {"name": "golden", "n_train": 0, "n_val": 60},
+            "preset": "cpu_smoke",
+            "max_iters": 1,
+            "device": "cpu",
+            "num_cars": 3,
+        },
+        "arms": ["baseline", "lifting"],
+        "seeds": [0, 1],
+        "ap": ap,
+        "recall": rec,
+    }
 
 
 def test_every_cell_is_mean_and_sample_std_of_the_runs(runs, table):

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import KITTI_ROOT
-from tests.texture.fixtures import shape_records, write_shapes as write_test_shapes
+from tests.texture.fixtures import shape_records
+from tests.texture.fixtures import write_shapes as write_test_shapes
 
 
 @pytest.fixture(scope="session")
@@ -40,8 +41,15 @@ def render_dir(stage_dir, meshlib_dir) -> Path:
 
     out = stage_dir / "OUT"
     try:
-        render_dataset(KITTI_ROOT, meshlib_dir, out, cfg=AugmentConfig(num_cars=2, min_mesh_quality=0.0), seed=1,
-                       frames=["000004", "000008"], progress=False)
+        render_dataset(
+            KITTI_ROOT,
+            meshlib_dir,
+            out,
+            cfg=AugmentConfig(num_cars=2, min_mesh_quality=0.0),
+            seed=1,
+            frames=["000004", "000008"],
+            progress=False,
+        )
     except MissingDependencyError as e:
         pytest.skip(f"no offscreen GL: {e}")
     return out

@@ -86,6 +86,10 @@ def test_errors_survive_pickling_as_from_a_worker_process():
     e = ShapesFormatError("/d/SHAPES.jsonl", "latent has a non-finite value", 7, "000002")
     back = pickle.loads(pickle.dumps(e))
     assert type(back) is ShapesFormatError and str(back) == "/d/SHAPES.jsonl:7: latent has a non-finite value"
-    assert (back.path, back.line, back.reason, back.frame) == ("/d/SHAPES.jsonl", 7, "latent has a non-finite value",
-                                                               "000002")
+    assert (back.path, back.line, back.reason, back.frame) == (
+        "/d/SHAPES.jsonl",
+        7,
+        "latent has a non-finite value",
+        "000002",
+    )
     assert str(FormatError("/d/x", "no such file")) == "/d/x: no such file"

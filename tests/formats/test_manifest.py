@@ -19,8 +19,14 @@ import pytest
 
 from augkit.errors import KittiFormatError
 from augkit.formats import FormatError
-from augkit.formats.manifest import (ManifestFormatError, read_frame_record, read_manifest, record_path, record_text,
-                                     write_manifest)
+from augkit.formats.manifest import (
+    ManifestFormatError,
+    read_frame_record,
+    read_manifest,
+    record_path,
+    record_text,
+    write_manifest,
+)
 
 
 def test_real_manifest_is_its_frame_records_in_frame_order(render_dir, meshlib_dir, tmp_path):
@@ -56,9 +62,15 @@ def test_the_trainer_reads_the_inserted_cars_latents(render_dir, meshlib_dir, tm
     root.mkdir()
     shutil.copy(render_dir / "manifest.jsonl", root)
     shutil.copytree(meshlib_dir, root / "MESHLIB")
-    lat = {e["file"]: np.asarray(e["latent"]) for e in map(json.loads, (meshlib_dir / "index.jsonl").read_text().splitlines())}
-    want = {(r.frame, c["label_index"]): lat[c["mesh"]] / np.linalg.norm(lat[c["mesh"]])
-            for r in read_manifest(render_dir) for c in r.cars}
+    lat = {
+        e["file"]: np.asarray(e["latent"])
+        for e in map(json.loads, (meshlib_dir / "index.jsonl").read_text().splitlines())
+    }
+    want = {
+        (r.frame, c["label_index"]): lat[c["mesh"]] / np.linalg.norm(lat[c["mesh"]])
+        for r in read_manifest(render_dir)
+        for c in r.cars
+    }
     got = read_render_shapes(root)
     assert set(got) == set(want) and want
     for k in want:
@@ -72,7 +84,10 @@ BAD = [
     ({"frame": 4}, "frame must be a 6-digit string, got 4"),
     ({"status": None}, "status must be a string, got null"),
     ({"cars": {}}, "cars must be a list, got {}"),
-    ({"cars": [{"mesh": "meshes/a.glb"}]}, "cars[0] must be an object with a 'mesh' string and a 'label_index' integer"),
+    (
+        {"cars": [{"mesh": "meshes/a.glb"}]},
+        "cars[0] must be an object with a 'mesh' string and a 'label_index' integer",
+    ),
 ]
 
 
@@ -83,8 +98,9 @@ def test_a_bad_line_is_one_error_naming_manifest_and_line(render_dir, meshlib_di
     lines = (render_dir / "manifest.jsonl").read_text().splitlines()
     if isinstance(bad, dict):
         rec = json.loads(lines[1])
-        bad = json.dumps({k: v for k, v in rec.items() if k != bad.get("drop")} |
-                         {k: v for k, v in bad.items() if k != "drop"})
+        bad = json.dumps(
+            {k: v for k, v in rec.items() if k != bad.get("drop")} | {k: v for k, v in bad.items() if k != "drop"}
+        )
     root = tmp_path / "ROOT"
     root.mkdir()
     shutil.copytree(meshlib_dir, root / "MESHLIB")

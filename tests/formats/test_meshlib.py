@@ -86,8 +86,9 @@ def test_a_bad_line_is_one_error_naming_index_and_line(meshlib_dir, tmp_path, ba
     shutil.copytree(meshlib_dir, lib)
     good = json.loads((lib / "index.jsonl").read_text().splitlines()[0])
     if isinstance(bad, dict):
-        bad = json.dumps({k: v for k, v in good.items() if k != bad.get("drop")} |
-                         {k: v for k, v in bad.items() if k != "drop"})
+        bad = json.dumps(
+            {k: v for k, v in good.items() if k != bad.get("drop")} | {k: v for k, v in bad.items() if k != "drop"}
+        )
     (lib / "index.jsonl").write_text(json.dumps(good) + "\n" + bad + "\n")
     with pytest.raises(MeshlibFormatError) as e:
         read_index(lib)
@@ -109,6 +110,9 @@ def test_a_bad_line_is_one_error_naming_index_and_line(meshlib_dir, tmp_path, ba
 
 
 def test_missing_index_is_one_line(tmp_path):
-    with pytest.raises(MeshlibFormatError, match=rf"^{tmp_path / 'index.jsonl'}: no mesh library index \(run `augkit "
-                                                 r"extract-meshes` first\)$"):
+    with pytest.raises(
+        MeshlibFormatError,
+        match=rf"^{tmp_path / 'index.jsonl'}: no mesh library index \(run `augkit "
+        r"extract-meshes` first\)$",
+    ):
         read_index(tmp_path)

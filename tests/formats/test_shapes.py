@@ -104,14 +104,21 @@ def test_extract_meshes_fields_are_required_only_for_meshes(shapes_path, tmp_pat
     p.write_text(json.dumps({k: good[k] for k in ("frame", "label_index", "latent", "space_sha256")}) + "\n")
     (r,) = read_shapes(p)  # the trainer's minimum
     assert r.box is None and r.cls is None and r.quality_ok is None
-    with pytest.raises(ShapesFormatError, match=rf"^{p}:1: not a SHAPES record \(missing class, box, dims_lhw, quality\)"):
+    with pytest.raises(
+        ShapesFormatError, match=rf"^{p}:1: not a SHAPES record \(missing class, box, dims_lhw, quality\)"
+    ):
         read_shapes(p, for_meshes=True)
 
 
 def test_collecting_mode_reports_every_bad_line_in_file_order(shapes_path, tmp_path):
     good = _good(shapes_path)
-    lines = [json.dumps(good), _line(good, {"frame": "12"}), json.dumps(dict(good, label_index=5)), "{oops",
-             _line(good, {"latent": []})]
+    lines = [
+        json.dumps(good),
+        _line(good, {"frame": "12"}),
+        json.dumps(dict(good, label_index=5)),
+        "{oops",
+        _line(good, {"latent": []}),
+    ]
     p = tmp_path / "SHAPES.jsonl"
     p.write_text("\n".join(lines) + "\n")
     errors = []
@@ -144,4 +151,5 @@ def test_the_stages_read_it_with_the_same_error(shapes_path, tmp_path):
     assert str(e.value) == f"{p}:2: latent has a non-finite value: [1.0, nan]"
     recs, errors = texture_read(p)
     assert [r.line for r in recs] == [1] and [str(x) for x in errors] == [
-        f"{p}:2 (frame {good['frame']}): latent has a non-finite value: [1.0, nan]"]
+        f"{p}:2 (frame {good['frame']}): latent has a non-finite value: [1.0, nan]"
+    ]

@@ -9,7 +9,14 @@ test_projected_box_matches_label_box)."""
 import numpy as np
 
 from augkit.geometry import (
-    backproject, box_to_corners, corners_to_box2d, iou_2d, points_in_boxes, project, rect_to_velo, velo_to_rect,
+    backproject,
+    box_to_corners,
+    corners_to_box2d,
+    iou_2d,
+    points_in_boxes,
+    project,
+    rect_to_velo,
+    velo_to_rect,
 )
 
 
@@ -64,9 +71,11 @@ def test_projected_box_matches_label_box(frames):
         assert (trunc < 0.05).all()
         centred = L.boxes.copy()
         centred[:, 1] -= centred[:, 3] / 2
-        for wrong in (corners_to_box2d(box_to_corners(L.boxes), f.calib.P0, f.image_size)[0],
-                      corners_to_box2d(box_to_corners(L.boxes), f.calib.P3, f.image_size)[0],
-                      corners_to_box2d(box_to_corners(centred), f.calib.P2, f.image_size)[0]):
+        for wrong in (
+            corners_to_box2d(box_to_corners(L.boxes), f.calib.P0, f.image_size)[0],
+            corners_to_box2d(box_to_corners(L.boxes), f.calib.P3, f.image_size)[0],
+            corners_to_box2d(box_to_corners(centred), f.calib.P2, f.image_size)[0],
+        ):
             assert (np.diag(iou_2d(wrong, L.bbox)) < 0.96).all()
         n += len(L)
     assert n >= 6

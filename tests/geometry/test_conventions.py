@@ -9,8 +9,19 @@ import numpy as np
 import pytest
 
 from augkit.geometry import (
-    allo_to_ego, box_to_corners, box_to_lift_params, corners_to_box, ego_to_allo, lift_box_corners,
-    matrix_to_quat, quat_rotate, quat_to_matrix, ray_rotation, yaw_ego_to_allo, yaw_to_matrix, yaw_to_quat,
+    allo_to_ego,
+    box_to_corners,
+    box_to_lift_params,
+    corners_to_box,
+    ego_to_allo,
+    lift_box_corners,
+    matrix_to_quat,
+    quat_rotate,
+    quat_to_matrix,
+    ray_rotation,
+    yaw_ego_to_allo,
+    yaw_to_matrix,
+    yaw_to_quat,
 )
 from augkit.geometry.conventions import BOX_FACES
 
@@ -18,7 +29,9 @@ from augkit.geometry.conventions import BOX_FACES
 def test_convention_corner_order():
     # Box at the origin, ry = 0: length along x, height up (-y), width along z.
     c = box_to_corners(np.array([0.0, 0.0, 0.0, 1.5, 2.0, 4.0, 0.0]))
-    expect = np.array([[2, 0, 1], [2, 0, -1], [-2, 0, -1], [-2, 0, 1], [2, -1.5, 1], [2, -1.5, -1], [-2, -1.5, -1], [-2, -1.5, 1]])
+    expect = np.array(
+        [[2, 0, 1], [2, 0, -1], [-2, 0, -1], [-2, 0, 1], [2, -1.5, 1], [2, -1.5, -1], [-2, -1.5, -1], [-2, -1.5, 1]]
+    )
     np.testing.assert_allclose(c, expect, atol=1e-12)
 
 
@@ -62,7 +75,23 @@ def test_convention_alpha_on_real_labels(frames):
     d = np.concatenate(d)
     assert d.max() < 0.05 and np.median(d) < 0.01
     # the other sign convention (ry + atan2) is clearly wrong on the same labels
-    wrong = np.concatenate([np.abs(np.angle(np.exp(1j * (f.labels.rotation_y + np.arctan2(f.labels.location[:, 0], f.labels.location[:, 2]) - f.labels.alpha))))[f.labels.type != "DontCare"] for f in frames.values()])
+    wrong = np.concatenate(
+        [
+            np.abs(
+                np.angle(
+                    np.exp(
+                        1j
+                        * (
+                            f.labels.rotation_y
+                            + np.arctan2(f.labels.location[:, 0], f.labels.location[:, 2])
+                            - f.labels.alpha
+                        )
+                    )
+                )
+            )[f.labels.type != "DontCare"]
+            for f in frames.values()
+        ]
+    )
     assert wrong.max() > 0.3
 
 

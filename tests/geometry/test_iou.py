@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from augkit.geometry import bev_iou, bev_iou_pairs, box3d_iou, box_to_corners, iou_2d
 from augkit.geometry.iou import bev_polygons
@@ -24,7 +25,13 @@ def naive_3d_iou(a, b):
 
 
 box = st.tuples(
-    st.floats(-5, 5), st.floats(0, 3), st.floats(5, 15), st.floats(0.5, 3), st.floats(0.5, 3), st.floats(0.5, 6), st.floats(-np.pi, np.pi)
+    st.floats(-5, 5),
+    st.floats(0, 3),
+    st.floats(5, 15),
+    st.floats(0.5, 3),
+    st.floats(0.5, 3),
+    st.floats(0.5, 6),
+    st.floats(-np.pi, np.pi),
 ).map(np.array)
 
 
@@ -47,8 +54,15 @@ def test_identical_is_exactly_one(frames):
     for fn in (bev_iou, box3d_iou):
         m = fn(boxes, boxes)
         assert (np.diag(m) == 1.0).all()
-    assert (np.diag(iou_2d(np.concatenate([f.labels.bbox for f in frames.values()]),
-                           np.concatenate([f.labels.bbox for f in frames.values()]))) == 1.0).all()
+    assert (
+        np.diag(
+            iou_2d(
+                np.concatenate([f.labels.bbox for f in frames.values()]),
+                np.concatenate([f.labels.bbox for f in frames.values()]),
+            )
+        )
+        == 1.0
+    ).all()
 
 
 @settings(max_examples=300, deadline=None)
@@ -69,8 +83,17 @@ def test_symmetric_and_bounded(a, b):
 
 def test_vectorised_matrix_equals_pairs():
     rng = np.random.default_rng(0)
-    a = np.column_stack([rng.uniform(-4, 4, 30), rng.uniform(1, 2, 30), rng.uniform(5, 12, 30), rng.uniform(1, 2, 30),
-                         rng.uniform(1, 2, 30), rng.uniform(3, 5, 30), rng.uniform(-3, 3, 30)])
+    a = np.column_stack(
+        [
+            rng.uniform(-4, 4, 30),
+            rng.uniform(1, 2, 30),
+            rng.uniform(5, 12, 30),
+            rng.uniform(1, 2, 30),
+            rng.uniform(1, 2, 30),
+            rng.uniform(3, 5, 30),
+            rng.uniform(-3, 3, 30),
+        ]
+    )
     b = a[::-1] + rng.normal(0, 0.5, a.shape)
     m = bev_iou(a, b)
     i, j = np.meshgrid(np.arange(30), np.arange(30), indexing="ij")

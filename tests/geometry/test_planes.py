@@ -61,8 +61,9 @@ def test_draws_are_the_documented_ones():
     g = np.random.default_rng(7)
     fit_road_plane(pts, s, rng=g)
     ref = np.random.default_rng(7)
-    cand = ((pts[:, 2] >= 3) & (pts[:, 2] <= 40) & (np.abs(pts[:, 0]) <= 20) & (pts[:, 1] >= 0.8)
-            & (pts[:, 1] <= 3)).sum()
+    cand = (
+        (pts[:, 2] >= 3) & (pts[:, 2] <= 40) & (np.abs(pts[:, 0]) <= 20) & (pts[:, 1] >= 0.8) & (pts[:, 1] <= 3)
+    ).sum()
     ref.choice(cand, s.max_score_points, replace=False)
     ref.integers(0, cand, size=(s.iterations, 3))
     assert g.bit_generator.state == ref.bit_generator.state

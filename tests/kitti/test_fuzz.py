@@ -1,7 +1,8 @@
 """Fuzzed parsers never raise anything but KittiFormatError."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from augkit.errors import KittiFormatError
 from augkit.kitti import parse_calib, parse_labels, read_split, read_velodyne
@@ -9,7 +10,9 @@ from tests.conftest import KITTI_ROOT
 
 LABEL = (KITTI_ROOT / "training" / "label_2" / "000008.txt").read_text()
 CALIB = (KITTI_ROOT / "training" / "calib" / "000001.txt").read_text()
-token = st.sampled_from(["Car", "DontCare", "-1", "0", "1.5", "nan", "inf", "-1e400", "1e400", "x", "", "3", "0.00", ":", "P2:", "\t", "é"])
+token = st.sampled_from(
+    ["Car", "DontCare", "-1", "0", "1.5", "nan", "inf", "-1e400", "1e400", "x", "", "3", "0.00", ":", "P2:", "\t", "é"]
+)
 
 
 def _mutate(text, data):

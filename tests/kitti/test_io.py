@@ -5,15 +5,29 @@ Planted bug these tests catch (run once, reverted): the label's location read on
 late (``a[:, 11:14]``, an off-by-one): the byte round trips and test_label_values fail."""
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from augkit.errors import KittiFormatError
 from augkit.kitti import (
-    format_calib, format_labels, list_frames, load_frame, parse_calib, parse_labels, read_calib, read_depth, read_image,
-    read_label, read_split, read_velodyne, resolve_root, write_calib, write_depth, write_image, write_label, write_split,
+    format_calib,
+    format_labels,
+    list_frames,
+    load_frame,
+    parse_calib,
+    read_calib,
+    read_depth,
+    read_image,
+    read_label,
+    read_split,
+    read_velodyne,
+    resolve_root,
+    write_calib,
+    write_depth,
+    write_image,
+    write_label,
+    write_split,
     write_velodyne,
 )
 from tests.conftest import KITTI_PARTIAL, KITTI_ROOT, REPO
@@ -61,9 +75,11 @@ def test_label_values(frames):
         ("Car 0.00 0 1.0 5 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "x1 <= x2"),
         ("Car 0.00 0 1.0 1 2 3 4 -1.5 1.6 3.9 1 2 10 0.1", "dimensions h w l must be >= 0"),
         ("1.0 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "expected an object type"),
-        ("Cars 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1",
-         "column 'type': expected an object type (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, "
-         "Misc, DontCare), got 'Cars'"),
+        (
+            "Cars 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1",
+            "column 'type': expected an object type (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, "
+            "Misc, DontCare), got 'Cars'",
+        ),
         ("car 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "got 'car' (did you mean 'Car'?)"),
         ("Bus 0.00 0 1.0 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1", "got 'Bus'"),
     ],
@@ -104,7 +120,15 @@ def test_calib_roundtrip_and_errors(tmp_path):
     with pytest.raises(KittiFormatError, match=r"c.txt:3: P2: expected 12 values, got 13"):
         parse_calib(bad, "c.txt")
     with pytest.raises(KittiFormatError, match=r"c.txt:6: Tr_velo_to_cam: value must be finite"):
-        parse_calib("\n".join(l if not l.startswith("Tr_velo") else l.replace("7.533745000000e-03", "nan", 1).replace(l.split()[1], "nan", 1) for l in lines), "c.txt")
+        parse_calib(
+            "\n".join(
+                l
+                if not l.startswith("Tr_velo")
+                else l.replace("7.533745000000e-03", "nan", 1).replace(l.split()[1], "nan", 1)
+                for l in lines
+            ),
+            "c.txt",
+        )
     with pytest.raises(KittiFormatError, match=r"c.txt:1: expected 'KEY: values'"):
         parse_calib("garbage\n" + src.read_text(), "c.txt")
 
@@ -186,7 +210,9 @@ def test_image_that_disagrees_with_its_frame(tmp_path):
     root = _copy_frame(tmp_path)
     # frame 000000's smaller image in place of 000008's: a label box reaches past its border
     shutil.copy(KITTI_ROOT / "training" / "image_2" / "000000.png", root / "image_2" / "000008.png")
-    with pytest.raises(KittiFormatError, match=r"000008.png: image is 1224x370 but .*label_2/000008.txt:\d+ has a 2D box"):
+    with pytest.raises(
+        KittiFormatError, match=r"000008.png: image is 1224x370 but .*label_2/000008.txt:\d+ has a 2D box"
+    ):
         load_frame(root, "000008")
     # a half-size image disagrees with the calib's principal point
     img = read_image(KITTI_ROOT / "training" / "image_2" / "000000.png")[::2, ::2]

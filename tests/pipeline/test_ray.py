@@ -157,13 +157,28 @@ def test_output_folder_not_visible_from_the_workers_is_one_line(ray_address, tmp
 
 def _cli(*args, ray_address=None):
     extra = ["--executor", "ray", "--ray-address", ray_address] if ray_address else []
-    cmd = [sys.executable, "-m", "cli.main", "build-dataset", "--kitti", str(KITTI_ROOT), "--frames", FRAMES,
-           "--num-cars", "2", "--workers", "2", *extra, *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "build-dataset",
+        "--kitti",
+        str(KITTI_ROOT),
+        "--frames",
+        FRAMES,
+        "--num-cars",
+        "2",
+        "--workers",
+        "2",
+        *extra,
+        *args,
+    ]
     return cmd
 
 
 def _tree(root: Path) -> dict:
     """Every file of an output: bytes, or for JSON / JSONL the parsed values without timing keys."""
+
     def strip(o):
         if isinstance(o, dict):
             return {k: strip(v) for k, v in o.items() if k not in TIMING}
@@ -250,8 +265,26 @@ def test_job_error_is_one_line_at_the_cli(ray_address, ray_build, tmp_path):
     lines[2] = "P2: 1 2 3"
     calib.write_text("\n".join(lines) + "\n")
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "cli.main", "render", "--kitti", str(root), "--meshes", str(ray_build[0] / "MESHLIB"),
-           "--out", str(out), "--frames", FRAMES, "--workers", "2", "--executor", "ray", "--ray-address", ray_address]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "render",
+        "--kitti",
+        str(root),
+        "--meshes",
+        str(ray_build[0] / "MESHLIB"),
+        "--out",
+        str(out),
+        "--frames",
+        FRAMES,
+        "--workers",
+        "2",
+        "--executor",
+        "ray",
+        "--ray-address",
+        ray_address,
+    ]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     err = [ln for ln in r.stderr.strip().splitlines() if "|" not in ln]  # (a progress bar aside)
     assert r.returncode == 2 and len(err) == 1, r.stderr

@@ -43,8 +43,13 @@ FRAMES = "000001,000008"
 
 
 def _cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=REPO, capture_output=True, text=True,
-                          env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def _tree(out) -> dict:
@@ -59,8 +64,21 @@ def meshlib(tmp_path_factory):
 
 
 def _render(meshlib, out, *extra, env=None):
-    return _cli("render", "--kitti", str(KITTI_ROOT), "--meshes", str(meshlib), "--out", str(out), "--seed", "5",
-                "--frames", FRAMES, *extra, env=env)
+    return _cli(
+        "render",
+        "--kitti",
+        str(KITTI_ROOT),
+        "--meshes",
+        str(meshlib),
+        "--out",
+        str(out),
+        "--seed",
+        "5",
+        "--frames",
+        FRAMES,
+        *extra,
+        env=env,
+    )
 
 
 def _render_here(meshlib, out, **kw):
@@ -101,8 +119,12 @@ def test_resume_with_other_settings_is_refused_naming_the_key(reference, meshlib
     assert r.returncode == 2, r.stderr
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("augkit: error: "), r.stderr
-    for needle in (str(out / "render_config.json"), "made with other settings", "config.num_cars was 3, now 2",
-                   "use another --out"):
+    for needle in (
+        str(out / "render_config.json"),
+        "made with other settings",
+        "config.num_cars was 3, now 2",
+        "use another --out",
+    ):
         assert needle in err[0], err[0]
     assert _tree(out) == before  # nothing written, nothing removed
 
@@ -128,6 +150,7 @@ def test_shards_and_workers_give_the_bytes_of_one_run(reference, meshlib, tmp_pa
 def test_annotate_killed_mid_frame_resumes_to_the_same_records(tmp_path):
     """Frame 000004 has two cars, fitted by one job: the kill after the first record's journal
     line leaves that line (and only it); the resume keeps it and fits the second car alone."""
+
     def without_seconds(rec):
         return {k: v for k, v in rec.items() if k != "seconds"}
 
@@ -169,14 +192,18 @@ def test_executor_options_bad_use_is_one_line(command, tmp_path):
     Planted bug: cli_executor without its Ray check (the executor's own ImportError message
     instead of the extra line) fails the first assertion."""
     out = tmp_path / "o"
-    args = {"annotate-shapes": ["--out", str(out / "S.jsonl")],
-            "extract-meshes": ["--shapes", str(REPO / "data" / "missing.jsonl"), "--out", str(out)],
-            "render": ["--meshes", str(tmp_path), "--out", str(out)],
-            "build-dataset": ["--out", str(out)]}[command]
+    args = {
+        "annotate-shapes": ["--out", str(out / "S.jsonl")],
+        "extract-meshes": ["--shapes", str(REPO / "data" / "missing.jsonl"), "--out", str(out)],
+        "render": ["--meshes", str(tmp_path), "--out", str(out)],
+        "build-dataset": ["--out", str(out)],
+    }[command]
     r = _no_ray_cli(command, "--kitti", str(KITTI_ROOT), *args, "--executor", "ray")
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip() == (f"augkit: error: augkit {command} needs the 'cluster' extra (no module named 'ray'): "
-                                "pip install 'augkit[cluster]'"), r.stderr
+    assert r.stderr.strip() == (
+        f"augkit: error: augkit {command} needs the 'cluster' extra (no module named 'ray'): "
+        "pip install 'augkit[cluster]'"
+    ), r.stderr
     r = _cli(command, "--kitti", str(KITTI_ROOT), *args, "--ray-address", "localhost:6379")
     assert r.returncode == 2, r.stderr
     err = r.stderr.strip().splitlines()
@@ -202,8 +229,10 @@ def test_one_frames_parser_for_every_command(tmp_path):
         parse_frame_ids("4,x")
     want = "augkit: error: --frames: expected comma-separated frame ids or a split file, got '4,x'"
     out = tmp_path / "o"
-    for args in (["render", "--kitti", str(KITTI_ROOT), "--meshes", str(tmp_path), "--out", str(out)],
-                 ["predict", "--checkpoint", str(tmp_path / "c.pt"), "--data", str(KITTI_ROOT), "--out", str(out)]):
+    for args in (
+        ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(tmp_path), "--out", str(out)],
+        ["predict", "--checkpoint", str(tmp_path / "c.pt"), "--data", str(KITTI_ROOT), "--out", str(out)],
+    ):
         r = _cli(*args, "--frames", "4,x")
         assert r.returncode == 2 and r.stderr.strip() == want, (args[0], r.stderr)
     assert not out.exists()

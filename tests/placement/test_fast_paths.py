@@ -68,10 +68,28 @@ def test_bev_overlap_decides_what_bev_iou_decides():
     n_hit = n_none = 0
     for trial in range(3000):
         B = int(rng.integers(1, 6))
-        others = np.column_stack([rng.uniform(-8, 8, B), np.full(B, 1.7), rng.uniform(5, 25, B), np.full(B, 1.5),
-                                  rng.uniform(1.5, 2.5, B), rng.uniform(3.5, 5.5, B), rng.uniform(-np.pi, np.pi, B)])
-        mine = np.array([rng.uniform(-8, 8), 1.7, rng.uniform(5, 25), 1.5, rng.uniform(1.5, 2.5), rng.uniform(3.5, 5.5),
-                         rng.uniform(-np.pi, np.pi)])
+        others = np.column_stack(
+            [
+                rng.uniform(-8, 8, B),
+                np.full(B, 1.7),
+                rng.uniform(5, 25, B),
+                np.full(B, 1.5),
+                rng.uniform(1.5, 2.5, B),
+                rng.uniform(3.5, 5.5, B),
+                rng.uniform(-np.pi, np.pi, B),
+            ]
+        )
+        mine = np.array(
+            [
+                rng.uniform(-8, 8),
+                1.7,
+                rng.uniform(5, 25),
+                1.5,
+                rng.uniform(1.5, 2.5),
+                rng.uniform(3.5, 5.5),
+                rng.uniform(-np.pi, np.pi),
+            ]
+        )
         kind = trial % 4
         if kind == 1:  # axis-aligned neighbour exactly touching, or a hair apart / into it
             j = int(rng.integers(B))
@@ -93,8 +111,8 @@ def test_bev_overlap_decides_what_bev_iou_decides():
 
 def _box2d_naive(c, P, image_size, near=0.1):
     """corners_to_box2d without its all-in-front shortcut (every edge clipped), one box."""
-    from augkit.geometry.conventions import BOX_EDGES
     from augkit.geometry import project
+    from augkit.geometry.conventions import BOX_EDGES
 
     a, b = c[BOX_EDGES[:, 0]], c[BOX_EDGES[:, 1]]
     da, db = a @ P[2, :3] + P[2, 3], b @ P[2, :3] + P[2, 3]
@@ -121,9 +139,17 @@ def test_corners_to_box2d_equals_the_clipped_edges(frames):
 
     f = frames["000002"]
     rng = np.random.default_rng(5)
-    boxes = np.column_stack([rng.uniform(-15, 15, 400), rng.uniform(1.0, 2.0, 400), rng.uniform(-3, 45, 400),
-                             rng.uniform(1.3, 1.8, 400), rng.uniform(1.5, 2.0, 400), rng.uniform(3.5, 5.0, 400),
-                             rng.uniform(-np.pi, np.pi, 400)])
+    boxes = np.column_stack(
+        [
+            rng.uniform(-15, 15, 400),
+            rng.uniform(1.0, 2.0, 400),
+            rng.uniform(-3, 45, 400),
+            rng.uniform(1.3, 1.8, 400),
+            rng.uniform(1.5, 2.0, 400),
+            rng.uniform(3.5, 5.0, 400),
+            rng.uniform(-np.pi, np.pi, 400),
+        ]
+    )
     n_front = 0
     for box in boxes:
         c = box_to_corners(box)
@@ -156,8 +182,9 @@ def test_occluder_map_equals_the_full_frame_computation(frames):
     t2 = np.linalg.solve(K, f.calib.P2[:, 3])
     a = np.asarray(ground.normal) @ np.linalg.inv(K)
     H, W = d.shape
-    ray = (a[0] * np.arange(W, dtype=np.float32)[None, :] + a[1] * np.arange(H, dtype=np.float32)[:, None]
-           + a[2]).astype(np.float32)
+    ray = (
+        a[0] * np.arange(W, dtype=np.float32)[None, :] + a[1] * np.arange(H, dtype=np.float32)[:, None] + a[2]
+    ).astype(np.float32)
     want = np.where(d > 0, d, np.inf).astype(np.float32)
     want[d * ray + np.float32(ground.offset - np.asarray(ground.normal) @ t2) <= 0.25] = np.inf
     assert np.isfinite(got).any() and not d[0].any()

@@ -38,8 +38,11 @@ def _augment(frame, lib_dir, renderer, seed, **placement):
     from augkit.placement import PlacementConfig
 
     cfg = AugmentConfig(placement=PlacementConfig(**placement))
-    return augment_frame(FrameInputs(frame), Augmenter(cfg, MeshLibrary(lib_dir), renderer),
-                         rng=np.random.default_rng([seed, int(frame.frame_id)]))
+    return augment_frame(
+        FrameInputs(frame),
+        Augmenter(cfg, MeshLibrary(lib_dir), renderer),
+        rng=np.random.default_rng([seed, int(frame.frame_id)]),
+    )
 
 
 def _diff_deg(a, b):
@@ -111,12 +114,13 @@ def test_heading_prior_none_gives_the_old_draws(tmp_path):
     the tries of ``render_dataset(data/kitti, make_test_library(tmp, 4), out, seed=3)``'s
     manifest, per frame (tests/placement/data/uniform_draws_f83e0e4.json)."""
     from augkit.augment import AugmentConfig, render_dataset
-    from augkit.placement import PlacementConfig, SupportConfig
     from augkit.lab.toy_meshlib import make_test_library
+    from augkit.placement import PlacementConfig, SupportConfig
 
     lib = make_test_library(tmp_path / "lib", 4)
-    cfg = AugmentConfig(placement=PlacementConfig(heading_prior="none", placement_prior="uniform",
-                                                  support=SupportConfig(mode="none")))
+    cfg = AugmentConfig(
+        placement=PlacementConfig(heading_prior="none", placement_prior="uniform", support=SupportConfig(mode="none"))
+    )
     out = tmp_path / "out"
     render_dataset(KITTI_ROOT, lib, out, cfg=cfg, seed=3, progress=False)
     golden = json.loads(GOLDEN.read_text())
@@ -125,6 +129,7 @@ def test_heading_prior_none_gives_the_old_draws(tmp_path):
         g = golden[r["frame"]]
         assert r["tries"] == g["tries"], r["frame"]
         assert [[c["try"], c["mesh"], c["box"], c["alpha"], c["perturb_deg"]] for c in r["cars"]] == g["cars"]
-        assert [[c["try"], c["mesh"], c["box"], c["alpha"], c["perturb_deg"], c["reason"]]
-                for c in r["rejected"]] == g["rejected"], r["frame"]
+        assert [[c["try"], c["mesh"], c["box"], c["alpha"], c["perturb_deg"], c["reason"]] for c in r["rejected"]] == g[
+            "rejected"
+        ], r["frame"]
         assert all(c["heading_source"] is None and c["support"] is None for c in r["cars"])

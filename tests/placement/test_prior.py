@@ -12,8 +12,15 @@ import math
 import numpy as np
 import pytest
 
-from augkit.placement import (DatasetVehicles, GroundPlane, MeshChoice, PlacementConfig, PositionPrior,
-                              draw_placement, frame_heading_prior)
+from augkit.placement import (
+    DatasetVehicles,
+    GroundPlane,
+    MeshChoice,
+    PlacementConfig,
+    PositionPrior,
+    draw_placement,
+    frame_heading_prior,
+)
 from tests.conftest import KITTI_ROOT
 
 
@@ -27,15 +34,25 @@ def setup(frames):
     return f, v, hp.for_mesh(mesh.alpha), mesh, GroundPlane((0.0, -1.0, 0.0), 1.65, "height")
 
 
-@pytest.mark.parametrize("heading,position,count", [(False, False, 3), (True, False, 4), (False, True, 4),
-                                                    (True, True, 5)])
+@pytest.mark.parametrize(
+    "heading,position,count", [(False, False, 3), (True, False, 4), (False, True, 4), (True, True, 5)]
+)
 def test_a_try_draws_a_fixed_count(setup, heading, position, count):
     f, v, mh, mesh, ground = setup
     pos = PositionPrior.from_vehicles(v) if position else None
     for seed in range(20):
         rng = np.random.default_rng(seed)
-        draw_placement(mesh, ground, f.calib.P2, f.image_size, PlacementConfig(), rng=rng,
-                       heading=mh if heading else None, heading_source="labels", position=pos)
+        draw_placement(
+            mesh,
+            ground,
+            f.calib.P2,
+            f.image_size,
+            PlacementConfig(),
+            rng=rng,
+            heading=mh if heading else None,
+            heading_source="labels",
+            position=pos,
+        )
         ref = np.random.default_rng(seed)
         ref.uniform(size=count)
         assert rng.uniform() == ref.uniform(), (heading, position, seed)
@@ -47,8 +64,17 @@ def test_labels_prior_draws_where_vehicles_stand(setup):
     rng = np.random.default_rng(0)
     for with_heading in (False, True):
         for _ in range(200):
-            p = draw_placement(mesh, ground, f.calib.P2, f.image_size, PlacementConfig(), rng=rng,
-                               heading=mh if with_heading else None, heading_source="labels", position=pos)
+            p = draw_placement(
+                mesh,
+                ground,
+                f.calib.P2,
+                f.image_size,
+                PlacementConfig(),
+                rng=rng,
+                heading=mh if with_heading else None,
+                heading_source="labels",
+                position=pos,
+            )
             x, z = p.box[0], p.box[2]
             az = math.atan2(x, z)
             # within the kernel of a vehicle: +-2 m in depth (+ label rounding) ...

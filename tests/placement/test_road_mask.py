@@ -19,8 +19,8 @@ from tests.conftest import KITTI_ROOT, REPO
 
 
 def test_off_road_footprints_are_rejected(frames):
-    from augkit.placement import GroundPlane, MeshChoice, PlacementConfig, check_placement, sample_placement
     from augkit.geometry import project
+    from augkit.placement import GroundPlane, MeshChoice, PlacementConfig, check_placement, sample_placement
     from augkit.placement.support import footprint_points
 
     f = frames["000004"]
@@ -31,8 +31,16 @@ def test_off_road_footprints_are_rejected(frames):
     cfg = PlacementConfig()
     mesh = MeshChoice(0, "m.glb", np.array([4.2, 1.5, 1.7]), 1.6)
     rng = np.random.default_rng(0)
-    kw = dict(labelled_boxes=np.zeros((0, 7)), labelled_box2d=np.zeros((0, 4)), placed=[], points_rect=None,
-              occluders=None, P2=f.calib.P2, image_size=f.image_size, cfg=cfg)
+    kw = dict(
+        labelled_boxes=np.zeros((0, 7)),
+        labelled_box2d=np.zeros((0, 4)),
+        placed=[],
+        points_rect=None,
+        occluders=None,
+        P2=f.calib.P2,
+        image_size=f.image_size,
+        cfg=cfg,
+    )
     passed, off = [], 0
     for _ in range(300):
         p = sample_placement(mesh, ground, f.calib.P2, f.image_size, cfg, rng=rng)
@@ -63,17 +71,36 @@ def test_cli_missing_or_bad_mask_is_one_line(tmp_path):
     masks = tmp_path / "masks"
     masks.mkdir()
     for fid in ("000000", "000001", "000002", "000004"):  # 000008 has none
-        Image.open(KITTI_ROOT / "training" / "image_2" / f"{fid}.png").convert("L").point(lambda v: 0).save(masks / f"{fid}.png")
+        Image.open(KITTI_ROOT / "training" / "image_2" / f"{fid}.png").convert("L").point(lambda v: 0).save(
+            masks / f"{fid}.png"
+        )
     out = tmp_path / "out"
-    r = _cli(["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out), "--road-masks", str(masks)])
+    r = _cli(
+        ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out), "--road-masks", str(masks)]
+    )
     assert r.returncode == 2, r.stderr
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("augkit: error:") and "000008.png" in last and "--road-masks has no mask" in last, r.stderr
     assert not (out / ".render").exists() or not list((out / ".render").glob("*.json"))  # nothing half-written
     # with all five (all zero: no road anywhere) every footprint is rejected for the mask
     Image.new("L", (1242, 375)).save(masks / "000008.png")
-    r = _cli(["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out), "--road-masks", str(masks),
-              "--frames", "000004,000008", "--heading-prior", "none"])
+    r = _cli(
+        [
+            "render",
+            "--kitti",
+            str(KITTI_ROOT),
+            "--meshes",
+            str(lib),
+            "--out",
+            str(out),
+            "--road-masks",
+            str(masks),
+            "--frames",
+            "000004,000008",
+            "--heading-prior",
+            "none",
+        ]
+    )
     assert r.returncode == 0, r.stderr
     import json
 

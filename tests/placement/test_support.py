@@ -115,8 +115,16 @@ def test_check_placement_returns_the_reason(frames):
     sm, g, _ = _scene(f)
     cfg = PlacementConfig()
     mesh = MeshChoice(0, "m.glb", np.array([4.2, 1.5, 1.7]), -1.57)
-    kw = dict(labelled_boxes=np.zeros((0, 7)), labelled_box2d=np.zeros((0, 4)), placed=[], points_rect=None,
-              occluders=None, P2=f.calib.P2, image_size=f.image_size, cfg=cfg)
+    kw = dict(
+        labelled_boxes=np.zeros((0, 7)),
+        labelled_box2d=np.zeros((0, 4)),
+        placed=[],
+        points_rect=None,
+        occluders=None,
+        P2=f.calib.P2,
+        image_size=f.image_size,
+        cfg=cfg,
+    )
     behind = make_placement(mesh, 8.0, 20.0, -1.57 - np.arctan2(8.0, 20.0) + np.pi, g, f.calib.P2, f.image_size)
     assert check_placement(behind, **kw) == ""  # every other test passes it ...
     assert check_placement(behind, support=sm, **kw).startswith("behind an obstacle")  # ... the support test not
@@ -130,8 +138,8 @@ def test_frame_without_scan_records_that_support_was_not_tested(tmp_path):
     import json
 
     from augkit.augment import AugmentConfig, render_dataset
-    from tests.conftest import KITTI_PARTIAL, KITTI_ROOT
     from augkit.lab.toy_meshlib import make_test_library
+    from tests.conftest import KITTI_PARTIAL, KITTI_ROOT
 
     lib = make_test_library(tmp_path / "lib", 4, alphas=(-2.0, -1.4, 1.4, 2.0))
     render_dataset(KITTI_PARTIAL, lib, tmp_path / "p", cfg=AugmentConfig(ground_height=1.65), seed=0, progress=False)
@@ -176,7 +184,8 @@ def test_poisson_cdf_is_scipys():
 def test_uniform_road_known_answer():
     """A synthetic scan with a known answer: road returns on a 10 cm grid (100 per m^2
     everywhere) over a level plane. Every ring's density is 100 / m^2 (to the grid's edge
-    effects, 1 %), every footprint's support is 1 (3 %: a 10 cm grid in a rectangle) whatever its yaw, and its road count
+    effects, 1 %), every footprint's support is 1 (3 %: a 10 cm grid in a rectangle) whatever its yaw, and its road
+    count
     is what ``augkit.geometry.points_in_boxes`` (an independent test) finds in the grown box.
     A ring area without the 1/2 of a sector's area, and the count's length and width swapped,
     each fail it (planted, then reverted)."""
@@ -190,8 +199,17 @@ def test_uniform_road_known_answer():
     assert np.allclose(sm.ring_density, 100.0, rtol=0.01), sm.ring_density
     rng = np.random.default_rng(0)
     for _ in range(100):
-        box = np.array([rng.uniform(-8, 8), 1.65, rng.uniform(6, 44), 1.5, rng.uniform(1.5, 2.0),
-                        rng.uniform(3.5, 5.0), rng.uniform(-np.pi, np.pi)])
+        box = np.array(
+            [
+                rng.uniform(-8, 8),
+                1.65,
+                rng.uniform(6, 44),
+                1.5,
+                rng.uniform(1.5, 2.0),
+                rng.uniform(3.5, 5.0),
+                rng.uniform(-np.pi, np.pi),
+            ]
+        )
         fig = sm.evaluate(box)
         assert fig["observed"] == 1.0 and abs(fig["support"] - 1.0) < 0.03, (box, fig)  # grid aliasing: 1.4 %
         grown = box + np.array([0, 1.0, 0, 1.5, 1.0, 1.0, 0])  # 0.5 m on every side, tall enough

@@ -57,8 +57,14 @@ def test_layout_and_manifest(reference):
     tr = reference / "training"
     ids = (reference / "ImageSets" / "train.txt").read_text().split()
     assert ids == ["000000", "000001", "000002", "000004", "000008"]
-    for sub, ext in (("image_2", "png"), ("label_2", "txt"), ("calib", "txt"), ("velodyne", "bin"),
-                     ("depth_2", "png"), ("mask_2", "png")):
+    for sub, ext in (
+        ("image_2", "png"),
+        ("label_2", "txt"),
+        ("calib", "txt"),
+        ("velodyne", "bin"),
+        ("depth_2", "png"),
+        ("mask_2", "png"),
+    ):
         assert sorted(p.stem for p in (tr / sub).glob(f"*.{ext}")) == ids, sub
     recs = _records(reference)
     for i, r in zip(ids, recs):
@@ -93,9 +99,16 @@ def test_mask_box_matches_projected_box(reference, meshlib):
             assert m.sum() == c["visible_px"] > 0
             # the label's 2D box is the visible mask's box
             ys, xs = np.nonzero(m)
-            np.testing.assert_allclose(lab.bbox[k], [max(0, xs.min() - 0.5), max(0, ys.min() - 0.5),
-                                                     min(f.image_size[0] - 1, xs.max() + 0.5),
-                                                     min(f.image_size[1] - 1, ys.max() + 0.5)], atol=0.006)
+            np.testing.assert_allclose(
+                lab.bbox[k],
+                [
+                    max(0, xs.min() - 0.5),
+                    max(0, ys.min() - 0.5),
+                    min(f.image_size[0] - 1, xs.max() + 0.5),
+                    min(f.image_size[1] - 1, ys.max() + 0.5),
+                ],
+                atol=0.006,
+            )
             if c["truncated"] == 0 and c["occluded_fraction"] == 0:
                 mesh = trimesh.load(meshlib / c["mesh"], force="mesh")
                 T = np.vstack([np.array(c["T_cam_from_obj"]), [0, 0, 0, 1]])
@@ -167,8 +180,12 @@ def test_car_behind_real_object_is_hidden_by_it(meshlib, renderer):
     assert f.labels.type[k] == "Car"
     p = _placement_behind(f, lib, k, 6.0, g)
     renderer.resize(*f.image_size)
-    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(bbox2d="mask"), lib, renderer),
-                        rng=frame_rng(0, "000008"), placements=[p])
+    res = augment_frame(
+        FrameInputs(f, depth, src),
+        Augmenter(AugmentConfig(bbox2d="mask"), lib, renderer),
+        rng=frame_rng(0, "000008"),
+        placements=[p],
+    )
     full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
     car = res.record["cars"][0]
     new_id = car["label_index"] + 1
@@ -201,8 +218,12 @@ def test_real_object_hidden_by_new_car_gets_new_occlusion_same_3d(meshlib, rende
     k = 3
     p = _placement_behind(f, lib, k, -6.0, g)  # in front of it
     renderer.resize(*f.image_size)
-    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(), lib, renderer),
-                        rng=frame_rng(0, "000008"), placements=[p])
+    res = augment_frame(
+        FrameInputs(f, depth, src),
+        Augmenter(AugmentConfig(), lib, renderer),
+        rng=frame_rng(0, "000008"),
+        placements=[p],
+    )
     upd = {u["label_index"]: u for u in res.record["updated_labels"]}
     assert k in upd and upd[k]["occluded"][1] > upd[k]["occluded"][0]
     before = f.path("label_2").read_text().split("\n")[k].split()
@@ -237,8 +258,12 @@ def test_projected_bbox_convention_is_kittis(meshlib, renderer):
     renderer.resize(*f.image_size)
     runs = {}
     for mode in ("mask", "projected"):
-        runs[mode] = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(bbox2d=mode), lib, renderer),
-                                   rng=frame_rng(0, "000008"), placements=[p])
+        runs[mode] = augment_frame(
+            FrameInputs(f, depth, src),
+            Augmenter(AugmentConfig(bbox2d=mode), lib, renderer),
+            rng=frame_rng(0, "000008"),
+            placements=[p],
+        )
     a, b = runs["mask"], runs["projected"]
     assert np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth) and np.array_equal(a.mask, b.mask)
     assert json.dumps(a.record["cars"]) == json.dumps(b.record["cars"])  # (NaN fields: compare as text)
@@ -276,8 +301,23 @@ def test_same_bytes_for_workers_and_shards(reference, meshlib, tmp_path):
 
 def test_kill_and_resume_same_bytes(reference, meshlib, tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "cli.main", "render", "--kitti", str(KITTI_ROOT), "--meshes", str(meshlib),
-           "--out", str(out), "--seed", "3", "--preview", "--bbox2d", "mask"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "render",
+        "--kitti",
+        str(KITTI_ROOT),
+        "--meshes",
+        str(meshlib),
+        "--out",
+        str(out),
+        "--seed",
+        "3",
+        "--preview",
+        "--bbox2d",
+        "mask",
+    ]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.time()
     while time.time() - t0 < 120 and len(list((out / ".render").glob("[0-9]*.json"))) < 2 and proc.poll() is None:
@@ -307,11 +347,14 @@ def test_bad_mesh_entry_fails_before_writing(meshlib, tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("args,msg", [
-    (["--out", str(KITTI_ROOT / "training" / "aug")], "inside the input dataset"),
-    (["--out", "{tmp}/o", "--shard", "3/2"], "1 <= K <= N"),
-    (["--out", "{tmp}/o", "--shard", "x"], "K/N"),
-])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--out", str(KITTI_ROOT / "training" / "aug")], "inside the input dataset"),
+        (["--out", "{tmp}/o", "--shard", "3/2"], "1 <= K <= N"),
+        (["--out", "{tmp}/o", "--shard", "x"], "K/N"),
+    ],
+)
 def test_bad_arguments_one_line(meshlib, tmp_path, args, msg):
     args = [a.replace("{tmp}", str(tmp_path)) for a in args]
     r = _cli(["render", "--kitti", str(KITTI_ROOT), "--meshes", str(meshlib), *args])
@@ -358,10 +401,9 @@ def test_build_dataset_real_pipeline(tmp_path):
     space; the real GLBs obey the same exactness checks; a second run reuses everything."""
     import trimesh
 
+    from augkit.augment import AugmentConfig
     from augkit.build import build_dataset
     from augkit.geometry import project
-
-    from augkit.augment import AugmentConfig
 
     out = tmp_path / "b"
     # Both cars of 000004 are 41-54 m away: below the default mesh-quality gate (18.9 and 14.1
@@ -404,7 +446,9 @@ def test_build_dataset_real_pipeline(tmp_path):
     s2 = build_dataset(KITTI_ROOT, out, cfg=cfg, frames=["000004"], progress=False, echo=lambda m: None)
     assert s2.n_done_before == 1
     after = _tree(out)
-    assert {k: v for k, v in after.items() if "SHAPES" not in k} == {k: v for k, v in before.items() if "SHAPES" not in k}
+    assert {k: v for k, v in after.items() if "SHAPES" not in k} == {
+        k: v for k, v in before.items() if "SHAPES" not in k
+    }
 
 
 def test_given_depth_maps_and_bad_size(meshlib, tmp_path):
@@ -453,9 +497,11 @@ def test_dontcare_noise_changes_only_dontcare_and_cars(meshlib, renderer, tmp_pa
     from augkit.augment.shading import ShadingConfig
 
     off = ShadingConfig(shadow="none", light_match=False, sharpness_match=False)  # (outside the cars: noise only)
-    res = augment_frame(FrameInputs(f, scene_depth_of(f, None)[0]),
-                        Augmenter(AugmentConfig(dontcare_noise=True, shading=off), lib, renderer),
-                        rng=frame_rng(0, f.frame_id))
+    res = augment_frame(
+        FrameInputs(f, scene_depth_of(f, None)[0]),
+        Augmenter(AugmentConfig(dontcare_noise=True, shading=off), lib, renderer),
+        rng=frame_rng(0, f.frame_id),
+    )
     inside = np.zeros(f.image.shape[:2], bool)
     for k in dc:
         rs, cs = rect_slices(f.labels.bbox[k], f.image_size)
@@ -473,8 +519,19 @@ def test_bad_frame_in_a_worker_is_one_line(meshlib, tmp_path):
         shutil.copytree(KITTI_ROOT / "training" / sub, root / sub)
     v = root / "velodyne" / "000002.bin"
     v.write_bytes(v.read_bytes()[:-6])
-    r = _cli(["render", "--kitti", str(root.parent), "--meshes", str(meshlib), "--out", str(tmp_path / "o"),
-              "--workers", "2"])
+    r = _cli(
+        [
+            "render",
+            "--kitti",
+            str(root.parent),
+            "--meshes",
+            str(meshlib),
+            "--out",
+            str(tmp_path / "o"),
+            "--workers",
+            "2",
+        ]
+    )
     assert r.returncode == 2, r.stderr
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("augkit:")]  # (the rest is the progress bar)
     assert len(err) == 1 and "000002.bin" in err[0] and "truncated" in err[0] and "Traceback" not in r.stderr
@@ -507,8 +564,12 @@ def test_car_behind_dark_real_car_is_hidden_on_its_whole_box(meshlib, renderer):
     renderer.resize(*f.image_size)
     full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
     assert (full[rs, cs] & inside).sum() > 500  # the new car is behind the real one in the image
-    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(), lib, renderer),
-                        rng=frame_rng(0, "000008"), placements=[p])
+    res = augment_frame(
+        FrameInputs(f, depth, src),
+        Augmenter(AugmentConfig(), lib, renderer),
+        rng=frame_rng(0, "000008"),
+        placements=[p],
+    )
     new_id = res.record["cars"][0]["label_index"] + 1
     assert not (res.mask[rs, cs] == new_id)[inside].any()
     assert (res.image[rs, cs][inside] == f.image[rs, cs][inside]).all()

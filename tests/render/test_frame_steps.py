@@ -86,8 +86,14 @@ def test_entry_modes_agree(sampled):
 
     inputs, aug, res, _, _, _ = sampled
     assert res.changed and len(res.placements) >= 2  # the order of the cars matters
-    scene = prepare_scene(inputs.frame, aug.library, aug.cfg, rng=frame_rng(SEED, FID),
-                          scene_depth=inputs.scene_depth, depth_source=inputs.depth_source)
+    scene = prepare_scene(
+        inputs.frame,
+        aug.library,
+        aug.cfg,
+        rng=frame_rng(SEED, FID),
+        scene_depth=inputs.scene_depth,
+        depth_source=inputs.depth_source,
+    )
     from_scene = augment_frame(inputs, aug, scene=scene)
     _same_outputs(res, from_scene)
     assert from_scene.record == res.record

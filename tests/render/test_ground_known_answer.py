@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from augkit.placement import fit_ground_plane
 from augkit.lab.lidar_sim import scan
+from augkit.placement import fit_ground_plane
 
 
 def _box(center, extents):

@@ -24,7 +24,6 @@ car, 0.03 expected); the occluded level never raised (level 0 for a car 76 % hid
 mask box's right edge one pixel out (off by one); the projected box's top edge one pixel off.
 """
 
-
 import numpy as np
 import pytest
 
@@ -47,8 +46,9 @@ def run(request, tmp_path_factory, meshlib, renderer):
 
     out = tmp_path_factory.mktemp(f"ref_{request.param}") / "out"
     # the options passed explicitly: a default that changes does not change what is tested
-    s = render_dataset(KITTI_ROOT, meshlib, out, seed=3, cfg=AugmentConfig(bbox2d=request.param, num_cars=6),
-                       progress=False)
+    s = render_dataset(
+        KITTI_ROOT, meshlib, out, seed=3, cfg=AugmentConfig(bbox2d=request.param, num_cars=6), progress=False
+    )
     assert s.complete and s.n_cars >= 6
     return request.param, out
 
@@ -113,8 +113,14 @@ def test_new_car_tokens_follow_kittis_definitions(run, meshlib, renderer):
             # 2D box
             if mode == "mask":
                 ys, xs = np.nonzero(vis)
-                want = np.array([max(xs.min() - 0.5, 0), max(ys.min() - 0.5, 0),
-                                 min(xs.max() + 0.5, W - 1), min(ys.max() + 0.5, H - 1)])
+                want = np.array(
+                    [
+                        max(xs.min() - 0.5, 0),
+                        max(ys.min() - 0.5, 0),
+                        min(xs.max() + 0.5, W - 1),
+                        min(ys.max() + 0.5, H - 1),
+                    ]
+                )
                 assert np.abs(lab.bbox[j] - want).max() <= 0.0051, (j, lab.bbox[j], want)
             else:
                 assert np.abs(lab.bbox[j] - clip).max() <= 0.011, (j, lab.bbox[j], clip)
@@ -145,16 +151,18 @@ def test_depth_2_of_new_cars_lies_in_their_box_and_elsewhere_is_the_scan(run):
             c, s = np.cos(ry), np.sin(ry)
             lx = c * (X[:, 0] - x) - s * (X[:, 2] - z)
             lz = s * (X[:, 0] - x) + c * (X[:, 2] - z)
-            inside = (np.abs(lx) <= l / 2 + 0.05) & (np.abs(lz) <= w / 2 + 0.05) & (X[:, 1] <= y + 0.05) & \
-                (X[:, 1] >= y - h - 0.05)
+            inside = (
+                (np.abs(lx) <= l / 2 + 0.05)
+                & (np.abs(lz) <= w / 2 + 0.05)
+                & (X[:, 1] <= y + 0.05)
+                & (X[:, 1] >= y - h - 0.05)
+            )
             assert inside.mean() > 0.99, (j, inside.mean())
             n_car += len(vs)
         # elsewhere: the input's depth, untouched -- the scan completed by augkit.depth (its own
         # tests hold it to IP-Basic), written and read back as a KITTI depth PNG ...
         from augkit.depth import complete_depth
-        from augkit.kitti import read_depth, write_depth
-
-        from augkit.kitti import load_frame
+        from augkit.kitti import load_frame, read_depth, write_depth
 
         src = load_frame(KITTI_ROOT, rec["frame"])  # the input scan (the output's may hold new cars' points)
         write_depth(out / "_in.png", complete_depth(src.calib.velo_to_rect(src.points_velo), P2, f.image_size))

@@ -22,7 +22,6 @@ Planted bugs each test was seen to fail on (then reverted):
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +32,7 @@ pytestmark = pytest.mark.render
 
 
 # -- the ray caster ------------------------------------------------------------------------
+
 
 def test_caster_matches_trimesh():
     """First hits of 20k scan rays against a 6.5k-face car equal trimesh's ray engine's."""
@@ -69,6 +69,7 @@ def test_caster_matches_trimesh():
 
 
 # -- a box at a known pose ----------------------------------------------------------------
+
 
 def _box_mesh(box):
     import trimesh
@@ -138,8 +139,16 @@ def test_box_known_answer(sigma):
 
     f = _frame()
     cfg = LidarConfig(range_noise_m=sigma)
-    res = resimulate(f.points_velo, f.calib, [_box_mesh(BOX)], [[0.3] * 11], P2=f.calib.P2, image_size=f.image_size,
-                     rng=np.random.default_rng(1), cfg=cfg)
+    res = resimulate(
+        f.points_velo,
+        f.calib,
+        [_box_mesh(BOX)],
+        [[0.3] * 11],
+        P2=f.calib.P2,
+        image_size=f.image_size,
+        rng=np.random.default_rng(1),
+        cfg=cfg,
+    )
     rec = res.record["cars"][0]
     assert rec["moved"] > 500 and rec["removed"] > 0
     scanner = f.calib.velo_to_rect(np.zeros((1, 3)))[0]
@@ -184,32 +193,40 @@ def test_dropouts_get_new_returns():
     assert pattern is not None, why
     assert len(pattern.h) == 64 and abs(np.degrees(pattern.azimuth_step) - 0.179) < 0.002
     # the laser with most returns on the box
-    res0 = resimulate(pts, f.calib, [_box_mesh(BOX)], [[0.3] * 11], rng=np.random.default_rng(0),
-                      cfg=LidarConfig(range_noise_m=0, new_returns=False))
+    res0 = resimulate(
+        pts,
+        f.calib,
+        [_box_mesh(BOX)],
+        [[0.3] * 11],
+        rng=np.random.default_rng(0),
+        cfg=LidarConfig(range_noise_m=0, new_returns=False),
+    )
     az = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2 * np.pi)
     laser = np.cumsum(np.r_[0, np.diff(az) < -np.radians(1.0)])
-    moved = res0.car[:len(pts)] == 0  # new_returns off and P2 None: the output keeps every input row
+    moved = res0.car[: len(pts)] == 0  # new_returns off and P2 None: the output keeps every input row
     b = np.bincount(laser[moved]).argmax()
     drop = moved & (laser == b)
     n_drop = int(drop.sum())
     assert n_drop > 20
-    full = resimulate(pts, f.calib, [_box_mesh(BOX)], [[0.3] * 11], rng=np.random.default_rng(0),
-                      cfg=LidarConfig(range_noise_m=0))
+    full = resimulate(
+        pts, f.calib, [_box_mesh(BOX)], [[0.3] * 11], rng=np.random.default_rng(0), cfg=LidarConfig(range_noise_m=0)
+    )
     holed = pts[~drop]
-    res = resimulate(holed, f.calib, [_box_mesh(BOX)], [[0.3] * 11], rng=np.random.default_rng(0),
-                     cfg=LidarConfig(range_noise_m=0))
+    res = resimulate(
+        holed, f.calib, [_box_mesh(BOX)], [[0.3] * 11], rng=np.random.default_rng(0), cfg=LidarConfig(range_noise_m=0)
+    )
     base, added = full.record["cars"][0]["added"], res.record["cars"][0]["added"]
     # the scan's own empty rays through the box get returns in both; the dropped ones on top
     # (a refilled ray is the laser's line at the car centre's range seen from the origin: near
     # the box's top and bottom edges a few of them pass by)
     assert abs(added - base - n_drop) <= 0.1 * n_drop, (added, base, n_drop)
-    new = res.points[len(holed):]
+    new = res.points[len(holed) :]
     assert len(new) == added
     p_rect = f.calib.velo_to_rect(new[:, :3].astype(np.float64))
     assert np.abs(_box_distance(p_rect, BOX)).max() < 1e-6
     # the refilled ones lie on the dropped laser's line (fitted here to its other returns:
     # z = h + rho (c1 + c2 cos a + c3 sin a)), inside the dropped azimuths, about one step apart
-    base_new = full.points[len(pts) - full.record["removed"]:]
+    base_new = full.points[len(pts) - full.record["removed"] :]
     refilled = new[~np.isin(new[:, :3].copy().view("V12").ravel(), base_new[:, :3].copy().view("V12").ravel())]
     assert abs(len(refilled) - n_drop) <= 0.1 * n_drop
     own = pts[(laser == b) & ~drop].astype(np.float64)
@@ -228,6 +245,7 @@ def test_dropouts_get_new_returns():
 
 # -- through render ------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, renderer):
     from augkit.augment import render_dataset
@@ -238,8 +256,9 @@ def runs(tmp_path_factory, renderer):
     lib = make_test_library(tmp / "lib", 4)
     out = {}
     for mode in ("resim", "copy"):
-        render_dataset(KITTI_ROOT, lib, tmp / mode, seed=2, progress=False, lidar=LidarConfig(mode=mode),
-                       planes=mode == "resim")
+        render_dataset(
+            KITTI_ROOT, lib, tmp / mode, seed=2, progress=False, lidar=LidarConfig(mode=mode), planes=mode == "resim"
+        )
         out[mode] = tmp / mode
     return lib, out
 
@@ -319,8 +338,9 @@ def test_render_scan_agrees(runs):
         for p in sorted((resim / "training" / sub).iterdir()):
             assert p.read_bytes() == (copy / "training" / sub / p.name).read_bytes(), p
     for a, b in zip(_records(resim), _records(copy)):
-        assert {k: v for k, v in a.items() if k not in ("lidar", "plane_written", "cars")} == \
-               {k: v for k, v in b.items() if k not in ("lidar", "cars")}
+        assert {k: v for k, v in a.items() if k not in ("lidar", "plane_written", "cars")} == {
+            k: v for k, v in b.items() if k not in ("lidar", "cars")
+        }
         assert [{k: v for k, v in c.items() if k != "lidar"} for c in a["cars"]] == b["cars"]
 
 
@@ -376,8 +396,8 @@ def test_reflectance_fields_match_openpcdet_box_points():
     """The MESHLIB reflectance fields of a source car: the deciles of the reflectance of its
     returns (OpenPCDet's in-box test on the label box with its lowest 10 cm cut), and the median
     is the middle decile."""
-    from augkit.kitti.reflectance import reflectance_fields
     from augkit.kitti import load_frame
+    from augkit.kitti.reflectance import reflectance_fields
 
     f = load_frame(KITTI_ROOT, "000008")
     k = 3  # a car at 14 m with 620 returns
@@ -411,18 +431,33 @@ def test_cli_lidar_and_planes_options(runs, tmp_path):
 
     lib, _ = runs
     out = tmp_path / "o"
-    args = [sys.executable, "-m", "cli.main", "render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib),
-            "--frames", "000004", "--seed", "2"]
-    r = subprocess.run([*args, "--out", str(out), "--lidar", "copy", "--planes"], cwd=REPO, capture_output=True,
-                       text=True)
+    args = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "render",
+        "--kitti",
+        str(KITTI_ROOT),
+        "--meshes",
+        str(lib),
+        "--frames",
+        "000004",
+        "--seed",
+        "2",
+    ]
+    r = subprocess.run(
+        [*args, "--out", str(out), "--lidar", "copy", "--planes"], cwd=REPO, capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     rec = json.loads((out / "manifest.jsonl").read_text())
     assert rec["cars"] and rec["lidar"]["mode"] == "copy" and rec["plane_written"]
-    assert (out / "training" / "velodyne" / "000004.bin").read_bytes() == \
-        (KITTI_ROOT / "training" / "velodyne" / "000004.bin").read_bytes()
+    assert (out / "training" / "velodyne" / "000004.bin").read_bytes() == (
+        KITTI_ROOT / "training" / "velodyne" / "000004.bin"
+    ).read_bytes()
     assert (out / "training" / "planes" / "000004.txt").read_text().startswith("# Matrix\nWIDTH 4\nHEIGHT 1\n")
     cfg = json.loads((out / "render_config.json").read_text())
     assert cfg["lidar"]["mode"] == "copy" and cfg["planes"] is True
-    r = subprocess.run([*args, "--out", str(tmp_path / "p"), "--lidar", "sim"], cwd=REPO, capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [*args, "--out", str(tmp_path / "p"), "--lidar", "sim"], cwd=REPO, capture_output=True, text=True
+    )
     assert r.returncode == 2 and "--lidar" in r.stderr and not (tmp_path / "p").exists()

@@ -64,13 +64,17 @@ def test_car_behind_labelled_car_hidden_without_scan(meshlib, renderer):
     renderer.resize(*f.image_size)
     full = renderer.render([(lib.mesh(0), p.T_cam_from_obj)], f.calib.P2).instance == 1
     x1, y1, x2, y2 = f.labels.bbox[k]
-    vs, us = np.mgrid[0:f.image_size[1], 0:f.image_size[0]]
+    vs, us = np.mgrid[0 : f.image_size[1], 0 : f.image_size[0]]
     in2d = (us >= x1) & (us <= x2) & (vs >= y1) & (vs <= y2)
     behind = full & in2d
     behind[behind] = _rays_hit_box(f.labels.boxes[k], us[behind], vs[behind], f.calib.P2)
     assert behind.sum() > 300  # the new car lies behind the real one in the image
-    res = augment_frame(FrameInputs(f, None, "none"), Augmenter(AugmentConfig(ground_height=1.65), lib, renderer),
-                        rng=frame_rng(0, "000007"), placements=[p])
+    res = augment_frame(
+        FrameInputs(f, None, "none"),
+        Augmenter(AugmentConfig(ground_height=1.65), lib, renderer),
+        rng=frame_rng(0, "000007"),
+        placements=[p],
+    )
     car = res.record["cars"][0]
     vis = res.mask == car["label_index"] + 1
     assert not vis[behind].any()  # nowhere drawn over the real car

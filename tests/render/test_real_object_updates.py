@@ -79,7 +79,7 @@ def masked_root(tmp_path_factory):
                 continue
             x1, y1, x2, y2 = f.labels.bbox[k]
             inbox = np.zeros_like(m)
-            inbox[int(np.ceil(y1)):int(np.floor(y2)) + 1, int(np.ceil(x1)):int(np.floor(x2)) + 1] = True
+            inbox[int(np.ceil(y1)) : int(np.floor(y2)) + 1, int(np.ceil(x1)) : int(np.floor(x2)) + 1] = True
             mask[m & inbox & (mask == 0)] = k + 1
         write_mask(root / "training" / "mask_2" / f"{fid}.png", mask)
     return root
@@ -103,8 +103,10 @@ def test_real_objects_hidden_by_new_cars_exactly(masked_root, meshlib, renderer,
     runs = []
     for seed in (3, 6):  # on 000004, where these seeds hide real cars (3 updates, measured)
         out = tmp_path / f"out{seed}"
-        runs += [(out, rec) for rec in _render(masked_root, meshlib, out, seed=seed, frames=["000004"], bbox2d="mask",
-                                               num_cars=6)]
+        runs += [
+            (out, rec)
+            for rec in _render(masked_root, meshlib, out, seed=seed, frames=["000004"], bbox2d="mask", num_cars=6)
+        ]
     for out, rec in runs:
         if not rec["cars"]:
             continue
@@ -138,7 +140,7 @@ def test_real_objects_hidden_by_new_cars_exactly(masked_root, meshlib, renderer,
             c0, c1 = int(np.ceil(x1 - 0.5)), int(np.floor(x2 + 0.5))
             r0, r1 = int(np.ceil(y1 - 0.5)), int(np.floor(y2 + 0.5))
             c0, c1, r0, r1 = max(c0, 0), min(c1, W - 1), max(r0, 0), min(r1, H - 1)
-            win = covered[r0:r1 + 1, c0:c1 + 1]
+            win = covered[r0 : r1 + 1, c0 : c1 + 1]
             b = lab.bbox[j]
             if win.all():
                 assert np.allclose(b, src.bbox[j], atol=0.005)
@@ -189,8 +191,9 @@ def test_occlusion_avoid_places_cars_free_of_every_box(masked_root, meshlib, ren
                 n_overlap += any(overlap(lab.bbox[j], o) for o in others)
             if occlusion == "avoid":
                 assert rec["updated_labels"] == []
-                assert (out / "training" / "label_2" / f"{fid}.txt").read_text().splitlines()[:len(src)] == \
-                    (KITTI_ROOT / "training" / "label_2" / f"{fid}.txt").read_text().splitlines()
+                assert (out / "training" / "label_2" / f"{fid}.txt").read_text().splitlines()[: len(src)] == (
+                    KITTI_ROOT / "training" / "label_2" / f"{fid}.txt"
+                ).read_text().splitlines()
                 f = load_frame(out, fid)
                 mask = read_mask(out / "training" / "mask_2" / f"{fid}.png", f.image_size, len(lab))
                 renderer.resize(*f.image_size)

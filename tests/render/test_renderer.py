@@ -245,8 +245,12 @@ def test_no_backend_is_one_clear_error():
 
 def _four_boxes():
     """Four box cars on 000008's road: dropping car 1 (far, in the middle) keeps the window."""
-    boxes = [np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]), np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
-             np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]), np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0])]
+    boxes = [
+        np.array([-6.0, 1.7, 15.0, 1.5, 1.6, 4.0, 0.3]),
+        np.array([0.3, 2.2, 30.0, 1.5, 1.6, 4.0, 1.2]),
+        np.array([6.0, 1.7, 15.0, 1.5, 1.6, 4.0, -0.4]),
+        np.array([-5.0, 1.7, 11.0, 1.5, 1.6, 4.0, 0.0]),
+    ]
     return [(box_mesh(b, (40 * i, 90, 200)), _T(b)) for i, b in enumerate(boxes)]
 
 
@@ -305,6 +309,7 @@ def test_kept_layers_cannot_be_written_into(renderer, frames):
     np.testing.assert_array_equal(got.color, want.color)
     np.testing.assert_array_equal(got.depth, want.depth)
     np.testing.assert_array_equal(got.instance, want.instance)
+
 
 def test_fast_read_back_equals_pyrenders(renderer, frames):
     """The renderer's depth read-back gives pyrender's own linearised depth, colour and

@@ -59,8 +59,12 @@ def meshlib(tmp_path_factory):
 #: Cars placed by hand on the bundled frames' roads, (x, z, allocentric yaw): near and far, in
 #: the open and behind real cars (000008: 6 m behind its black car 2). Hand-placed, so the
 #: tests do not depend on the placement sampler.
-SPOTS = {"000001": [(-3.0, 20.0, 0.3), (2.0, 30.0, -1.2)], "000002": [(-1.0, 15.0, 0.3), (2.0, 24.0, 1.5)],
-         "000004": [(-3.0, 16.0, 0.3), (1.0, 25.0, 2.0)], "000008": [(5.72, 10.03, 0.3), (-1.5, 25.0, 1.2)]}
+SPOTS = {
+    "000001": [(-3.0, 20.0, 0.3), (2.0, 30.0, -1.2)],
+    "000002": [(-1.0, 15.0, 0.3), (2.0, 24.0, 1.5)],
+    "000004": [(-3.0, 16.0, 0.3), (1.0, 25.0, 2.0)],
+    "000008": [(5.72, 10.03, 0.3), (-1.5, 25.0, 1.2)],
+}
 
 
 def _augment(fid, spots, renderer, meshlib, **shading):
@@ -78,8 +82,12 @@ def _augment(fid, spots, renderer, meshlib, **shading):
     g = fit_ground_plane(f.calib.velo_to_rect(f.points_velo), rng=np.random.default_rng(0))
     ps = [make_placement(lib.choice(i % 4), x, z, a, g, f.calib.P2, f.image_size) for i, (x, z, a) in enumerate(spots)]
     renderer.resize(*f.image_size)
-    res = augment_frame(FrameInputs(f, depth, src), Augmenter(AugmentConfig(shading=ShadingConfig(**shading)), lib,
-                                                              renderer), rng=frame_rng(0, fid), placements=ps)
+    res = augment_frame(
+        FrameInputs(f, depth, src),
+        Augmenter(AugmentConfig(shading=ShadingConfig(**shading)), lib, renderer),
+        rng=frame_rng(0, fid),
+        placements=ps,
+    )
     return f, res
 
 
@@ -227,7 +235,9 @@ def test_light_gain_known_answers():
     vis[10:40, 5:50] = 1
     vis[20:30, 20:30] = 2
     g = np.array([0.91, 1.07, 1.3])
-    out = apply_gains(col, vis, {1: g, 2: np.ones(3)}, {1: (slice(10, 40), slice(5, 50)), 2: (slice(20, 30), slice(20, 30))})
+    out = apply_gains(
+        col, vis, {1: g, 2: np.ones(3)}, {1: (slice(10, 40), slice(5, 50)), 2: (slice(20, 30), slice(20, 30))}
+    )
     ref = col.copy()
     sel = vis == 1
     ref[sel] = np.clip(np.rint(col[sel].astype(np.float32) * g.astype(np.float32)), 0, 255).astype(np.uint8)
@@ -266,7 +276,7 @@ def test_blur_reaches_the_target_spread():
 
     H, W = 160, 240
     yy, xx = np.mgrid[:H, :W]
-    mask = (yy - 80) ** 2 / 50 ** 2 + (xx - 120) ** 2 / 90 ** 2 < 1
+    mask = (yy - 80) ** 2 / 50**2 + (xx - 120) ** 2 / 90**2 < 1
     bg = np.full((H, W, 3), 90, np.uint8)
     color = np.zeros((H, W, 3), np.uint8)
     color[mask] = 200
@@ -318,8 +328,9 @@ def test_default_label_boxes_are_projected_3d_boxes(reference):
                     for dy in (0.0, -h):
                         ox, oz = sx * l, sz * w
                         # R_y(ry) (ox, 0, oz) = (cos ox + sin oz, 0, -sin ox + cos oz)
-                        pts.append([x + np.cos(ry) * ox + np.sin(ry) * oz, y + dy, z - np.sin(ry) * ox + np.cos(ry) * oz,
-                                    1.0])
+                        pts.append(
+                            [x + np.cos(ry) * ox + np.sin(ry) * oz, y + dy, z - np.sin(ry) * ox + np.cos(ry) * oz, 1.0]
+                        )
             q = np.array(pts) @ np.asarray(P2).T
             assert (q[:, 2] > 0.1).all()
             u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]

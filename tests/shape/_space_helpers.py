@@ -17,8 +17,9 @@ def car_tsdf(grid, cabin_len=0.5, cabin_x=-0.05, body_h=0.55, radius=0.08):
     n = grid.points()
     body = rounded_box_sdf(n, np.array([0, 0.5 - body_h / 2, 0]), np.array([0.5, body_h / 2, 0.5]), radius)
     cab_h = 1.0 - body_h
-    cabin = rounded_box_sdf(n, np.array([cabin_x, -0.5 + cab_h / 2 + 0.02, 0]),
-                            np.array([cabin_len / 2, cab_h / 2 + 0.02, 0.42]), radius)
+    cabin = rounded_box_sdf(
+        n, np.array([cabin_x, -0.5 + cab_h / 2 + 0.02, 0]), np.array([cabin_len / 2, cab_h / 2 + 0.02, 0.42]), radius
+    )
     d = np.minimum(body, cabin)
     return np.clip(d / grid.truncation, -1, 1).reshape(grid.shape).astype(np.float32)
 
@@ -35,6 +36,12 @@ def car_family(grid=SMALL_GRID, n=12, seed=0):
         tsdfs.append(car_tsdf(grid, cabin, rng.uniform(-0.1, 0.05), body_h))
         names.append(f"analytic_{i:02d}")
         cls.append(c)
-        dims.append({"small_car": (3.6, 1.5, 1.7), "car": (4.5, 1.45, 1.8), "large_car": (5.0, 1.5, 1.9),
-                     "suv": (4.7, 1.75, 1.9)}[c])
+        dims.append(
+            {
+                "small_car": (3.6, 1.5, 1.7),
+                "car": (4.5, 1.45, 1.8),
+                "large_car": (5.0, 1.5, 1.9),
+                "suv": (4.7, 1.75, 1.9),
+            }[c]
+        )
     return np.stack(tsdfs), names, cls, np.array(dims, dtype=np.float64)

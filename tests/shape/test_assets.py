@@ -38,8 +38,19 @@ SHARED_MANIFEST = REPO_ROOT.parent / "shared" / "data" / "car_models" / "MANIFES
 
 
 def _record(**kw) -> AssetRecord:
-    base = dict(name="a1", source="test", licence="CC0-1.0", car_class="car", dims_lhw=(4.5, 1.45, 1.8),
-                path="data/x.obj", notes="n, with comma", units="cm", up_axis="+z", length_axis="y", forward_sign=-1)
+    base = dict(
+        name="a1",
+        source="test",
+        licence="CC0-1.0",
+        car_class="car",
+        dims_lhw=(4.5, 1.45, 1.8),
+        path="data/x.obj",
+        notes="n, with comma",
+        units="cm",
+        up_axis="+z",
+        length_axis="y",
+        forward_sign=-1,
+    )
     base.update(kw)
     return AssetRecord(**base)
 
@@ -53,8 +64,20 @@ def _write_rows(path: Path, rows: list[list[str]]) -> None:
 
 
 def test_manifest_round_trip(tmp_path):
-    recs = [_record(), _record(name="b.2", car_class="suv", dims_lhw=(4.123456789, 1.7, 1.9), notes="", forward_sign=1,
-                               path="parametric:suv/3?seed=0", units="m", up_axis="-y", length_axis="x")]
+    recs = [
+        _record(),
+        _record(
+            name="b.2",
+            car_class="suv",
+            dims_lhw=(4.123456789, 1.7, 1.9),
+            notes="",
+            forward_sign=1,
+            path="parametric:suv/3?seed=0",
+            units="m",
+            up_axis="-y",
+            length_axis="x",
+        ),
+    ]
     p = tmp_path / "m.csv"
     write_manifest(recs, p)
     assert read_manifest(p) == recs
@@ -70,16 +93,37 @@ def test_bundled_manifest_round_trip(tmp_path):
 @pytest.mark.parametrize(
     "bad_row,line_msg",
     [
-        (["x", "s", "l", "truck", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: .*car_class.*'truck'"),
-        (["x", "s", "l", "car", "4m", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: length_m must be a number, got '4m'"),
-        (["x", "s", "l", "car", "4", "-1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: height_m must be > 0"),
+        (
+            ["x", "s", "l", "truck", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""],
+            r":3: .*car_class.*'truck'",
+        ),
+        (
+            ["x", "s", "l", "car", "4m", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""],
+            r":3: length_m must be a number, got '4m'",
+        ),
+        (
+            ["x", "s", "l", "car", "4", "-1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""],
+            r":3: height_m must be > 0",
+        ),
         (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "ft", "-y", "x", "+1", ""], r":3: .*units.*'ft'"),
         (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "up", "x", "+1", ""], r":3: .*up_axis.*'up'"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "y", "+1", ""], r":3: .*cannot be the up axis"),
-        (["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "0", ""], r":3: forward_sign must be \+1 or -1, got '0'"),
+        (
+            ["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "y", "+1", ""],
+            r":3: .*cannot be the up axis",
+        ),
+        (
+            ["x", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "0", ""],
+            r":3: forward_sign must be \+1 or -1, got '0'",
+        ),
         (["x", "s", "l", "car", "4", "1.5"], r":3: expected 14 fields, got 6"),
-        (["a1", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: duplicate name 'a1' \(first on line 2\)"),
-        (["bad name", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""], r":3: bad name 'bad name'"),
+        (
+            ["a1", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""],
+            r":3: duplicate name 'a1' \(first on line 2\)",
+        ),
+        (
+            ["bad name", "s", "l", "car", "4", "1.5", "1.8", "1.9", "p.obj", "m", "-y", "x", "+1", ""],
+            r":3: bad name 'bad name'",
+        ),
     ],
 )
 def test_bad_manifest_names_file_and_line(tmp_path, bad_row, line_msg):
@@ -244,12 +288,22 @@ def test_quaternius_front_is_plus_x():
         # Canonicalise the lights with the same frame as the whole mesh.
         mesh = load_asset(rec)
         whole = trimesh.load(REPO_ROOT / rec.path, force="mesh", process=False)
-        head = to_canonical(trimesh.Trimesh(np.vstack([whole.vertices, lights["Headlights"]]), whole.faces, process=False),
-                            units=rec.units, up_axis=rec.up_axis, length_axis=rec.length_axis, forward_sign=rec.forward_sign)
-        head_x = head.vertices[len(whole.vertices):, 0]
-        tail = to_canonical(trimesh.Trimesh(np.vstack([whole.vertices, lights["TailLights"]]), whole.faces, process=False),
-                            units=rec.units, up_axis=rec.up_axis, length_axis=rec.length_axis, forward_sign=rec.forward_sign)
-        tail_x = tail.vertices[len(whole.vertices):, 0]
+        head = to_canonical(
+            trimesh.Trimesh(np.vstack([whole.vertices, lights["Headlights"]]), whole.faces, process=False),
+            units=rec.units,
+            up_axis=rec.up_axis,
+            length_axis=rec.length_axis,
+            forward_sign=rec.forward_sign,
+        )
+        head_x = head.vertices[len(whole.vertices) :, 0]
+        tail = to_canonical(
+            trimesh.Trimesh(np.vstack([whole.vertices, lights["TailLights"]]), whole.faces, process=False),
+            units=rec.units,
+            up_axis=rec.up_axis,
+            length_axis=rec.length_axis,
+            forward_sign=rec.forward_sign,
+        )
+        tail_x = tail.vertices[len(whole.vertices) :, 0]
         assert head_x.mean() > 0.3 * mesh.extents[0] and tail_x.mean() < -0.2 * mesh.extents[0], rec.name
         assert front_score(mesh) > 0, rec.name
 
@@ -310,7 +364,9 @@ def test_apolloscape_import_when_present():
         l, h, w = mesh.extents
         assert 3.3 < l < 5.8 and 1.2 < h < 2.0 and 1.5 < w < 2.5, (f.name, l, h, w)
         if f.name in shared:  # MANIFEST.csv: length along native z, height along y, width along x
-            assert np.allclose([l, h, w], [float(shared[f.name][k]) for k in ("length_m", "height_m", "width_m")], atol=0.01)
+            assert np.allclose(
+                [l, h, w], [float(shared[f.name][k]) for k in ("length_m", "height_m", "width_m")], atol=0.01
+            )
         if front_score(mesh) <= 0:
             wrong_front.append(f.name)
     assert len(wrong_front) <= 1, wrong_front  # measured: none of the 67 (all scores > 0.1)

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from ._space_helpers import SMALL_GRID, car_family
 from augkit.shape import autoencoder as ae
+
+from ._space_helpers import SMALL_GRID, car_family
 
 CFG = ae.AutoencoderConfig(steps=4, batch_size=8)
 

@@ -44,8 +44,10 @@ def test_riemannian_median_beats_multistart_optimiser_in_6d(d):
     def cost(v):
         return geodesic_cost(v / np.linalg.norm(v), x, w)
 
-    best = min((minimize(cost, x0, method="Powell", options={"xtol": 1e-10, "ftol": 1e-13}) for x0 in x[:6]),
-               key=lambda r: r.fun)
+    best = min(
+        (minimize(cost, x0, method="Powell", options={"xtol": 1e-10, "ftol": 1e-13}) for x0 in x[:6]),
+        key=lambda r: r.fun,
+    )
     assert geodesic_cost(m, x, w) <= best.fun + 1e-7
     b = best.x / np.linalg.norm(best.x)
     assert np.arccos(np.clip(m @ b, -1, 1)) < 1e-3

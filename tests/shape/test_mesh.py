@@ -6,7 +6,6 @@ import trimesh
 
 from augkit.errors import EmptyIsosurfaceError
 from augkit.shape.grid import GridSpec
-from augkit.shape.tsdf import closest_point_on_triangles
 from augkit.shape.mesh import (
     chamfer_distance,
     largest_component_fraction,
@@ -14,6 +13,7 @@ from augkit.shape.mesh import (
     tsdf_iou,
     tsdf_to_mesh,
 )
+from augkit.shape.tsdf import closest_point_on_triangles
 
 GRID = GridSpec()
 DIMS = np.array([4.0, 1.5, 1.8])  # l, h, w metres
@@ -100,8 +100,14 @@ def test_point_to_mesh_matches_all_triangles_and_chamfer_of_concentric_spheres()
     outer = trimesh.creation.icosphere(4, radius=1.05)
     p = np.random.default_rng(1).normal(size=(300, 3))
     tris = np.asarray(inner.triangles)
-    brute = np.array([np.linalg.norm(q - closest_point_on_triangles(np.repeat(q[None], len(tris), 0), *tris.transpose(1, 0, 2)),
-                                     axis=1).min() for q in p])
+    brute = np.array(
+        [
+            np.linalg.norm(
+                q - closest_point_on_triangles(np.repeat(q[None], len(tris), 0), *tris.transpose(1, 0, 2)), axis=1
+            ).min()
+            for q in p
+        ]
+    )
     np.testing.assert_allclose(point_to_mesh_distance(p, inner), brute, atol=1e-12)
     assert chamfer_distance(inner, outer, n_points=2000) == pytest.approx(0.05, abs=0.003)
     assert chamfer_distance(inner, inner, n_points=2000) < 1e-3

@@ -11,11 +11,11 @@ import pytest
 from augkit.errors import ShapeSpaceError
 from augkit.shape.assets import CAR_CLASSES, front_score
 from augkit.shape.parametric import (
+    SPEC_PATH,
     CarParams,
     generate_car,
     load_family_spec,
     parametric_asset,
-    SPEC_PATH,
     sample_family,
 )
 

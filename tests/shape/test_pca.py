@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from ._space_helpers import SMALL_GRID, car_family
 from augkit.lab.pca_space import fit_pca
+
+from ._space_helpers import SMALL_GRID, car_family
 
 
 @pytest.fixture(scope="module")

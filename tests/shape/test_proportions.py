@@ -7,8 +7,18 @@ from augkit.shape.proportions import class_percentiles, measure_car
 
 
 def test_measures_recover_the_parameters_of_a_generated_car():
-    p = CarParams(length=4.5, width=1.8, height=1.45, wheelbase_frac=0.6, ground_clearance=0.22, mirror_width=0.11,
-                  hood_frac=0.26, windshield_frac=0.2, rear_window_frac=0.15, deck_frac=0.08)
+    p = CarParams(
+        length=4.5,
+        width=1.8,
+        height=1.45,
+        wheelbase_frac=0.6,
+        ground_clearance=0.22,
+        mirror_width=0.11,
+        hood_frac=0.26,
+        windshield_frac=0.2,
+        rear_window_frac=0.15,
+        deck_frac=0.08,
+    )
     mesh = generate_car(p)
     m = measure_car(mesh, (mesh.extents[0], mesh.extents[1], mesh.metadata["body_width"]))
     assert abs(m["wheelbase_frac"] - 0.6) < 0.02

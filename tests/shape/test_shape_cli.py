@@ -16,8 +16,23 @@ def tiny(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("cli")
     write_manifest([r for r, _ in sample_family(1, seed=0)], d / "manifest.csv")
-    res = CliRunner().invoke(augkit, ["shape-space", "build", "--models", str(d), "--out", str(d / "tiny.npz"),
-                                      "--grid", "32x16x16", "--steps", "3", "--batch-size", "4"])
+    res = CliRunner().invoke(
+        augkit,
+        [
+            "shape-space",
+            "build",
+            "--models",
+            str(d),
+            "--out",
+            str(d / "tiny.npz"),
+            "--grid",
+            "32x16x16",
+            "--steps",
+            "3",
+            "--batch-size",
+            "4",
+        ],
+    )
     assert res.exit_code == 0, res.output
     return d, res
 
@@ -34,9 +49,23 @@ def test_build_writes_a_loadable_space(tiny):
 
 def test_build_is_deterministic(tiny, tmp_path):
     d, _ = tiny
-    res = CliRunner().invoke(augkit, ["shape-space", "build", "--models", str(d / "manifest.csv"), "--out",
-                                      str(tmp_path / "again.npz"), "--grid", "32x16x16", "--steps", "3",
-                                      "--batch-size", "4"])
+    res = CliRunner().invoke(
+        augkit,
+        [
+            "shape-space",
+            "build",
+            "--models",
+            str(d / "manifest.csv"),
+            "--out",
+            str(tmp_path / "again.npz"),
+            "--grid",
+            "32x16x16",
+            "--steps",
+            "3",
+            "--batch-size",
+            "4",
+        ],
+    )
     assert res.exit_code == 0, res.output
     a, b = ShapeSpace.load(d / "tiny.npz"), ShapeSpace.load(tmp_path / "again.npz")
     assert all(a.weights[k].tobytes() == b.weights[k].tobytes() for k in a.weights)
@@ -53,12 +82,15 @@ def test_show_writes_a_png(tiny, tmp_path):
     assert "5 medians" in res.stdout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["build", "--models", "/no/such/manifest.csv", "--out", "{tmp}/x.npz"], "no such manifest or folder"),
-    (["build", "--models", "{tmp}", "--out", "{tmp}/x.npz"], "no manifest.csv"),
-    (["show", "{tmp}/missing.npz", "--out", "{tmp}/x.png"], "no such shape space file"),
-    (["show", "{tmp}/junk.npz", "--out", "{tmp}/x.png"], "not a shape space .npz"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["build", "--models", "/no/such/manifest.csv", "--out", "{tmp}/x.npz"], "no such manifest or folder"),
+        (["build", "--models", "{tmp}", "--out", "{tmp}/x.npz"], "no manifest.csv"),
+        (["show", "{tmp}/missing.npz", "--out", "{tmp}/x.png"], "no such shape space file"),
+        (["show", "{tmp}/junk.npz", "--out", "{tmp}/x.png"], "not a shape space .npz"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     (tmp_path / "junk.npz").write_text("junk")
     res = CliRunner().invoke(augkit, ["shape-space", *[a.format(tmp=tmp_path) for a in args]])
@@ -80,8 +112,10 @@ def test_decode_writes_a_metric_mesh_in_the_object_frame(tiny, tmp_path):
 
     d, _ = tiny
     out = tmp_path / "car.ply"
-    res = CliRunner().invoke(augkit, ["shape-space", "decode", str(d / "tiny.npz"), "--median", "suv",
-                                      "--dims", "4.6,1.7,1.9", "--out", str(out)])
+    res = CliRunner().invoke(
+        augkit,
+        ["shape-space", "decode", str(d / "tiny.npz"), "--median", "suv", "--dims", "4.6,1.7,1.9", "--out", str(out)],
+    )
     assert res.exit_code == 0, res.output
     mesh = trimesh.load(out, process=False)
     s = ShapeSpace.load(d / "tiny.npz")
@@ -95,24 +129,39 @@ def test_decode_writes_a_metric_mesh_in_the_object_frame(tiny, tmp_path):
     z = s.median("car")
     for text in (",".join(f"{v:.17g}" for v in z), ",".join(f"{3 * v:.17g}" for v in z)):
         out2 = tmp_path / "z.obj"
-        res = CliRunner().invoke(augkit, ["shape-space", "decode", str(d / "tiny.npz"), "--latent", text,
-                                          "--dims", "4.5,1.45,1.8", "--out", str(out2)])
+        res = CliRunner().invoke(
+            augkit,
+            [
+                "shape-space",
+                "decode",
+                str(d / "tiny.npz"),
+                "--latent",
+                text,
+                "--dims",
+                "4.5,1.45,1.8",
+                "--out",
+                str(out2),
+            ],
+        )
         assert res.exit_code == 0, res.output
         assert len(trimesh.load(out2, process=False).faces) == len(s.decode_mesh(z, (4.5, 1.45, 1.8)).faces)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--latent", "1,0,0", "--dims", "4,1.5,1.8"], "--latent has 3 values, this shape space's latents have 6"),
-    (["--latent", "1,0,0,0,0,nan", "--dims", "4,1.5,1.8"], "non-finite"),
-    (["--latent", "0,0,0,0,0,0", "--dims", "4,1.5,1.8"], "zero vector"),
-    (["--latent", "1,a,0,0,0,0", "--dims", "4,1.5,1.8"], "comma-separated numbers"),
-    (["--median", "van", "--dims", "4,1.5,1.8"], "no median 'van'"),
-    (["--dims", "4,1.5,1.8"], "exactly one of --latent"),
-    (["--median", "car", "--latent", "1,0,0,0,0,0", "--dims", "4,1.5,1.8"], "exactly one of --latent"),
-    (["--median", "car", "--dims", "4,1.5"], "--dims must be 3 positive lengths"),
-    (["--median", "car", "--dims", "4,-1.5,1.8"], "--dims must be 3 positive lengths"),
-    (["--median", "car", "--dims", "4,inf,1.8"], "--dims must be 3 positive lengths"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--latent", "1,0,0", "--dims", "4,1.5,1.8"], "--latent has 3 values, this shape space's latents have 6"),
+        (["--latent", "1,0,0,0,0,nan", "--dims", "4,1.5,1.8"], "non-finite"),
+        (["--latent", "0,0,0,0,0,0", "--dims", "4,1.5,1.8"], "zero vector"),
+        (["--latent", "1,a,0,0,0,0", "--dims", "4,1.5,1.8"], "comma-separated numbers"),
+        (["--median", "van", "--dims", "4,1.5,1.8"], "no median 'van'"),
+        (["--dims", "4,1.5,1.8"], "exactly one of --latent"),
+        (["--median", "car", "--latent", "1,0,0,0,0,0", "--dims", "4,1.5,1.8"], "exactly one of --latent"),
+        (["--median", "car", "--dims", "4,1.5"], "--dims must be 3 positive lengths"),
+        (["--median", "car", "--dims", "4,-1.5,1.8"], "--dims must be 3 positive lengths"),
+        (["--median", "car", "--dims", "4,inf,1.8"], "--dims must be 3 positive lengths"),
+    ],
+)
 def test_decode_bad_input_is_one_line_and_exit_2(tiny, tmp_path, args, message):
     d, _ = tiny
     out = tmp_path / "x.ply"
@@ -125,6 +174,18 @@ def test_decode_bad_input_is_one_line_and_exit_2(tiny, tmp_path, args, message):
 
 def test_decode_unknown_format(tiny, tmp_path):
     d, _ = tiny
-    res = CliRunner().invoke(augkit, ["shape-space", "decode", str(d / "tiny.npz"), "--median", "car",
-                                      "--dims", "4,1.5,1.8", "--out", str(tmp_path / "x.fbx")])
+    res = CliRunner().invoke(
+        augkit,
+        [
+            "shape-space",
+            "decode",
+            str(d / "tiny.npz"),
+            "--median",
+            "car",
+            "--dims",
+            "4,1.5,1.8",
+            "--out",
+            str(tmp_path / "x.fbx"),
+        ],
+    )
     assert res.exit_code == 2 and "unknown mesh format 'fbx'" in res.stderr

@@ -5,7 +5,6 @@ import zipfile
 import numpy as np
 import pytest
 
-from ._space_helpers import SMALL_GRID, car_family
 from augkit.errors import EmptyIsosurfaceError, ShapeSpaceError
 from augkit.shape.autoencoder import AutoencoderConfig
 from augkit.shape.mesh import ground_contact, largest_component_fraction
@@ -18,6 +17,8 @@ from augkit.shape.space import (
     sample_sphere,
     slerp,
 )
+
+from ._space_helpers import SMALL_GRID, car_family
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +67,9 @@ def test_load_errors_name_the_problem(tiny_space, tmp_path):
     with pytest.raises(ShapeSpaceError, match="format version 9"):
         ShapeSpace.load(tmp_path / "v9.npz")
     np.savez(tmp_path / "v1.npz", **{**a, "format_version": np.array(1)})
-    with pytest.raises(ShapeSpaceError, match=r"v1\.npz: shape space format version 1, .*only version 2.*mirrors.*rebuild it"):
+    with pytest.raises(
+        ShapeSpaceError, match=r"v1\.npz: shape space format version 1, .*only version 2.*mirrors.*rebuild it"
+    ):
         ShapeSpace.load(tmp_path / "v1.npz")
     np.savez(tmp_path / "nolat.npz", **{k: v for k, v in a.items() if k != "latents"})
     with pytest.raises(ShapeSpaceError, match="missing latents"):
@@ -113,8 +116,12 @@ def test_decode_mesh_and_empty_error(tiny_space):
         def decode_tsdf(self, latents):
             return np.ones((1, *self.grid.shape), np.float32)
 
-    s = AllOutside(**{k: getattr(tiny_space, k) for k in
-                      ("grid", "config", "names", "classes", "dims_lhw", "latents", "medians", "weights", "meta")})
+    s = AllOutside(
+        **{
+            k: getattr(tiny_space, k)
+            for k in ("grid", "config", "names", "classes", "dims_lhw", "latents", "medians", "weights", "meta")
+        }
+    )
     with pytest.raises(EmptyIsosurfaceError, match="no zero crossing"):
         s.decode_mesh(tiny_space.medians["all"], (4.0, 1.5, 1.8))
 

@@ -183,7 +183,9 @@ def test_open_mixed_winding_multi_part_mesh():
     faces = sphere.faces[rng.random(len(sphere.faces)) > 0.05]
     flip = rng.random(len(faces)) < 0.5
     faces[flip] = faces[flip][:, ::-1]
-    soup = trimesh.Trimesh(sphere.vertices[faces].reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3), process=False)
+    soup = trimesh.Trimesh(
+        sphere.vertices[faces].reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3), process=False
+    )
     soup = _on_ground(soup)
     assert not soup.is_watertight
     occ = mesh_to_tsdf(soup, GRID).ravel() < 0

@@ -23,13 +23,26 @@ def shape_records(kitti_root, frames, space_path=None, classes=("Car",)) -> list
             if f.labels.type[k] not in classes:
                 continue
             box = [float(v) for v in f.labels.boxes[k]]
-            out.append({
-                "frame": fid, "label_index": k, "class": str(f.labels.type[k]), "box": box,
-                "dims_lhw": [box[5], box[3], box[4]], "latent": [float(v) for v in space.median("all")],
-                "space_sha256": sha, "start_median": "all", "objective": 0.0, "terms": {}, "n_points": 0,
-                "mask_source": "none", "mask_iou": None, "points_to_surface_m": None,
-                "quality": {"ok": True, "reason": ""}, "seconds": 0.0,
-            })
+            out.append(
+                {
+                    "frame": fid,
+                    "label_index": k,
+                    "class": str(f.labels.type[k]),
+                    "box": box,
+                    "dims_lhw": [box[5], box[3], box[4]],
+                    "latent": [float(v) for v in space.median("all")],
+                    "space_sha256": sha,
+                    "start_median": "all",
+                    "objective": 0.0,
+                    "terms": {},
+                    "n_points": 0,
+                    "mask_source": "none",
+                    "mask_iou": None,
+                    "points_to_surface_m": None,
+                    "quality": {"ok": True, "reason": ""},
+                    "seconds": 0.0,
+                }
+            )
     return out
 
 

@@ -25,8 +25,8 @@ def ellipsoid_car(subdivisions: int = 4):
 def surface_colour(p_obj: np.ndarray) -> np.ndarray:
     """(N, 3) float RGB of the car at object-frame points: the left side (z > 0) red-green ramps along
     x and y, the right side (z < 0) a blue pattern: far from the left's, so a copy is unmistakable."""
-    x = (p_obj[:, 0] / L + 0.5)
-    y = (-p_obj[:, 1] / HGT)
+    x = p_obj[:, 0] / L + 0.5
+    y = -p_obj[:, 1] / HGT
     left = np.stack([60 + 180 * x, 40 + 160 * y, np.full(len(x), 30.0)], 1)
     right = np.stack([np.full(len(x), 20.0), 60 + 100 * y, 200 + 40 * np.sin(6 * x)], 1)
     return np.where((p_obj[:, 2] > 0)[:, None], left, right)

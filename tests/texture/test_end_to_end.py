@@ -14,12 +14,27 @@ from tests.conftest import KITTI_ROOT
 def real_library(tmp_path_factory):
     d = tmp_path_factory.mktemp("e2e")
     shapes = d / "SHAPES.jsonl"
-    r = CliRunner().invoke(augkit, ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", str(shapes),
-                                    "--frames", "000002"])
+    r = CliRunner().invoke(
+        augkit, ["annotate-shapes", "--kitti", str(KITTI_ROOT), "--out", str(shapes), "--frames", "000002"]
+    )
     assert r.exit_code == 0, r.output
     sheet = d / "sheet.png"
-    r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(KITTI_ROOT), "--shapes", str(shapes),
-                                    "--out", str(d / "LIB"), "--min-quality", "all", "--contact-sheet", str(sheet)])
+    r = CliRunner().invoke(
+        augkit,
+        [
+            "extract-meshes",
+            "--kitti",
+            str(KITTI_ROOT),
+            "--shapes",
+            str(shapes),
+            "--out",
+            str(d / "LIB"),
+            "--min-quality",
+            "all",
+            "--contact-sheet",
+            str(sheet),
+        ],
+    )
     assert r.exit_code == 0, r.output
     return d, shapes, sheet
 
@@ -59,8 +74,8 @@ def test_glb_renders_in_pyrender_like_the_cpu_raster(real_library):
     import trimesh
 
     from augkit.errors import MissingDependencyError
-    from augkit.render import T_from_box, get_renderer  # an import error here is a bug: no skip
     from augkit.kitti import load_frame
+    from augkit.render import T_from_box, get_renderer  # an import error here is a bug: no skip
     from augkit.texture import read_index
     from augkit.texture.glb import read_glb
     from augkit.texture.quality import cpu_render_fn

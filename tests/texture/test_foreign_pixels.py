@@ -25,7 +25,7 @@ from augkit.texture.cpu_render import render_textured
 from augkit.texture.raster import rasterize
 from augkit.texture.texturing import object_to_camera
 from augkit.texture.visibility import BOX_TRIANGLES, box_depth
-from tests.texture.synthetic import H, P2, W, ellipsoid_car
+from tests.texture.synthetic import P2, H, W, ellipsoid_car
 
 RED, BLUE, GREEN, WHITE = (210, 30, 30), (30, 30, 210), (0, 255, 0), (255, 255, 255)
 SS = 3  # supersampling factor of the source image
@@ -156,8 +156,11 @@ def test_footprint_covers_every_pixel_a_bilinear_lookup_reads():
     rng = np.random.default_rng(3)
     h, w = 40, 50
     for _ in range(300):
-        corners = rng.uniform([5, 5], [w - 6, h - 6], (1, 3, 2)) if rng.random() < 0.5 else \
-            rng.uniform(0, 1.5, (1, 3, 2)) + rng.uniform([5, 5], [w - 8, h - 8])
+        corners = (
+            rng.uniform([5, 5], [w - 6, h - 6], (1, 3, 2))
+            if rng.random() < 0.5
+            else rng.uniform(0, 1.5, (1, 3, 2)) + rng.uniform([5, 5], [w - 8, h - 8])
+        )
         # Pixels read with a non-zero weight by lookups at points of the triangle.
         b = rng.dirichlet([1, 1, 1], 4000)
         p = b @ corners[0]
@@ -184,7 +187,7 @@ def _mip(texture: np.ndarray, k: int) -> np.ndarray:
     t = texture.astype(np.float64)
     for _ in range(k):
         h, w = max(t.shape[0] // 2, 1), max(t.shape[1] // 2, 1)
-        t = t[:2 * h, :2 * w].reshape(h, 2, w, 2, 3).mean((1, 3)) if t.shape[0] > 1 and t.shape[1] > 1 else t
+        t = t[: 2 * h, : 2 * w].reshape(h, 2, w, 2, 3).mean((1, 3)) if t.shape[0] > 1 and t.shape[1] > 1 else t
     return np.clip(np.rint(t), 0, 255).astype(np.uint8)
 
 
@@ -238,7 +241,7 @@ def test_legacy_keeps_the_raw_crop(scene):
     V, F, box, img, occ = scene
     tm = texture_mesh(V, F, box, img, P2, occluder_depth=occ, cfg=TextureConfig.legacy())
     x0, y0, x1, y1 = tm.crop
-    assert np.array_equal(tm.texture[:y1 - y0, :x1 - x0], img[y0:y1, x0:x1])
+    assert np.array_equal(tm.texture[: y1 - y0, : x1 - x0], img[y0:y1, x0:x1])
 
 
 def test_pull_push_fill_takes_the_nearest_known_colours():

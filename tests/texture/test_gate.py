@@ -30,9 +30,9 @@ def graded(tmp_path_factory):
 
 
 def test_quality_fields_are_written_and_read_back(graded):
+    from augkit.formats.quality import grade
     from augkit.kitti import load_frame
     from augkit.texture import read_index
-    from augkit.formats.quality import grade
 
     lib, res = graded
     idx = read_index(lib)
@@ -54,7 +54,14 @@ def test_quality_fields_are_written_and_read_back(graded):
         assert 0 <= x0 < x1 <= f.image_size[0] and 0 <= y0 < y1 <= f.image_size[1] and e["texture_wh"][1] >= y1 - y0
         # The verdict is the grading of the record's own figures (what a reader can recompute).
         assert e["quality"] == grade(e)
-        assert set(e["quality"]["terms"]) == {"resolution", "truncation", "occlusion", "seen", "contamination", "fit_ok"}
+        assert set(e["quality"]["terms"]) == {
+            "resolution",
+            "truncation",
+            "occlusion",
+            "seen",
+            "contamination",
+            "fit_ok",
+        }
 
 
 def test_gate_excludes_low_quality_and_zero_keeps_all(graded, tmp_path):
@@ -114,11 +121,15 @@ def test_render_cli_min_mesh_quality_option(graded, tmp_path):
 
     lib, _ = graded
     out = tmp_path / "out"
-    r = CliRunner().invoke(augkit, ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out),
-                                    "--min-mesh-quality", "1.5"])
+    r = CliRunner().invoke(
+        augkit,
+        ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out), "--min-mesh-quality", "1.5"],
+    )
     assert r.exit_code == 2 and "--min-mesh-quality" in r.output
-    r = CliRunner().invoke(augkit, ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out),
-                                    "--min-mesh-quality", "0.99"])
+    r = CliRunner().invoke(
+        augkit,
+        ["render", "--kitti", str(KITTI_ROOT), "--meshes", str(lib), "--out", str(out), "--min-mesh-quality", "0.99"],
+    )
     assert r.exit_code == 2 and "no mesh passes --min-mesh-quality 0.99" in r.output
     assert not (out / "training").exists()
 
@@ -152,10 +163,12 @@ def test_render_draws_only_meshes_that_pass_and_records_the_gate(graded, tmp_pat
     cars, cfgs = {}, {}
     for q in (0.5, 0.0):
         out = tmp_path / f"q{q}"
-        render_dataset(KITTI_ROOT, lib, out, cfg=AugmentConfig(num_cars=3, min_mesh_quality=q), frames=frames,
-                       progress=False)
-        cars[q] = [c["mesh"] for line in (out / "manifest.jsonl").read_text().splitlines()
-                   for c in json.loads(line)["cars"]]
+        render_dataset(
+            KITTI_ROOT, lib, out, cfg=AugmentConfig(num_cars=3, min_mesh_quality=q), frames=frames, progress=False
+        )
+        cars[q] = [
+            c["mesh"] for line in (out / "manifest.jsonl").read_text().splitlines() for c in json.loads(line)["cars"]
+        ]
         cfgs[q] = json.loads((out / "render_config.json").read_text())
     assert cars[0.5] and set(cars[0.5]) == passing
     assert cfgs[0.5]["config"]["min_mesh_quality"] == 0.5 and len(cfgs[0.5]["meshes_excluded"]) == 2

@@ -12,9 +12,31 @@ from cli.main import augkit
 from tests.conftest import KITTI_ROOT
 from tests.texture.fixtures import shape_records, write_shapes
 
-INDEX_KEYS = {"file", "frame", "label_index", "class", "dims_lhw", "box", "alpha", "allo_quat_wxyz", "distance_m",
-              "latent", "space_sha256", "coverage", "n_faces", "height_px", "texels_per_m", "truncation_label",
-              "occlusion_label", "truncation", "occluded", "contamination", "texture_crop", "fit", "quality"}
+INDEX_KEYS = {
+    "file",
+    "frame",
+    "label_index",
+    "class",
+    "dims_lhw",
+    "box",
+    "alpha",
+    "allo_quat_wxyz",
+    "distance_m",
+    "latent",
+    "space_sha256",
+    "coverage",
+    "n_faces",
+    "height_px",
+    "texels_per_m",
+    "truncation_label",
+    "occlusion_label",
+    "truncation",
+    "occluded",
+    "contamination",
+    "texture_crop",
+    "fit",
+    "quality",
+}
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +95,9 @@ def test_glb_opens_with_texture_in_the_object_frame(library):
         l, h, w = e["dims_lhw"]
         lo, hi = m.bounds
         # The object frame: x forward (length), y down (height, bottom at 0), z left (width).
-        assert np.all(lo >= np.array([-l / 2, -h, -w / 2]) - 0.05) and np.all(hi <= np.array([l / 2, 0.0, w / 2]) + 0.05)
+        assert np.all(lo >= np.array([-l / 2, -h, -w / 2]) - 0.05) and np.all(
+            hi <= np.array([l / 2, 0.0, w / 2]) + 0.05
+        )
         assert hi[0] - lo[0] > 0.9 * l and hi[2] - lo[2] > 0.85 * w
 
 
@@ -107,7 +131,9 @@ def test_rerender_matches_the_label_box_and_the_lidar(library):
             ys, xs = np.nonzero(drawn)
             box = np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5])
             lab = f.labels.bbox[k]
-            ix = max(0.0, min(box[2], lab[2]) - max(box[0], lab[0])) * max(0.0, min(box[3], lab[3]) - max(box[1], lab[1]))
+            ix = max(0.0, min(box[2], lab[2]) - max(box[0], lab[0])) * max(
+                0.0, min(box[3], lab[3]) - max(box[1], lab[1])
+            )
             iou = ix / ((box[2] - box[0]) * (box[3] - box[1]) + (lab[2] - lab[0]) * (lab[3] - lab[1]) - ix)
             b = f.labels.boxes[k]
             inside = pts[points_in_boxes(pts, b) & (pts[:, 1] < b[1] - 0.2)]  # y down: 0.2 m above the box bottom
@@ -170,16 +196,24 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     good = dict(records[0])  # 000002, label 1
     missing_frame = dict(good, frame="000123")
     d = len(good["latent"])
-    short_latent = dict(good, latent=good["latent"][:-1], label_index=0, box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47],
-                        dims_lhw=[2.37, 1.63, 1.48])
+    short_latent = dict(
+        good,
+        latent=good["latent"][:-1],
+        label_index=0,
+        box=[3.23, 1.59, 8.55, 1.63, 1.48, 2.37, -1.47],
+        dims_lhw=[2.37, 1.63, 1.48],
+    )
     out_of_range = dict(good, label_index=9)
     no_image = shape_records(KITTI_ROOT, ["000001"])[0]
     lines = [json.dumps(r, sort_keys=True) for r in (good, missing_frame, short_latent, out_of_range, no_image)]
     lines.append("{not json")
-    nan_latent = json.dumps(dict(good, label_index=0, box=short_latent["box"], dims_lhw=short_latent["dims_lhw"]),
-                            sort_keys=True)
+    nan_latent = json.dumps(
+        dict(good, label_index=0, box=short_latent["box"], dims_lhw=short_latent["dims_lhw"]), sort_keys=True
+    )
     lines.append(nan_latent.replace('"latent": [', '"latent": [NaN, ', 1))
-    lines.append(json.dumps(dict(good, box=[b + (0.5 if i == 2 else 0) for i, b in enumerate(good["box"])]), sort_keys=True))
+    lines.append(
+        json.dumps(dict(good, box=[b + (0.5 if i == 2 else 0) for i, b in enumerate(good["box"])]), sort_keys=True)
+    )
     shapes = tmp_path / "SHAPES.jsonl"
     shapes.write_text("\n".join(lines) + "\n")
     out = tmp_path / "LIB"
@@ -192,7 +226,9 @@ def test_cli_bad_records_one_line_each_rest_written(tmp_path, records):
     assert f"{shapes}:2 (frame 000123, label 1): frame 000123 is not in" in text
     assert f"{shapes}:3 (frame 000002, label 0): latent has {d - 1} values, the shape space" in text
     assert f"{shapes}:4 (frame 000002, label 9): label_index 9 is out of range:" in text and "has 2 lines" in text
-    assert f"{shapes}:5 (frame 000001, label 1): frame 000001 cannot be loaded:" in text and "image_2/000001.png" in text
+    assert (
+        f"{shapes}:5 (frame 000001, label 1): frame 000001 cannot be loaded:" in text and "image_2/000001.png" in text
+    )
     assert f"{shapes}:6: not JSON" in text
     assert f"{shapes}:7 (frame 000002): latent has a non-finite value" in text
     assert f"{shapes}:8 (frame 000002, label 1): a second record of this instance (the first is line 1)" in text
@@ -218,8 +254,13 @@ def test_cli_exit_2_when_nothing_could_be_written(tmp_path, records):
     assert re.search(r"augkit: error: \S+LIB: no mesh could be written: 3 record\(s\) failed; first: ", last), last
     assert not (out / "index.jsonl").exists()
     # A missing SHAPES file, and one without any usable line: one line, exit 2.
-    for path, msg in ((tmp_path / "nope.jsonl", "no such SHAPES file"), (write_shapes(tmp_path / "e.jsonl", []), "nothing to mesh")):
-        r = CliRunner().invoke(augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(path), "--out", str(out)])
+    for path, msg in (
+        (tmp_path / "nope.jsonl", "no such SHAPES file"),
+        (write_shapes(tmp_path / "e.jsonl", []), "nothing to mesh"),
+    ):
+        r = CliRunner().invoke(
+            augkit, ["extract-meshes", "--kitti", str(root), "--shapes", str(path), "--out", str(out)]
+        )
         assert r.exit_code == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
@@ -288,7 +329,7 @@ def test_masks_limit_the_seen_pixels_and_bad_masks_are_reported(tmp_path, record
     W, H = f.image_size
     x1, y1, x2, y2 = f.labels.bbox[1]
     m = np.zeros((H, W), np.uint8)
-    m[int(y1):int(y2) + 1, int(x1):int((x1 + x2) / 2)] = 2  # label line 1: the left half of its box
+    m[int(y1) : int(y2) + 1, int(x1) : int((x1 + x2) / 2)] = 2  # label line 1: the left half of its box
     masks = tmp_path / "masks"
     write_mask(masks / "000002.png", m)
     write_mask(masks / "000004.png", np.zeros((10, 10), np.uint8))  # wrong size

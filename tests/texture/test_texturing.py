@@ -8,7 +8,7 @@ from augkit.texture import FILLED, MIRRORED, SEEN, TextureConfig, texture_mesh
 from augkit.texture.raster import rasterize
 from augkit.texture.texturing import face_normals, object_to_camera
 from augkit.texture.visibility import box_depth, lidar_occluder_depth
-from tests.texture.synthetic import H, P2, W, ellipsoid_car, face_texture_colour, render_scene, surface_colour
+from tests.texture.synthetic import P2, H, W, ellipsoid_car, face_texture_colour, render_scene, surface_colour
 
 
 @pytest.fixture(scope="module")
@@ -17,6 +17,7 @@ def car():
 
 
 # -- the raster ------------------------------------------------------------------------------
+
 
 def _naive_raster(uv, d, faces, win):
     """Reference: every pixel centre against every triangle, nearest perspective-correct depth."""
@@ -59,7 +60,7 @@ def test_raster_matches_naive_reference_and_plane_depth():
     K, t = P2[:, :3], P2[:, 3]
     # X = K^-1 (d [u, v, 1] - t): z(X) = 10 + 0.2 x(X) is linear in d; solve per pixel.
     Ki = np.linalg.inv(K)
-    ray = (Ki @ np.stack([u, v, np.ones_like(u)]).astype(float))
+    ray = Ki @ np.stack([u, v, np.ones_like(u)]).astype(float)
     off = Ki @ t
     # X = d * ray - off; plane: X_z - 0.2 X_x = 10
     dd = (10 + off[2] - 0.2 * off[0]) / (ray[2] - 0.2 * ray[0])
@@ -67,6 +68,7 @@ def test_raster_matches_naive_reference_and_plane_depth():
 
 
 # -- mirroring ---------------------------------------------------------------------------------
+
 
 def test_mirroring_copies_the_seen_side_onto_the_hidden_side(car):
     V, F = car
@@ -110,11 +112,12 @@ def test_mirrored_side_rendered_in_place_of_the_seen_side_reproduces_the_image(c
     from_mirror = ras.mask & (tm.face_source[np.maximum(ras.face, 0)] == MIRRORED)
     assert from_mirror.sum() > 0.7 * ras.mask.sum()
     diff = rgb[from_mirror].astype(float) - img[y0:y1, x0:x1][from_mirror]
-    psnr = 10 * np.log10(255 ** 2 / np.mean(diff ** 2))
+    psnr = 10 * np.log10(255**2 / np.mean(diff**2))
     assert psnr > 40.0, psnr  # 93 dB here: the mirror maps each hidden point onto its twin pixel
 
 
 # -- the depth test ------------------------------------------------------------------------------
+
 
 def _green(col):
     return (col[:, 1] > 200) & (col[:, 0] < 60) & (col[:, 2] < 60)
@@ -144,7 +147,9 @@ def test_depth_test_keeps_occluder_colours_out(occluded_scene):
     # so they are filled (from the visible neighbours: no green there either).
     c_cam = object_to_camera(V[F].mean(1), box)
     uv, _ = project(c_cam, P2)
-    behind = np.isfinite(occ[np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)])
+    behind = np.isfinite(
+        occ[np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)]
+    )
     n_cam = face_normals(V, F) @ np.array([[-1, 0, 0], [0, 1, 0], [0, 0, -1.0]]).T
     facing = n_cam[:, 2] < -0.3
     hidden = behind & facing
@@ -176,12 +181,13 @@ def test_lidar_occluder_points_work_like_the_box(occluded_scene):
     # The car's own points did not hide it: it sees about what the occluder's box lets it see.
     occ_b = np.full((H, W), np.inf)
     r = box_depth(occ_box, P2, (W, H))
-    occ_b[r.window[1]:r.window[3], r.window[0]:r.window[2]] = r.depth
+    occ_b[r.window[1] : r.window[3], r.window[0] : r.window[2]] = r.depth
     seen_box = texture_mesh(V, F, box, img, P2, occluder_depth=occ_b).coverage["seen"]
     assert tm.coverage["seen"] > 0.85 * seen_box > 0.1
 
 
 # -- fill ------------------------------------------------------------------------------------------
+
 
 def test_fill_is_never_black_and_counted(car):
     V, F = car

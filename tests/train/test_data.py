@@ -38,7 +38,9 @@ def test_flip_is_exact_on_a_bundled_frame(frames):
     # 2. The pixels under a flipped car are the car's pixels mirrored.
     for b in flab.bbox.astype(int):
         x1, y1, x2, y2 = b
-        np.testing.assert_array_equal(flipped_image[y1:y2, x1:x2], f.image[y1:y2, W - 1 - x2 + 1 : W - x1][:, ::-1][:, : x2 - x1])
+        np.testing.assert_array_equal(
+            flipped_image[y1:y2, x1:x2], f.image[y1:y2, W - 1 - x2 + 1 : W - x1][:, ::-1][:, : x2 - x1]
+        )
     # 3. The LIDAR mirrored with the labels projects onto the flipped depth image.
     pts = f.calib.velo_to_rect(f.points_velo)
     d = sparse_depth(pts, f.calib.P2, (W, H))
@@ -113,8 +115,9 @@ def test_shape_latents_from_two_spaces_are_refused(tmp_path):
 
     def shapes(name, sha):
         p = tmp_path / name
-        p.write_text(json.dumps({"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0],
-                                 "space_sha256": sha}) + "\n")
+        p.write_text(
+            json.dumps({"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0], "space_sha256": sha}) + "\n"
+        )
         return p
 
     a, b, c = shapes("a.jsonl", "aaaa"), shapes("b.jsonl", "aaaa"), shapes("c.jsonl", "cccc")

@@ -53,7 +53,9 @@ def test_ray_quat_and_allo_to_ego_match_numpy():
     qe = L.allo_to_ego(torch.as_tensor(qa), torch.as_tensor(c)).numpy()
     np.testing.assert_allclose(G.quat_to_matrix(qe), G.allo_to_ego(G.quat_to_matrix(qa), c), atol=1e-10)
     v = rng.normal(size=(50, 3))
-    np.testing.assert_allclose(L.quat_rotate(torch.as_tensor(qa), torch.as_tensor(v)).numpy(), G.quat_rotate(qa, v), atol=1e-12)
+    np.testing.assert_allclose(
+        L.quat_rotate(torch.as_tensor(qa), torch.as_tensor(v)).numpy(), G.quat_rotate(qa, v), atol=1e-12
+    )
 
 
 def test_losses_known_answers():

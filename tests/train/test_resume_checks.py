@@ -38,8 +38,14 @@ def test_known_optimizers_build_the_named_torch_optimizer():
 
     from augkit.train.trainer import build_model, make_optimizer
 
-    cfg = override(TrainConfig(), {k: v for k, v in TINY.items() if k in ("widths", "fpn_channels", "depth_widths",
-                                                                           "fusion_channels", "lift_hidden")})
+    cfg = override(
+        TrainConfig(),
+        {
+            k: v
+            for k, v in TINY.items()
+            if k in ("widths", "fpn_channels", "depth_widths", "fusion_channels", "lift_hidden")
+        },
+    )
     model = build_model(cfg)
     assert type(make_optimizer(model, override(cfg, {"optimizer": "sgd"}))) is torch.optim.SGD
     assert type(make_optimizer(model, override(cfg, {"optimizer": "adam"}))) is torch.optim.AdamW
@@ -51,29 +57,59 @@ def test_resume_with_other_data_or_shapes_is_refused(tmp_path, kitti_root):
     other = tmp_path / "other"
     shutil.copytree(kitti_root, other, ignore=shutil.ignore_patterns("partial"))
     shapes = tmp_path / "S.jsonl"
-    shapes.write_text(json.dumps({"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0],
-                                  "space_sha256": "aaaa"}) + "\n")
+    shapes.write_text(
+        json.dumps({"frame": "000004", "label_index": 0, "latent": [1, 0, 0, 0, 0, 0], "space_sha256": "aaaa"}) + "\n"
+    )
     run = tmp_path / "run"
-    r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--max-iters", "1",
-             "--shapes", str(shapes))
+    r = _cli(
+        "train",
+        "--data",
+        str(kitti_root),
+        "--out",
+        str(run),
+        "--config",
+        str(cfg),
+        "--max-iters",
+        "1",
+        "--shapes",
+        str(shapes),
+    )
     assert r.exit_code == 0, r.output
     before = (run / "checkpoint.pt").read_bytes()
     # another root (same frames, another folder): refused, naming both
-    r = _cli("train", "--data", str(other), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes))
+    r = _cli(
+        "train", "--data", str(other), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes)
+    )
     assert r.exit_code == 2 and "checkpoint was trained on other inputs (--data was" in r.output, r.output
     assert str(other.resolve()) in r.output and len(r.output.strip().splitlines()) == 1
     # a second root added
-    r = _cli("train", "--data", str(kitti_root), "--data", str(other), "--out", str(run), "--config", str(cfg),
-             "--resume", "--shapes", str(shapes))
+    r = _cli(
+        "train",
+        "--data",
+        str(kitti_root),
+        "--data",
+        str(other),
+        "--out",
+        str(run),
+        "--config",
+        str(cfg),
+        "--resume",
+        "--shapes",
+        str(shapes),
+    )
     assert r.exit_code == 2 and "--data was" in r.output
     # no --shapes, then the same --shapes file with other contents
     r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--resume")
     assert r.exit_code == 2 and "--shapes was" in r.output and "now none" in r.output
     shapes.write_text(shapes.read_text().replace("[1, 0,", "[0, 1,"))
-    r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes))
+    r = _cli(
+        "train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes)
+    )
     assert r.exit_code == 2 and "changed since" in r.output
     assert (run / "checkpoint.pt").read_bytes() == before  # nothing written by a refused resume
     # the same inputs resume
     shapes.write_text(shapes.read_text().replace("[0, 1,", "[1, 0,"))
-    r = _cli("train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes))
+    r = _cli(
+        "train", "--data", str(kitti_root), "--out", str(run), "--config", str(cfg), "--resume", "--shapes", str(shapes)
+    )
     assert r.exit_code == 0 and "trained 2 iterations" in r.output, r.output

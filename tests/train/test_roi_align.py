@@ -1,7 +1,5 @@
 """RoIAlign in torch against a direct per-sample reference of torchvision's aligned=True semantics."""
 
-import math
-
 import numpy as np
 import pytest
 import torch
@@ -42,7 +40,9 @@ def _roi_align_ref(feat, rois, oh, ow, scale, s):
                 acc = 0
                 for iy in range(s):
                     for ix in range(s):
-                        acc = acc + _bilinear_ref(feat[int(b)], y1 + i * bh + (iy + 0.5) * bh / s, x1 + j * bw + (ix + 0.5) * bw / s)
+                        acc = acc + _bilinear_ref(
+                            feat[int(b)], y1 + i * bh + (iy + 0.5) * bh / s, x1 + j * bw + (ix + 0.5) * bw / s
+                        )
                 out[r, :, i, j] = acc / (s * s)
     return out
 

@@ -11,9 +11,19 @@ from click.testing import CliRunner
 from augkit.train.config import TrainConfig, TrainConfigError, load_config, override
 
 TINY = {
-    "widths": [8, 8, 16, 16], "fpn_channels": 16, "depth_widths": [4, 8, 8], "fusion_channels": 8, "lift_hidden": 32,
-    "train_short_side": 64, "test_short_side": 64, "rois_per_image": 4, "max_iters": 4, "log_every": 1,
-    "checkpoint_every": 2, "lift_warmup_iters": 2, "warmup_iters": 1,
+    "widths": [8, 8, 16, 16],
+    "fpn_channels": 16,
+    "depth_widths": [4, 8, 8],
+    "fusion_channels": 8,
+    "lift_hidden": 32,
+    "train_short_side": 64,
+    "test_short_side": 64,
+    "rois_per_image": 4,
+    "max_iters": 4,
+    "log_every": 1,
+    "checkpoint_every": 2,
+    "lift_warmup_iters": 2,
+    "warmup_iters": 1,
 }
 
 
@@ -90,13 +100,32 @@ def test_train_resume_same_numbers_then_predict_and_evaluate(tmp_path, tiny_conf
     ck = torch.load(a / "checkpoint.pt", weights_only=False)
     ck["config"]["score_threshold"] = 1.0
     torch.save(ck, tmp_path / "strict.pt")
-    r = _cli("predict", "--checkpoint", str(tmp_path / "strict.pt"), "--data", str(kitti_root), "--out", str(tmp_path / "none"),
-             "--frames", "4,8")
+    r = _cli(
+        "predict",
+        "--checkpoint",
+        str(tmp_path / "strict.pt"),
+        "--data",
+        str(kitti_root),
+        "--out",
+        str(tmp_path / "none"),
+        "--frames",
+        "4,8",
+    )
     assert r.exit_code == 0 and "2 frames, 0 detections" in r.output
     assert [p.stat().st_size for p in sorted((tmp_path / "none").iterdir())] == [0, 0]
     # The LIDAR enters only under the named ablation, and says so.
-    r = _cli("predict", "--checkpoint", str(a / "checkpoint.pt"), "--data", str(kitti_root), "--out", str(tmp_path / "oracle"),
-             "--frames", "000008", "--oracle-lidar-depth")
+    r = _cli(
+        "predict",
+        "--checkpoint",
+        str(a / "checkpoint.pt"),
+        "--data",
+        str(kitti_root),
+        "--out",
+        str(tmp_path / "oracle"),
+        "--frames",
+        "000008",
+        "--oracle-lidar-depth",
+    )
     assert r.exit_code == 0 and "ORACLE LIDAR DEPTH ablation" in r.output, r.output
 
 
@@ -122,9 +151,21 @@ def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
         (ped / sub).mkdir(parents=True)
         shutil.copy(kitti_root / "training" / sub / f"000000.{ext}", ped / sub)
     r = _cli("train", "--data", str(tmp_path / "ped"), "--out", str(tmp_path / "r2"), "--config", str(tiny_config))
-    assert r.exit_code == 2 and "no Car label in the 1 frames" in r.output and not (tmp_path / "r2" / "checkpoint.pt").exists()
+    assert (
+        r.exit_code == 2
+        and "no Car label in the 1 frames" in r.output
+        and not (tmp_path / "r2" / "checkpoint.pt").exists()
+    )
     # predict needs neither labels nor LIDAR: the image and the calib only.
-    r = _cli("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tmp_path / "nolab"), "--out", str(tmp_path / "p0"))
+    r = _cli(
+        "predict",
+        "--checkpoint",
+        str(run / "checkpoint.pt"),
+        "--data",
+        str(tmp_path / "nolab"),
+        "--out",
+        str(tmp_path / "p0"),
+    )
     assert r.exit_code == 0 and "5 frames" in r.output, r.output
     # A file that is not a checkpoint.
     junk = tmp_path / "junk.pt"
@@ -139,7 +180,15 @@ def test_bad_input_one_line_each(tmp_path, tiny_config, kitti_root):
 
     img = cv2.imread(str(bad / "image_2" / "000002.png"))
     cv2.imwrite(str(bad / "image_2" / "000002.png"), cv2.resize(img, (620, 188)))
-    r = _cli("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tmp_path / "bad"), "--out", str(tmp_path / "p2"))
+    r = _cli(
+        "predict",
+        "--checkpoint",
+        str(run / "checkpoint.pt"),
+        "--data",
+        str(tmp_path / "bad"),
+        "--out",
+        str(tmp_path / "p2"),
+    )
     assert r.exit_code == 2 and "000002.png: image is 620x188 but calib" in r.output
     assert len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "p2").exists() or not any((tmp_path / "p2").iterdir())  # nothing half-written
@@ -157,7 +206,10 @@ def _depth2_root(tmp_path, kitti_root):
     (out / "depth_2").mkdir()
     for fid in list_frames(kitti_root):
         f = load_frame(kitti_root, fid)
-        write_depth(out / "depth_2" / f"{fid}.png", complete_depth(f.calib.velo_to_rect(f.points_velo), f.calib.P2, f.image_size))
+        write_depth(
+            out / "depth_2" / f"{fid}.png",
+            complete_depth(f.calib.velo_to_rect(f.points_velo), f.calib.P2, f.image_size),
+        )
     return tmp_path / "aug"
 
 
@@ -170,13 +222,25 @@ def test_original_plus_augmented_mix(tmp_path, tiny_config, kitti_root):
     refs = list_frame_refs([kitti_root, aug])
     assert len(refs) == 10 and refs[5].root == aug / "training"
     # The augmented root's supervision is its depth_2 (no velodyne there), resized.
-    s = load_sample(refs[9], override(cfg, {"flip_prob": 0.0, "scale_jitter": [1.0, 1.0]}), np.random.default_rng(0), train=True)
+    s = load_sample(
+        refs[9], override(cfg, {"flip_prob": 0.0, "scale_jitter": [1.0, 1.0]}), np.random.default_rng(0), train=True
+    )
     d2 = read_depth(aug / "training" / "depth_2" / "000008.png")
     import cv2
 
     ref = cv2.resize(d2, s.size, interpolation=cv2.INTER_NEAREST)
     np.testing.assert_array_equal(s.depth[: s.size[1], : s.size[0]], ref)
-    r = _cli("train", "--data", str(kitti_root), "--data", str(aug), "--out", str(tmp_path / "mix"), "--config", str(tiny_config))
+    r = _cli(
+        "train",
+        "--data",
+        str(kitti_root),
+        "--data",
+        str(aug),
+        "--out",
+        str(tmp_path / "mix"),
+        "--config",
+        str(tiny_config),
+    )
     assert r.exit_code == 0, r.output
     assert "on 10 frames" in r.output
     rec = [json.loads(l) for l in (tmp_path / "mix" / "metrics.jsonl").read_text().splitlines()]
@@ -190,7 +254,9 @@ def test_mix_with_build_dataset_output(tmp_path, tiny_config, kitti_root):
     from augkit.train.data import list_frame_refs, load_sample, read_render_shapes
 
     out = tmp_path / "bd"
-    r = _cli("build-dataset", "--kitti", str(kitti_root), "--out", str(out), "--frames", "000004,000008", "--num-cars", "1")
+    r = _cli(
+        "build-dataset", "--kitti", str(kitti_root), "--out", str(out), "--frames", "000004,000008", "--num-cars", "1"
+    )
     assert r.exit_code == 0, r.output
     assert (out / "training" / "depth_2" / "000008.png").is_file()
     lat = read_render_shapes(out)
@@ -200,8 +266,19 @@ def test_mix_with_build_dataset_output(tmp_path, tiny_config, kitti_root):
     cfg = override(load_config(tiny_config), {"min_box_height": 0.0})
     s = load_sample(ref, cfg, None, train=True, shapes=lat)
     assert s.targets["has_shape"].any()  # the inserted car carries its mesh's latent
-    r = _cli("train", "--data", str(kitti_root), "--data", str(out), "--out", str(tmp_path / "mix"), "--config", str(tiny_config),
-             "--shapes", str(out / "SHAPES.jsonl"))
+    r = _cli(
+        "train",
+        "--data",
+        str(kitti_root),
+        "--data",
+        str(out),
+        "--out",
+        str(tmp_path / "mix"),
+        "--config",
+        str(tiny_config),
+        "--shapes",
+        str(out / "SHAPES.jsonl"),
+    )
     assert r.exit_code == 0, r.output
     assert "on 7 frames" in r.output
     rec = [json.loads(l) for l in (tmp_path / "mix" / "metrics.jsonl").read_text().splitlines()]
