@@ -22,8 +22,12 @@ class BuildPyWithData(build_py):
         here = Path(__file__).resolve().parent
         dest = Path(self.build_lib) / "augkit" / "_bundled"
         for name in BUNDLED:
-            shutil.copytree(here / name, dest / name, dirs_exist_ok=True,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", ".*"))
+            shutil.copytree(
+                here / name,
+                dest / name,
+                dirs_exist_ok=True,
+                ignore=shutil.ignore_patterns("__pycache__", "*.pyc", ".*"),
+            )
 
 
 setup(cmdclass={"build_py": BuildPyWithData})
