@@ -234,6 +234,7 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
     flare_sigma = R + 0.135
 
     def plan(x):
+        xi = 2.0 * x / L
         end = 1.0 - (1.0 - p.plan_front_frac) * xi**3 if xi > 0 else 1.0 - (1.0 - p.plan_end_frac) * abs(xi) ** 5
         flare = max(np.exp(-0.5 * ((x - xw) / flare_sigma) ** 2) for xw in (x_rw, x_fw))
         return end * (p.door_width_frac + (1.0 - p.door_width_frac) * flare)
@@ -262,7 +263,6 @@ def generate_car(params: CarParams | Mapping[str, Any]) -> trimesh.Trimesh:
 
     rings = []
     for x in xs:
-        xi = 2.0 * x / L
         hw = half_width(x)
         y_top = float(top(x))
         y_bot = float(bottom(x))
