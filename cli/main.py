@@ -50,7 +50,7 @@ EXTRA_MODULES = {
     "shape": ("torch", "trimesh", "skimage"),
     "render": ("OpenGL", "pyglet", "freetype", "imageio", "networkx", "trimesh", "isal", "pyrender"),
     "train": ("torch",),
-    "cluster": ("ray",),  # --executor ray (cli/executor_opts.py checks it before a stage starts)
+    "cluster": ("ray",),  # --executor ray (cli/options.py checks it before a stage starts)
 }
 #: The extra each command needs (a command's own extra is named first when it holds the module).
 COMMAND_EXTRAS = {

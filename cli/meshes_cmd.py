@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cli.executor_opts import cli_executor, executor_options
+from cli.options import cli_executor, executor_options
 
 
 @click.command("extract-meshes")

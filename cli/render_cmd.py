@@ -6,7 +6,7 @@ import os
 
 import click
 
-from cli.executor_opts import cli_executor, executor_options
+from cli.options import cli_executor, context_options, executor_options
 
 
 def _quiet_blas() -> None:
@@ -233,27 +233,22 @@ def _shading_config():
     )
 
 
-def _lidar_options(f):
-    """``--lidar`` and ``--planes`` (docs/lidar.md); the command reads them with :func:`_lidar_kwargs`."""
-    import functools
-
-    @functools.wraps(f)
-    def wrapper(*args, lidar, planes, **kwargs):
-        return f(*args, **kwargs)
-
-    wrapper = click.option(
-        "--planes",
-        is_flag=True,
-        help="Write training/planes/NNNNNN.txt: the frame's road plane (KITTI / OpenPCDet format).",
-    )(wrapper)
-    return click.option(
+#: ``--lidar`` and ``--planes`` (docs/lidar.md); the command reads them with :func:`_lidar_kwargs`.
+_lidar_options = context_options(
+    click.option(
         "--lidar",
         type=click.Choice(["resim", "copy"]),
         default="resim",
         show_default=True,
         help="velodyne/: resim: the scan sees the new cars (points moved onto them, hidden ones "
         "removed, new returns; docs/lidar.md); copy: the input's bytes.",
-    )(wrapper)
+    ),
+    click.option(
+        "--planes",
+        is_flag=True,
+        help="Write training/planes/NNNNNN.txt: the frame's road plane (KITTI / OpenPCDet format).",
+    ),
+)
 
 
 def _lidar_kwargs() -> dict:
