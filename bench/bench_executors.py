@@ -19,7 +19,6 @@ library of augkit/lab/toy_meshlib.py (4 textured cars). 75 s on 2 free cores (se
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -28,27 +27,7 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as `augkit render` does (cli/render_cmd.py)
 
-TIMING = {"seconds", "elapsed_s", "timings", "wall_s", "time_s"}
-
-
-def _tree(root: Path) -> dict:
-    def strip(o):
-        if isinstance(o, dict):
-            return {k: strip(v) for k, v in o.items() if k not in TIMING}
-        if isinstance(o, list):
-            return [strip(v) for v in o]
-        return o
-
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file():
-            b = p.read_bytes()
-            if p.suffix == ".jsonl":
-                b = [strip(json.loads(ln)) for ln in b.decode().splitlines() if ln.strip()]
-            elif p.suffix == ".json":
-                b = strip(json.loads(b))
-            out[str(p.relative_to(root))] = b
-    return out
+from augkit.lab.output_tree import output_tree  # noqa: E402
 
 
 def main() -> None:
@@ -125,7 +104,7 @@ def main() -> None:
     for i in range(pairs):  # local ray, ray local, ...
         for kind in ("local", "ray") if i % 2 == 0 else ("ray", "local"):
             rows[kind].append(run(kind, i))
-    same = _tree(tmp / "local_0") == _tree(tmp / "ray_0")
+    same = output_tree(tmp / "local_0") == output_tree(tmp / "ray_0")
     load = os.getloadavg()[0]
     import numpy as np
 

@@ -25,27 +25,24 @@ Planted bugs, each run once and seen to fail the test named (then reverted):
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 ray = pytest.importorskip("ray", reason="the [cluster] extra (Ray) is not installed")
 
 from augkit.errors import KittiFormatError  # noqa: E402
+from augkit.lab.output_tree import output_tree, tree_differences  # noqa: E402
 from augkit.pipeline.ray_executor import RayExecutor, RayExecutorError  # noqa: E402
 from tests.conftest import KITTI_ROOT, REPO  # noqa: E402
 
 #: The frames of the build-dataset runs: the three with fewest cars (4), for time.
 FRAMES = "000001,000002,000004"
-#: Keys of the outputs that hold wall-clock times (as /work/notes/cmp.sh leaves out).
-TIMING = {"seconds", "elapsed_s", "timings", "wall_s", "time_s"}
 
 
 @pytest.fixture(scope="module")
@@ -176,35 +173,12 @@ def _cli(*args, ray_address=None):
     return cmd
 
 
-def _tree(root: Path) -> dict:
-    """Every file of an output: bytes, or for JSON / JSONL the parsed values without timing keys."""
-
-    def strip(o):
-        if isinstance(o, dict):
-            return {k: strip(v) for k, v in o.items() if k not in TIMING}
-        if isinstance(o, list):
-            return [strip(v) for v in o]
-        return o
-
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if not p.is_file():
-            continue
-        b = p.read_bytes()
-        if p.suffix == ".jsonl":
-            b = [strip(json.loads(ln)) for ln in b.decode().splitlines() if ln.strip()]
-        elif p.suffix == ".json":
-            b = strip(json.loads(b))
-        out[str(p.relative_to(root))] = b
-    return out
-
-
 @pytest.fixture(scope="module")
 def local_build(tmp_path_factory):
     out = tmp_path_factory.mktemp("local") / "out"
     r = subprocess.run(_cli("--out", str(out)), cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    return _tree(out)
+    return output_tree(out)
 
 
 @pytest.fixture(scope="module")
@@ -214,10 +188,6 @@ def ray_build(ray_address, tmp_path_factory):
     r = subprocess.run(_cli("--out", str(out), ray_address=ray_address), cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return out, r
-
-
-def _differences(a: dict, b: dict) -> list[str]:
-    return sorted(set(a) ^ set(b)) + sorted(k for k in set(a) & set(b) if a[k] != b[k])
 
 
 #: Seen once (stop 16, the first clean-clone CI run, full suite): the Ray build's depth_2 and
@@ -235,7 +205,7 @@ def test_build_dataset_same_bytes_as_local_workers(ray_build, local_build):
     n_images = sum(k.startswith("training/image_2/") for k in local_build)
     assert len(local_build) > 20 and n_images == len(FRAMES.split(","))
     assert sum(len(c["cars"]) for c in local_build["manifest.jsonl"]) > 0  # cars were inserted
-    assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
+    assert not tree_differences(output_tree(out), local_build), tree_differences(output_tree(out), local_build)
     assert not list(out.rglob(".augkit-ray-token-*"))  # the shared-folder tokens are gone
 
 
@@ -263,7 +233,7 @@ def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, ray_build, local
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"{n_done} done before" in r.stdout + r.stderr, r.stdout + r.stderr
-    assert not _differences(_tree(out), local_build), _differences(_tree(out), local_build)
+    assert not tree_differences(output_tree(out), local_build), tree_differences(output_tree(out), local_build)
 
 
 def test_job_error_is_one_line_at_the_cli(ray_address, ray_build, tmp_path):
