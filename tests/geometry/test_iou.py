@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from augkit.geometry import bev_iou, bev_iou_pairs, box3d_iou, box_to_corners, iou_2d
@@ -65,11 +65,18 @@ def test_identical_is_exactly_one(frames):
     ).all()
 
 
+#: The clipper keeps a vertex up to 1e-9 (edge length + 1) m outside an edge (iou._clip), at most
+#: 7e-9 m for these boxes: an area error of up to perimeter x 7e-9 < 2e-7 m2 over a union of at
+#: least 0.25 m2, so IoU may differ from shapely's by up to ~1e-6 (seen: 1.1e-9, a 1e-9 rad turn).
+IOU_TOL = 1e-6
+
+
 @settings(max_examples=300, deadline=None)
 @given(box, box)
+@example(np.array([0.0, 0, 5, 1, 1, 1, 0]), np.array([0.0, 0, 5, 1, 1, 1, 1e-9]))
 def test_matches_shapely(a, b):
-    assert bev_iou(a[None], b[None])[0, 0] == pytest.approx(naive_bev_iou(a, b), abs=1e-9)
-    assert box3d_iou(a[None], b[None])[0, 0] == pytest.approx(naive_3d_iou(a, b), abs=1e-9)
+    assert bev_iou(a[None], b[None])[0, 0] == pytest.approx(naive_bev_iou(a, b), abs=IOU_TOL)
+    assert box3d_iou(a[None], b[None])[0, 0] == pytest.approx(naive_3d_iou(a, b), abs=IOU_TOL)
 
 
 @settings(max_examples=200, deadline=None)
