@@ -66,10 +66,13 @@ demo: $(STAMP)
 	$(BIN)/augkit build-dataset --kitti data/kitti --out $(DEMO_OUT)/augmented --num-cars 3 --preview
 
 # Lint first (seconds): line length, unused imports, import order, formatting (pyproject's [tool.ruff]).
+# Then the tests, TEST_JOBS test files at a time (pytest-xdist; each file's tests and module
+# fixtures in one process): `make test TEST_JOBS=1` runs them in this process, one after another.
+TEST_JOBS ?= 2
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q tests $(if $(filter 1,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadfile)
 
 bench: $(STAMP)
 	@export AUGKIT_APOLLOSCAPE=$${AUGKIT_APOLLOSCAPE:-$(CURDIR)/../shared/data/car_models/apolloscape_license_unclear}; for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
