@@ -191,25 +191,31 @@ def ray_build(ray_address, tmp_path_factory):
 
 
 #: Seen once (stop 16, the first clean-clone CI run, full suite): the Ray build's depth_2 and
-#: mask_2 of the frames with cars differed from --workers 2 local (image_2, labels, scan and records
-#: identical); not reproduced in three further runs. Issue 18 stays open on it. Not strict: an XPASS
-#: (the usual outcome) is reported, a failure is reported as XFAIL with its diff, and CI goes on.
-INTERMITTENT_DEPTH = pytest.mark.xfail(
-    strict=False, reason="intermittent depth_2/mask_2 difference Ray vs local, seen once (issue 18)"
-)
+#: mask_2 of two frames differed from --workers 2 local (image_2, labels, scan and records
+#: identical); not reproduced since (stop 17: 4 runs of this module, 4 full-suite runs, 12 render
+#: runs on Ray and local, 25 fresh single-process renders, all the same bytes). Only that
+#: signature is tolerated, and reported as XFAIL with the pixels that differ (``-rxX``); any other
+#: difference (images, labels, scans, records, a missing file) fails. Issue 18 notes it.
+_INTERMITTENT = ("training/depth_2/", "training/mask_2/")
 
 
-@INTERMITTENT_DEPTH
+def _same_bytes(ray_tree: dict, local_tree: dict) -> None:
+    diff = tree_differences(ray_tree, local_tree)
+    both = set(ray_tree) & set(local_tree)
+    if diff and all(d.startswith(_INTERMITTENT) and d.split(" ", 1)[0] in both for d in diff):
+        pytest.xfail(f"the intermittent depth_2/mask_2 difference (issue 18): {diff}")
+    assert not diff, diff
+
+
 def test_build_dataset_same_bytes_as_local_workers(ray_build, local_build):
     out, r = ray_build
     n_images = sum(k.startswith("training/image_2/") for k in local_build)
     assert len(local_build) > 20 and n_images == len(FRAMES.split(","))
     assert sum(len(c["cars"]) for c in local_build["manifest.jsonl"]) > 0  # cars were inserted
-    assert not tree_differences(output_tree(out), local_build), tree_differences(output_tree(out), local_build)
     assert not list(out.rglob(".augkit-ray-token-*"))  # the shared-folder tokens are gone
+    _same_bytes(output_tree(out), local_build)
 
 
-@INTERMITTENT_DEPTH
 def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, ray_build, local_build, tmp_path):
     # The first two stages' outputs of the Ray build are kept (build-dataset reuses them), so
     # the driver is killed in the render stage, after its first frame record.
@@ -233,7 +239,7 @@ def test_kill_driver_mid_run_then_rerun_same_bytes(ray_address, ray_build, local
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"{n_done} done before" in r.stdout + r.stderr, r.stdout + r.stderr
-    assert not tree_differences(output_tree(out), local_build), tree_differences(output_tree(out), local_build)
+    _same_bytes(output_tree(out), local_build)
 
 
 def test_job_error_is_one_line_at_the_cli(ray_address, ray_build, tmp_path):
