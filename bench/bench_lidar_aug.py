@@ -26,7 +26,6 @@ augkit/lab/toy_meshlib.py (4 cars of 26k faces). Runs in about 2 minutes on 2 co
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 import time
@@ -145,6 +144,7 @@ def main() -> None:
         source_reflectance,
     )
     from augkit.augment.meshlib import MeshLibrary
+    from augkit.formats.manifest import read_manifest
     from augkit.kitti import load_frame, read_velodyne
     from augkit.resources import bundled_kitti_root
 
@@ -163,8 +163,8 @@ def main() -> None:
     for seed in tqdm(seeds, desc="seeds", unit="seed"):
         out = tmp / f"s{seed}"
         render_dataset(root, lib_dir, out, seed=seed, progress=False)
-        for line in (out / "manifest.jsonl").read_text().splitlines():
-            rec = json.loads(line)
+        for fr in read_manifest(out / "manifest.jsonl"):
+            rec = fr.raw
             if not rec["cars"]:
                 continue
             fid = rec["frame"]

@@ -24,7 +24,6 @@ measures what augmentation draws: novel views against a known answer).
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import time
@@ -204,6 +203,7 @@ def main(argv=None) -> int:
     # SHAPES.jsonl of an earlier run is reused only when it was made with the same space.
     import hashlib
 
+    from augkit.formats.shapes import read_shapes
     from augkit.resources import bundled_space_path
 
     if shapes.exists():
@@ -234,7 +234,7 @@ def main(argv=None) -> int:
     by_frame: dict[str, list[dict]] = {}
     for e in idx:
         by_frame.setdefault(e["frame"], []).append(e)
-    recs = {(r["frame"], r["label_index"]): r for r in map(json.loads, shapes.read_text().splitlines())}
+    recs = {r.key: r.raw for r in read_shapes(shapes)}
     all_refs = {}
     for fid, es in by_frame.items():
         frame = load_frame(root, fid)

@@ -228,17 +228,18 @@ def real_cars(kitti: Path, out_any: Path, min_h: float = 25.0) -> list[dict]:
 
 
 def inserted_cars(kitti: Path, outs: dict[int, Path]) -> list[dict]:
+    from augkit.formats.manifest import read_manifest
+    from augkit.formats.meshlib import read_index
     from augkit.kitti import read_calib, read_image, read_mask
 
     res = []
     for seed, out in outs.items():
         lib = {}
         libdir = out / "MESHLIB" if (out / "MESHLIB").exists() else outs[min(outs)] / "MESHLIB"
-        for line in open(libdir / "index.jsonl"):
-            r = json.loads(line)
-            lib[r["file"]] = r
-        for line in open(out / "manifest.jsonl"):
-            m = json.loads(line)
+        for r in read_index(libdir):
+            lib[r.file] = r.raw
+        for fr in read_manifest(out / "manifest.jsonl"):
+            m = fr.raw
             if not m.get("cars"):
                 continue
             f = m["frame"]
