@@ -26,9 +26,10 @@ def frames():
 
 
 # Hypothesis draws fixed examples (derandomize): a test run gives the same verdict on every
-# machine and every rerun. A random draw once found a pair of nearly identical boxes where
-# shapely's floating-point IoU sits 1.0000000011e-9 from the exact 1.0 (the 1e-9 bound of
-# tests/geometry/test_iou.py is kept; the draw is what is fixed).
+# machine and every rerun. (A draw once found two nearly identical boxes where shapely's IoU
+# sits 1.1e-9 from the clipper's exact 1.0; a run with pytest-xdist drew it again, so
+# tests/geometry/test_iou.py now allows the 1e-6 that the clipper's on-edge tolerance permits,
+# and keeps that pair as an @example.)
 from hypothesis import settings as _hyp_settings  # noqa: E402 (after the comment that explains it)
 
 _hyp_settings.register_profile("augkit", derandomize=True, database=None)  # same examples every run, none replayed

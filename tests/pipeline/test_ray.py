@@ -36,6 +36,8 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the [cluster] extra (Ray) is not installed")
 
+pytestmark = pytest.mark.slow  # two build-dataset runs and a killed one (~100 s on 2 cores)
+
 from augkit.errors import KittiFormatError  # noqa: E402
 from augkit.lab.output_tree import output_tree, tree_differences  # noqa: E402
 from augkit.pipeline.ray_executor import RayExecutor, RayExecutorError  # noqa: E402
