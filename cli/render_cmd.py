@@ -189,35 +189,30 @@ _common = [
 ]
 
 
-def _shading_options(f):
-    """``--shadow``, ``--light-match`` and ``--sharpness-match`` (docs/realism.md); :func:`_config`
-    reads them with :func:`_shading_config`."""
-    import functools
-
-    @functools.wraps(f)
-    def wrapper(*args, shadow, light_match, sharpness_match, **kwargs):
-        return f(*args, **kwargs)
-
-    wrapper = click.option(
-        "--sharpness-match/--no-sharpness-match",
-        default=True,
-        show_default=True,
-        help="Blur each new car's edge to the frame's edge sharpness.",
-    )(wrapper)
-    wrapper = click.option(
-        "--light-match/--no-light-match",
-        default=True,
-        show_default=True,
-        help="Scale each new car's colour by the road brightness at its new spot over its source's.",
-    )(wrapper)
-    return click.option(
+#: ``--shadow``, ``--light-match`` and ``--sharpness-match`` (docs/realism.md); :func:`_config`
+#: reads them with :func:`_shading_config`.
+_shading_options = context_options(
+    click.option(
         "--shadow",
         type=click.Choice(["calibrated", "default", "none"]),
         default="calibrated",
         show_default=True,
         help="Contact shadow under new cars: strength from the frame's real cars, the default "
         "strength, or none (the image of earlier versions).",
-    )(wrapper)
+    ),
+    click.option(
+        "--light-match/--no-light-match",
+        default=True,
+        show_default=True,
+        help="Scale each new car's colour by the road brightness at its new spot over its source's.",
+    ),
+    click.option(
+        "--sharpness-match/--no-sharpness-match",
+        default=True,
+        show_default=True,
+        help="Blur each new car's edge to the frame's edge sharpness.",
+    ),
+)
 
 
 def _shading_config():
