@@ -10,11 +10,12 @@ import functools
 import click
 
 
-def context_options(*options):
+def context_options(*options, passed: tuple[str, ...] = ()):
     """A decorator adding the click ``options`` (``click.option(...)`` decorators) to a command
     without passing their values to its function: the command reads them back from
     ``click.get_current_context().params`` (as :func:`cli_executor` does), so option groups
-    shared by several commands keep the commands' signatures to their own options."""
+    shared by several commands keep the commands' signatures to their own options. The options
+    named in ``passed`` (parameter names) still reach the function as arguments."""
 
     def decorate(f):
         @functools.wraps(f)
@@ -26,7 +27,7 @@ def context_options(*options):
         before = len(getattr(wrapper, "__click_params__", ()))
         for option in reversed(options):
             wrapper = option(wrapper)
-        names = [p.name for p in wrapper.__click_params__[before:]]
+        names = [p.name for p in wrapper.__click_params__[before:] if p.name not in passed]
         return wrapper
 
     return decorate

@@ -39,42 +39,31 @@ def _mesh_quality(ctx, param, value) -> float:
     return q
 
 
-def _config(
-    num_cars,
-    occlusion,
-    ground_height,
-    dontcare_noise,
-    max_tries,
-    depth_range,
-    bbox2d,
-    max_magnification,
-    min_mesh_quality=0.5,
-    heading_prior="labels",
-    placement_prior="uniform",
-    support="scan",
-    road_masks=None,
-):
+def _config():
+    """The :class:`augkit.augment.AugmentConfig` of the running command's placement and label
+    options (:data:`_common`, read from the click context) and shading options."""
     from augkit.augment import AugmentConfig
     from augkit.errors import RenderError
     from augkit.placement import PlacementConfig, SupportConfig
 
+    p = click.get_current_context().params
     try:
         return AugmentConfig(
-            num_cars=num_cars,
-            ground_height=ground_height,
-            dontcare_noise=dontcare_noise,
-            bbox2d=bbox2d,
+            num_cars=p["num_cars"],
+            ground_height=p["ground_height"],
+            dontcare_noise=p["dontcare_noise"],
+            bbox2d=p["bbox2d"],
             shading=_shading_config(),
-            min_mesh_quality=min_mesh_quality,
-            road_masks=road_masks,
+            min_mesh_quality=p["min_mesh_quality"],
+            road_masks=p["road_masks"],
             placement=PlacementConfig(
-                occlusion=occlusion,
-                max_tries=max_tries,
-                heading_prior=heading_prior,
-                placement_prior=placement_prior,
-                support=SupportConfig(mode=support),
-                depth_range=_depth_range(depth_range),
-                max_magnification=max_magnification or None,
+                occlusion=p["occlusion"],
+                max_tries=p["max_tries"],
+                heading_prior=p["heading_prior"],
+                placement_prior=p["placement_prior"],
+                support=SupportConfig(mode=p["support"]),
+                depth_range=_depth_range(p["depth_range"]),
+                max_magnification=p["max_magnification"] or None,
             ),
         )
     except (ValueError, click.BadParameter) as e:
@@ -253,10 +242,9 @@ def _lidar_kwargs() -> dict:
     return {"lidar": LidarConfig(mode=p["lidar"]), "planes": bool(p["planes"])}
 
 
-def _with_common(f):
-    for opt in reversed(_common):
-        f = opt(f)
-    return f
+#: The options render and build-dataset share: ``--seed``, ``--workers``, ``--frames`` and
+#: ``--preview`` reach the command's function; the others :func:`_config` reads.
+_with_common = context_options(*_common, passed=("seed", "workers", "frames", "preview"))
 
 
 @click.command("render")
@@ -289,27 +277,7 @@ def _with_common(f):
 @_lidar_options
 @executor_options
 @_with_common
-def render(
-    kitti_root,
-    meshlib,
-    out_dir,
-    shard,
-    depth_dir,
-    num_cars,
-    seed,
-    workers,
-    frames,
-    occlusion,
-    preview,
-    ground_height,
-    dontcare_noise,
-    max_tries,
-    depth_range,
-    bbox2d,
-    max_magnification,
-    min_mesh_quality,
-    **placement,
-) -> None:
+def render(kitti_root, meshlib, out_dir, shard, depth_dir, seed, workers, frames, preview) -> None:
     """Insert up to --num-cars library cars per frame: images, labels, depth_2, mask_2, manifest."""
     _quiet_blas()
     _check_out(kitti_root, out_dir)
@@ -318,18 +286,7 @@ def render(
     from augkit.pipeline.runner import parse_shard
 
     k, n = parse_shard(shard)
-    cfg = _config(
-        num_cars,
-        occlusion,
-        ground_height,
-        dontcare_noise,
-        max_tries,
-        depth_range,
-        bbox2d,
-        max_magnification,
-        min_mesh_quality=min_mesh_quality,
-        **placement,
-    )
+    cfg = _config()
     ids = parse_frame_ids(frames)
     s = render_dataset(
         kitti_root,
@@ -379,42 +336,13 @@ def render(
 @_lidar_options
 @executor_options
 @_with_common
-def build_dataset_cmd(
-    kitti_root,
-    out_dir,
-    space_path,
-    num_cars,
-    seed,
-    workers,
-    frames,
-    occlusion,
-    preview,
-    ground_height,
-    dontcare_noise,
-    max_tries,
-    depth_range,
-    bbox2d,
-    max_magnification,
-    min_mesh_quality,
-    **placement,
-) -> None:
+def build_dataset_cmd(kitti_root, out_dir, space_path, seed, workers, frames, preview) -> None:
     """annotate-shapes -> extract-meshes -> render in one go, reusing what OUT already holds."""
     _quiet_blas()  # (build_dataset resolves --kitti and checks --out, once, before any stage)
     from augkit.build import build_dataset
     from augkit.kitti import parse_frame_ids
 
-    cfg = _config(
-        num_cars,
-        occlusion,
-        ground_height,
-        dontcare_noise,
-        max_tries,
-        depth_range,
-        bbox2d,
-        max_magnification,
-        min_mesh_quality=min_mesh_quality,
-        **placement,
-    )
+    cfg = _config()
     ids = parse_frame_ids(frames)
     s = build_dataset(
         kitti_root,
