@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import click
 
-from cli.options import cli_executor, executor_options
+from cli.options import cli_executor, executor_options, kitti_option
 
 
 @click.command("annotate-shapes")
-@click.option(
-    "--kitti",
-    "root",
-    required=True,
-    type=click.Path(file_okay=False),
-    help="KITTI object root (holds training/, or is it).",
-)
+@kitti_option("root")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="SHAPES.jsonl to write.")
 @click.option(
     "--shape-space",

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.options import kitti_option
+
 
 @click.group("experiment")
 def experiment() -> None:
@@ -21,13 +23,7 @@ def _seeds(ctx, param, value) -> tuple[int, ...]:
 
 
 @experiment.command("ablation")
-@click.option(
-    "--kitti",
-    "kitti_root",
-    required=True,
-    type=click.Path(file_okay=False),
-    help="KITTI object root (holds training/, or is it) with the split's frames; never modified.",
-)
+@kitti_option(help="KITTI object root (holds training/, or is it) with the split's frames; never modified.")
 @click.option(
     "--out",
     "out_dir",

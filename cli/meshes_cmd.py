@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import click
 
-from cli.options import cli_executor, executor_options
+from cli.options import cli_executor, executor_options, kitti_option
 
 
 @click.command("extract-meshes")
-@click.option(
-    "--kitti",
-    "kitti_root",
-    required=True,
-    type=click.Path(file_okay=False),
-    help="KITTI object root (holds training/, or is training/).",
-)
+@kitti_option()
 @click.option(
     "--shapes",
     "shapes_path",

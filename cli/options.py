@@ -9,6 +9,15 @@ import functools
 
 import click
 
+#: ``--kitti``'s help where a command says nothing more of the root.
+KITTI_HELP = "KITTI object root (holds training/, or is it); never modified."
+
+
+def kitti_option(dest: str = "kitti_root", help: str = KITTI_HELP):
+    """``--kitti ROOT``, the input KITTI object root every dataset command takes (a folder;
+    ``dest``: the function's parameter)."""
+    return click.option("--kitti", dest, required=True, type=click.Path(file_okay=False), help=help)
+
 
 def context_options(*options, passed: tuple[str, ...] = ()):
     """A decorator adding the click ``options`` (``click.option(...)`` decorators) to a command

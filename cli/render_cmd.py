@@ -6,7 +6,7 @@ import os
 
 import click
 
-from cli.options import cli_executor, context_options, executor_options
+from cli.options import cli_executor, context_options, executor_options, kitti_option
 
 
 def _quiet_blas() -> None:
@@ -248,13 +248,7 @@ _with_common = context_options(*_common, passed=("seed", "workers", "frames", "p
 
 
 @click.command("render")
-@click.option(
-    "--kitti",
-    "kitti_root",
-    required=True,
-    type=click.Path(file_okay=False),
-    help="KITTI object root (holds training/, or is it); never modified.",
-)
+@kitti_option()
 @click.option(
     "--meshes",
     "meshlib",
@@ -311,13 +305,7 @@ def render(kitti_root, meshlib, out_dir, shard, depth_dir, seed, workers, frames
 
 
 @click.command("build-dataset")
-@click.option(
-    "--kitti",
-    "kitti_root",
-    required=True,
-    type=click.Path(file_okay=False),
-    help="KITTI object root (holds training/, or is it); never modified.",
-)
+@kitti_option()
 @click.option(
     "--out",
     "out_dir",
