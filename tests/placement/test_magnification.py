@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from augkit.placement import GroundPlane, MeshChoice, PlacementConfig, check_placement, sample_placement
+from tests.placement.conftest import empty_scene_checks
 
 
 def _tries(f, mesh, cfg, n=400):
@@ -28,17 +29,7 @@ def test_a_mesh_too_far_for_the_range_is_rejected_with_its_reason(frames):
     cfg = PlacementConfig(max_magnification=1.5)
     mesh = MeshChoice(0, "m.glb", np.array([4.0, 1.5, 1.7]), 1.6, source_depth=80.0)  # nearest 53.3 m > 45
     p = _tries(f, mesh, cfg, 1)[0]
-    why = check_placement(
-        p,
-        labelled_boxes=np.zeros((0, 7)),
-        labelled_box2d=np.zeros((0, 4)),
-        placed=[],
-        points_rect=None,
-        occluders=None,
-        P2=f.calib.P2,
-        image_size=f.image_size,
-        cfg=cfg,
-    )
+    why = check_placement(p, **empty_scene_checks(f, cfg))
     assert why.startswith("texture magnified") and "> 1.5x" in why and "80.0 m" in why, why
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image
 
 from tests.conftest import KITTI_ROOT, REPO
+from tests.placement.conftest import empty_scene_checks
 
 
 def test_off_road_footprints_are_rejected(frames):
@@ -31,16 +32,7 @@ def test_off_road_footprints_are_rejected(frames):
     cfg = PlacementConfig()
     mesh = MeshChoice(0, "m.glb", np.array([4.2, 1.5, 1.7]), 1.6)
     rng = np.random.default_rng(0)
-    kw = dict(
-        labelled_boxes=np.zeros((0, 7)),
-        labelled_box2d=np.zeros((0, 4)),
-        placed=[],
-        points_rect=None,
-        occluders=None,
-        P2=f.calib.P2,
-        image_size=f.image_size,
-        cfg=cfg,
-    )
+    kw = empty_scene_checks(f, cfg)
     passed, off = [], 0
     for _ in range(300):
         p = sample_placement(mesh, ground, f.calib.P2, f.image_size, cfg, rng=rng)

@@ -21,6 +21,7 @@ import pytest
 
 from augkit.placement import PlacementConfig, check_placement, fit_ground_plane, make_placement
 from augkit.placement.support import SupportMap, image_fov_deg, scanner_origin
+from tests.placement.conftest import empty_scene_checks
 
 
 def _scene(f, points=None):
@@ -115,16 +116,7 @@ def test_check_placement_returns_the_reason(frames):
     sm, g, _ = _scene(f)
     cfg = PlacementConfig()
     mesh = MeshChoice(0, "m.glb", np.array([4.2, 1.5, 1.7]), -1.57)
-    kw = dict(
-        labelled_boxes=np.zeros((0, 7)),
-        labelled_box2d=np.zeros((0, 4)),
-        placed=[],
-        points_rect=None,
-        occluders=None,
-        P2=f.calib.P2,
-        image_size=f.image_size,
-        cfg=cfg,
-    )
+    kw = empty_scene_checks(f, cfg)
     behind = make_placement(mesh, 8.0, 20.0, -1.57 - np.arctan2(8.0, 20.0) + np.pi, g, f.calib.P2, f.image_size)
     assert check_placement(behind, **kw) == ""  # every other test passes it ...
     assert check_placement(behind, support=sm, **kw).startswith("behind an obstacle")  # ... the support test not
