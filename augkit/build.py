@@ -18,11 +18,9 @@ from pathlib import Path
 from typing import Callable
 
 from augkit.annotate.pipeline import annotate_frames
-from augkit.augment.dataset import RenderSummary, check_out_dir, render_dataset
-from augkit.augment.frame import AugmentConfig, check_road_masks
-from augkit.errors import RenderError
+from augkit.augment.dataset import RenderSummary, check_render_inputs, render_checked
+from augkit.augment.frame import AugmentConfig
 from augkit.io import check_writable
-from augkit.kitti import list_frames, resolve_root
 from augkit.pipeline.executors import LocalExecutor
 from augkit.texture import extract_library
 
@@ -49,16 +47,13 @@ def build_dataset(
     140 meshes from the training split it augments). ``executor``
     (:mod:`augkit.pipeline.executors`, default ``LocalExecutor(workers)``) runs every stage.
     """
-    root = resolve_root(kitti_root)
+    # The root, OUT, the frames and render's road masks: checked here, once, before the (long)
+    # first two stages; render gets them checked.
+    inputs = check_render_inputs(kitti_root, out, cfg=cfg, frames=frames)
+    root, ids = inputs.root, inputs.frames
     out = Path(out)
-    check_out_dir(root, out)
     check_writable(out)
     executor = executor or LocalExecutor(workers)
-    ids = sorted(frames if frames is not None else list_frames(root))
-    if cfg.road_masks is not None:  # render's input, checked before the (long) first two stages
-        if not Path(cfg.road_masks).is_dir():
-            raise RenderError(f"--road-masks {cfg.road_masks}: not a directory")
-        check_road_masks(cfg.road_masks, root, ids)
     shapes = out / "SHAPES.jsonl"
     meshlib = out / "MESHLIB"
     recs = annotate_frames(root, ids, shapes, space_path=space_path, seed=seed, progress=progress, executor=executor)
@@ -74,13 +69,11 @@ def build_dataset(
     )
     echo(f"build-dataset: extract-meshes: {len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused)")
     # A library that changed (more frames, another space) makes every rendered frame stale.
-    return render_dataset(
-        root,
+    return render_checked(
+        inputs,
         meshlib,
         out,
-        cfg=cfg,
         seed=seed,
-        frames=ids,
         preview=preview,
         progress=progress,
         redo_if_changed=True,

@@ -358,6 +358,71 @@ class RenderSummary:
     seconds: float
 
 
+@dataclass(frozen=True)
+class RenderInputs:
+    """A render run's inputs once checked (:func:`check_render_inputs`)."""
+
+    root: Path
+    """The folder holding ``image_2/``, ``calib/`` and ``label_2/`` (the root or its ``training/``)."""
+    frames: list[str]
+    """The frames to render: sorted, without repeats, each with its image, calib and label file."""
+    cfg: AugmentConfig
+    """The configuration as given, with ``road_masks`` made absolute."""
+    depth_dir: str | None
+    """Scene depth maps (every frame's checked) as given, or None (completed LIDAR)."""
+
+
+def check_render_inputs(
+    kitti_root, out, *, cfg: AugmentConfig = AugmentConfig(), frames: list[str] | None = None, depth_dir=None
+) -> RenderInputs:
+    """Resolve the KITTI root, check that ``out`` lies outside it, list the frames and check that
+    each has its files, its depth map (``depth_dir``) and its road mask (``cfg.road_masks``), all
+    before anything is written. :func:`render_dataset` calls it; build-dataset calls it once,
+    before its first stage, and renders with :func:`render_checked`.
+
+    Raises
+    ------
+    RenderError : OUT inside ROOT (or holding it), no frames, a ``--depth`` or ``--road-masks``
+        path that is not a folder.
+    KittiFormatError : not a KITTI root, a frame without its files, a bad depth map or road mask
+        (names the file).
+    """
+    from augkit.kitti import list_frames, resolve_root
+
+    root = resolve_root(kitti_root)
+    check_out_dir(root, Path(out))
+    have = list_frames(root)
+    all_frames = sorted(set(frames if frames is not None else have))
+    if not all_frames:
+        raise RenderError(f"{root}: no frames to render")
+    have_set = set(have)
+    missing = [f for f in all_frames if f not in have_set]
+    if missing:
+        raise KittiFormatError(
+            root,
+            f"frame {missing[0]} has no image / calib / label file"
+            + (f" ({len(missing)} frames missing)" if len(missing) > 1 else ""),
+        )
+    if depth_dir is not None:
+        if not Path(depth_dir).is_dir():
+            raise RenderError(f"--depth {depth_dir}: not a directory")
+        from augkit.augment.frame import check_frame_pngs
+
+        # every frame's map, before anything is written (a bad map of a late frame used to stop
+        # the run when that frame was reached, after the earlier frames had been written)
+        check_frame_pngs(depth_dir, root, all_frames, option="--depth", missing="depth map", noun="depth map")
+    if cfg.road_masks is not None:
+        if not Path(cfg.road_masks).is_dir():
+            raise RenderError(f"--road-masks {cfg.road_masks}: not a directory")
+        from dataclasses import replace
+
+        from augkit.augment.frame import check_road_masks
+
+        check_road_masks(cfg.road_masks, root, all_frames)  # every frame's, before anything is written
+        cfg = replace(cfg, road_masks=str(Path(cfg.road_masks).resolve()))
+    return RenderInputs(root, all_frames, cfg, depth_dir)
+
+
 def render_dataset(
     kitti_root,
     meshlib,
@@ -398,17 +463,53 @@ def render_dataset(
 
     Raises
     ------
-    RenderError : OUT inside ROOT, OUT made with other settings, bad shard.
+    RenderError : OUT inside ROOT, OUT made with other settings, bad shard, a bad ``--depth`` or
+        ``--road-masks`` folder.
     MeshLibraryError : a library entry that does not parse or load (before anything is written).
     KittiFormatError : a bad input file (names it; frames done before stay valid).
     """
-    from augkit.augment.meshlib import MeshLibrary
-    from augkit.kitti import list_frames, resolve_root
-
     t_start = time.perf_counter()
-    root = resolve_root(kitti_root)
+    inputs = check_render_inputs(kitti_root, out, cfg=cfg, frames=frames, depth_dir=depth_dir)
+    return render_checked(
+        inputs,
+        meshlib,
+        out,
+        seed=seed,
+        workers=workers,
+        shard=shard,
+        preview=preview,
+        progress=progress,
+        redo_if_changed=redo_if_changed,
+        lidar=lidar,
+        planes=planes,
+        executor=executor,
+        started=t_start,
+    )
+
+
+def render_checked(
+    inputs: RenderInputs,
+    meshlib,
+    out,
+    *,
+    seed: int = 0,
+    workers: int = 1,
+    shard: tuple[int, int] = (1, 1),
+    preview: bool = False,
+    progress: bool = True,
+    redo_if_changed: bool = False,
+    lidar=None,
+    planes: bool = False,
+    executor=None,
+    started: float | None = None,
+) -> RenderSummary:
+    """:func:`render_dataset` on the inputs :func:`check_render_inputs` returned (the other
+    parameters are render_dataset's; ``started``: the ``perf_counter`` the summary's seconds count from)."""
+    from augkit.augment.meshlib import MeshLibrary
+
+    t_start = time.perf_counter() if started is None else started
+    root, all_frames, cfg, depth_dir = inputs.root, inputs.frames, inputs.cfg, inputs.depth_dir
     out = Path(out)
-    check_out_dir(root, out)
     k, n = shard
     if not 1 <= k <= n:
         raise RenderError(f"shard must satisfy 1 <= K <= N, got {k}/{n}")
@@ -418,36 +519,8 @@ def render_dataset(
         from augkit.pipeline.executors import LocalExecutor
 
         executor = LocalExecutor(workers)
-    all_frames = sorted(set(frames if frames is not None else list_frames(root)))
-    if not all_frames:
-        raise RenderError(f"{root}: no frames to render")
-    have = set(list_frames(root))
-    missing = [f for f in all_frames if f not in have]
-    if missing:
-        raise KittiFormatError(
-            root,
-            f"frame {missing[0]} has no image / calib / label file"
-            + (f" ({len(missing)} frames missing)" if len(missing) > 1 else ""),
-        )
-    if depth_dir is not None:
-        if not Path(depth_dir).is_dir():
-            raise RenderError(f"--depth {depth_dir}: not a directory")
-        from augkit.augment.frame import check_frame_pngs
-
-        # every frame's map, before anything is written (a bad map of a late frame used to stop
-        # the run when that frame was reached, after the earlier frames had been written)
-        check_frame_pngs(depth_dir, root, all_frames, option="--depth", missing="depth map", noun="depth map")
     library = MeshLibrary(meshlib, cfg.min_mesh_quality)
     library.validate()
-    if cfg.road_masks is not None:
-        if not Path(cfg.road_masks).is_dir():
-            raise RenderError(f"--road-masks {cfg.road_masks}: not a directory")
-        from augkit.augment.frame import check_road_masks
-
-        check_road_masks(cfg.road_masks, root, all_frames)  # every frame's, before anything is written
-        from dataclasses import replace
-
-        cfg = replace(cfg, road_masks=str(Path(cfg.road_masks).resolve()))
     from augkit.augment.lidar import LidarConfig, check_library
 
     lidar = lidar or LidarConfig()

@@ -140,3 +140,33 @@ def test_build_dataset_checks_the_masks_before_annotating(tmp_path):
     with pytest.raises(RenderError, match="not a directory"):
         build_dataset(KITTI_ROOT, out, cfg=AugmentConfig(road_masks=str(tmp_path / "none")), **kw)
     assert not out.exists() or not [p for p in out.rglob("*") if p.is_file()]  # no SHAPES.jsonl, no MESHLIB
+
+
+def test_build_dataset_checks_its_inputs_once(tmp_path, monkeypatch):
+    """build-dataset checks the root, OUT, the frames and every road mask once, before its first
+    stage, and renders with them checked (render's own checks are not run a second time: a road
+    mask folder is read once). A frame without its files stops it before annotate-shapes.
+    Planted: build_dataset calling render_dataset (which checks again): 2 reads of the masks."""
+    import pytest
+
+    import augkit.augment.frame as frame_mod
+    from augkit.augment import AugmentConfig
+    from augkit.build import build_dataset
+    from augkit.errors import KittiFormatError
+
+    kw = dict(progress=False, echo=lambda m: None)
+    out = tmp_path / "out"
+    with pytest.raises(KittiFormatError, match="frame 999999 has no image / calib / label file"):
+        build_dataset(KITTI_ROOT, out, frames=["000004", "999999"], **kw)
+    assert not out.exists() or not [p for p in out.rglob("*") if p.is_file()]  # nothing annotated
+
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    size = Image.open(KITTI_ROOT / "training" / "image_2" / "000008.png").size
+    Image.new("L", size, 255).save(masks / "000008.png")  # all road
+    calls = []
+    real = frame_mod.check_road_masks
+    monkeypatch.setattr(frame_mod, "check_road_masks", lambda *a, **k: calls.append(a) or real(*a, **k))
+    s = build_dataset(KITTI_ROOT, out, cfg=AugmentConfig(road_masks=str(masks)), frames=["000008"], **kw)
+    assert s.complete and s.n_frames == 1
+    assert len(calls) == 1, calls
