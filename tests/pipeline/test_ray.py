@@ -201,11 +201,30 @@ def ray_build(ray_address, tmp_path_factory):
 _INTERMITTENT = ("training/depth_2/", "training/mask_2/")
 
 
+def _on_new_cars(ray_tree: dict, local_tree: dict, path: str) -> str:
+    """Where the pixels of ``path`` (a depth_2 or mask_2 PNG) that differ lie: on the new cars'
+    pixels or elsewhere (the scene's depth, the labelled objects' regions), by either build's
+    mask_2 (new cars take the values after the input's label lines): the diagnosis the
+    intermittent difference needs."""
+    import cv2
+    import numpy as np
+
+    frame = path.rsplit("/", 1)[-1].split(".")[0]
+    mask_key = f"training/mask_2/{frame}.png"
+    n_in = len((KITTI_ROOT / "training" / "label_2" / f"{frame}.txt").read_text().splitlines())
+    dec = [cv2.imdecode(np.frombuffer(t[path], np.uint8), cv2.IMREAD_UNCHANGED) for t in (ray_tree, local_tree)]
+    masks = [cv2.imdecode(np.frombuffer(t[mask_key], np.uint8), cv2.IMREAD_UNCHANGED) for t in (ray_tree, local_tree)]
+    diff = dec[0] != dec[1]
+    car = (masks[0] > n_in) | (masks[1] > n_in)
+    return f"{path}: {int(diff.sum())} px differ, {int((diff & car).sum())} of them on new-car pixels"
+
+
 def _same_bytes(ray_tree: dict, local_tree: dict) -> None:
     diff = tree_differences(ray_tree, local_tree)
     both = set(ray_tree) & set(local_tree)
     if diff and all(d.startswith(_INTERMITTENT) and d.split(" ", 1)[0] in both for d in diff):
-        pytest.xfail(f"the intermittent depth_2/mask_2 difference (issue 18): {diff}")
+        where = [_on_new_cars(ray_tree, local_tree, d.split(" ", 1)[0]) for d in diff]
+        pytest.xfail(f"the intermittent depth_2/mask_2 difference (issue 18): {diff}; {where}")
     assert not diff, diff
 
 
