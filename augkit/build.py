@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from augkit.annotate.pipeline import annotate_frames
-from augkit.augment.dataset import RenderSummary, check_render_inputs, render_checked
+from augkit.augment.dataset import RenderSummary, check_render_inputs, render_dataset
 from augkit.augment.frame import AugmentConfig
 from augkit.io import check_writable
 from augkit.pipeline.executors import LocalExecutor
@@ -48,7 +48,7 @@ def build_dataset(
     (:mod:`augkit.pipeline.executors`, default ``LocalExecutor(workers)``) runs every stage.
     """
     # The root, OUT, the frames and render's road masks: checked here, once, before the (long)
-    # first two stages; render gets them checked.
+    # first two stages; render_dataset gets them checked (``checked``).
     inputs = check_render_inputs(kitti_root, out, cfg=cfg, frames=frames)
     root, ids = inputs.root, inputs.frames
     out = Path(out)
@@ -69,15 +69,18 @@ def build_dataset(
     )
     echo(f"build-dataset: extract-meshes: {len(res.entries)} meshes in {res.index_path} ({res.n_reused} reused)")
     # A library that changed (more frames, another space) makes every rendered frame stale.
-    return render_checked(
-        inputs,
+    return render_dataset(
+        root,
         meshlib,
         out,
+        cfg=cfg,
         seed=seed,
+        frames=ids,
         preview=preview,
         progress=progress,
         redo_if_changed=True,
         lidar=lidar,
         planes=planes,
         executor=executor,
+        checked=inputs,
     )

@@ -378,7 +378,7 @@ def check_render_inputs(
     """Resolve the KITTI root, check that ``out`` lies outside it, list the frames and check that
     each has its files, its depth map (``depth_dir``) and its road mask (``cfg.road_masks``), all
     before anything is written. :func:`render_dataset` calls it; build-dataset calls it once,
-    before its first stage, and renders with :func:`render_checked`.
+    before its first stage, and hands the result to render_dataset (``checked``).
 
     Raises
     ------
@@ -440,6 +440,7 @@ def render_dataset(
     lidar=None,
     planes: bool = False,
     executor=None,
+    checked: RenderInputs | None = None,
 ) -> RenderSummary:
     """Render an augmented KITTI set into ``out`` (see the module docstring for the layout).
 
@@ -460,6 +461,10 @@ def render_dataset(
     lidar : :class:`augkit.augment.lidar.LidarConfig` (default: resimulated returns, ``mode="resim"``).
     planes : write ``training/planes/NNNNNN.txt`` (the road plane) for frames that have one.
     executor : :mod:`augkit.pipeline.executors` executor (default: ``LocalExecutor(workers)``).
+    checked : what ``check_render_inputs(kitti_root, out, cfg=cfg, frames=frames,
+        depth_dir=depth_dir)`` returned, when the caller has checked the inputs already
+        (build-dataset, once, before its first stage): its root, frames, cfg and depth_dir are
+        used and not checked again.
 
     Raises
     ------
@@ -468,46 +473,12 @@ def render_dataset(
     MeshLibraryError : a library entry that does not parse or load (before anything is written).
     KittiFormatError : a bad input file (names it; frames done before stay valid).
     """
-    t_start = time.perf_counter()
-    inputs = check_render_inputs(kitti_root, out, cfg=cfg, frames=frames, depth_dir=depth_dir)
-    return render_checked(
-        inputs,
-        meshlib,
-        out,
-        seed=seed,
-        workers=workers,
-        shard=shard,
-        preview=preview,
-        progress=progress,
-        redo_if_changed=redo_if_changed,
-        lidar=lidar,
-        planes=planes,
-        executor=executor,
-        started=t_start,
-    )
-
-
-def render_checked(
-    inputs: RenderInputs,
-    meshlib,
-    out,
-    *,
-    seed: int = 0,
-    workers: int = 1,
-    shard: tuple[int, int] = (1, 1),
-    preview: bool = False,
-    progress: bool = True,
-    redo_if_changed: bool = False,
-    lidar=None,
-    planes: bool = False,
-    executor=None,
-    started: float | None = None,
-) -> RenderSummary:
-    """:func:`render_dataset` on the inputs :func:`check_render_inputs` returned (the other
-    parameters are render_dataset's; ``started``: the ``perf_counter`` the summary's seconds count from)."""
     from augkit.augment.meshlib import MeshLibrary
 
-    t_start = time.perf_counter() if started is None else started
+    t_start = time.perf_counter()
+    inputs = checked
+    if inputs is None:
+        inputs = check_render_inputs(kitti_root, out, cfg=cfg, frames=frames, depth_dir=depth_dir)
     root, all_frames, cfg, depth_dir = inputs.root, inputs.frames, inputs.cfg, inputs.depth_dir
     out = Path(out)
     k, n = shard

@@ -146,7 +146,7 @@ def test_build_dataset_checks_its_inputs_once(tmp_path, monkeypatch):
     """build-dataset checks the root, OUT, the frames and every road mask once, before its first
     stage, and renders with them checked (render's own checks are not run a second time: a road
     mask folder is read once). A frame without its files stops it before annotate-shapes.
-    Planted: build_dataset calling render_dataset (which checks again): 2 reads of the masks."""
+    Planted: build_dataset not passing ``checked`` (render_dataset checks again): 2 reads of the masks."""
     import pytest
 
     import augkit.augment.frame as frame_mod
